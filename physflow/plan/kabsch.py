@@ -1,0 +1,247 @@
+"""Rigid object motion from 3D point flow: weighted Kabsch/Umeyama with RANSAC.
+
+Every frame t is fitted directly against frame 0 on the points visible in both (chaining
+frame-to-frame deltas drifts). Poses are 4x4 homogeneous matrices in the world frame [m]:
+``T[t] @ [p_0; 1] ≈ [p_t; 1]`` for a point p on the rigid object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_MIN_POINTS = 3
+
+
+class DegenerateFlowError(ValueError):
+    """A frame's visible points cannot determine a rigid motion (too few or collinear)."""
+
+
+@dataclass(frozen=True)
+class RigidFit:
+    """One rigid fit of source onto target points.
+
+    rotation (3,3), translation (3,) [m], scale: Umeyama similarity scale (1 for a rigid
+    object; ≠ 1 flags depth-scale drift), inliers (K,) bool, rms: inlier residual [m].
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: float
+    inliers: np.ndarray
+    rms: float
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The rigid transform as a (4,4) matrix (scale not applied)."""
+        out = np.eye(4)
+        out[:3, :3] = self.rotation
+        out[:3, 3] = self.translation
+        return out
+
+
+@dataclass(frozen=True)
+class FlowPoses:
+    """Object poses recovered from a flow.
+
+    poses (T,4,4): motion from frame 0 to frame t (poses[0] = identity), world frame [m].
+    scales (T,): Umeyama scale per frame. inlier_counts (T,): points used per frame.
+    rms (T,): inlier residual per frame [m]. bridged (T,) bool: frames filled by interpolation.
+    """
+
+    poses: np.ndarray
+    scales: np.ndarray
+    inlier_counts: np.ndarray
+    rms: np.ndarray
+    bridged: np.ndarray
+
+
+def _check_pair(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None):
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
+        raise ValueError(f"source and target must both be (K,3); got {source.shape} and {target.shape}")
+    if weights is None:
+        weights = np.ones(len(source))
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.shape != (len(source),) or np.any(weights < 0) or not np.all(np.isfinite(weights)):
+        raise ValueError(f"weights must be (K,)={len(source)} finite and >= 0; got shape {weights.shape}")
+    if not (np.all(np.isfinite(source)) and np.all(np.isfinite(target))):
+        raise ValueError("source and target contain non-finite coordinates")
+    return source, target, weights
+
+
+def kabsch(
+    source: np.ndarray,
+    target: np.ndarray,
+    weights: np.ndarray | None = None,
+    *,
+    collinear_tol: float = 1e-3,
+    label: str = "",
+) -> RigidFit:
+    """Weighted least-squares rigid fit ``target ≈ R @ source + t`` with the reflection fix.
+
+    source, target: (K,3) [m]; weights: (K,) ≥ 0. Also returns the Umeyama scale
+    c = tr(ΣD) / Σ w|p − p̄|² as a diagnostic (the rigid R, t are fitted with c = 1).
+    Raises DegenerateFlowError (prefixed with ``label``) for < 3 weighted points or points
+    whose spread is near a line (σ₂/σ₁ < collinear_tol): rotation about the line is unobservable.
+    """
+    source, target, weights = _check_pair(source, target, weights)
+    used = weights > 0
+    if used.sum() < _MIN_POINTS:
+        raise DegenerateFlowError(f"{label}only {int(used.sum())} weighted points; a rigid fit needs >= 3")
+    w = weights / weights.sum()
+    src_mean = w @ source
+    tgt_mean = w @ target
+    src_c = source - src_mean
+    tgt_c = target - tgt_mean
+    spread = np.linalg.svd(src_c * np.sqrt(w)[:, None], compute_uv=False)
+    if spread[0] < 1e-9 or spread[1] / spread[0] < collinear_tol:
+        raise DegenerateFlowError(
+            f"{label}points are (near-)collinear (σ2/σ1 = {spread[1] / max(spread[0], 1e-300):.2e} "
+            f"< {collinear_tol:g}); rotation about their line is unobservable"
+        )
+    cov = (src_c * w[:, None]).T @ tgt_c  # H = Σ w p q^T
+    u, sig, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    d = 1.0 if d == 0 else d
+    diag = np.array([1.0, 1.0, d])
+    rot = vt.T @ np.diag(diag) @ u.T
+    trans = tgt_mean - rot @ src_mean
+    var_src = float(w @ np.sum(src_c**2, axis=1))
+    scale = float((sig * diag).sum() / var_src)
+    resid = np.linalg.norm(source @ rot.T + trans - target, axis=1)
+    rms = float(np.sqrt(w @ resid**2))
+    return RigidFit(rot, trans, scale, used.copy(), rms)
+
+
+def ransac_kabsch(
+    source: np.ndarray,
+    target: np.ndarray,
+    weights: np.ndarray | None = None,
+    *,
+    threshold: float = 0.015,
+    iterations: int = 500,
+    min_inliers: int = 6,
+    seed: int = 0,
+    label: str = "",
+) -> RigidFit:
+    """Kabsch robust to outlier tracks: 3-point RANSAC, then a weighted refit on the inliers.
+
+    threshold: inlier distance [m]. The refit is repeated once on its own inliers so the
+    final inlier set is consistent with the returned motion.
+    """
+    source, target, weights = _check_pair(source, target, weights)
+    valid = np.flatnonzero(weights > 0)
+    if len(valid) < max(min_inliers, _MIN_POINTS):
+        raise DegenerateFlowError(
+            f"{label}only {len(valid)} visible points; robust fitting needs >= {max(min_inliers, _MIN_POINTS)}"
+        )
+    rng = np.random.default_rng(seed)
+    best_count, best_score, best_mask = -1, np.inf, None
+    for _ in range(iterations):
+        pick = rng.choice(valid, size=3, replace=False)
+        tri = source[pick]
+        area = np.linalg.norm(np.cross(tri[1] - tri[0], tri[2] - tri[0]))
+        if area < 1e-8:
+            continue
+        try:
+            fit = kabsch(source[pick], target[pick])
+        except DegenerateFlowError:
+            continue
+        err = np.linalg.norm(source[valid] @ fit.rotation.T + fit.translation - target[valid], axis=1)
+        inl = err < threshold
+        count = int(inl.sum())
+        score = float(np.minimum(err, threshold).sum())  # MSAC tie-break
+        if count > best_count or (count == best_count and score < best_score):
+            best_count, best_score, best_mask = count, score, inl
+    if best_mask is None or best_count < min_inliers:
+        raise DegenerateFlowError(
+            f"{label}RANSAC found {max(best_count, 0)} inliers (< {min_inliers}) within {threshold} m"
+        )
+    inliers = np.zeros(len(source), dtype=bool)
+    inliers[valid[best_mask]] = True
+    for _ in range(2):
+        fit = kabsch(source, target, np.where(inliers, weights, 0.0), label=label)
+        err = np.linalg.norm(source @ fit.rotation.T + fit.translation - target, axis=1)
+        refined = (err < threshold) & (weights > 0)
+        if refined.sum() < min_inliers or np.array_equal(refined, inliers):
+            break
+        inliers = refined
+    return RigidFit(fit.rotation, fit.translation, fit.scale, inliers, fit.rms)
+
+
+def _interpolate_pose(a: np.ndarray, b: np.ndarray, alpha: float) -> np.ndarray:
+    """Geodesic interpolation between two (4,4) rigid poses, alpha in [0,1]."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rots = Rotation.from_matrix(np.stack([a[:3, :3], b[:3, :3]]))
+    out = np.eye(4)
+    out[:3, :3] = Slerp([0.0, 1.0], rots)([alpha]).as_matrix()[0]
+    out[:3, 3] = (1 - alpha) * a[:3, 3] + alpha * b[:3, 3]
+    return out
+
+
+def poses_from_flow(
+    points: np.ndarray,
+    visible: np.ndarray,
+    *,
+    robust: bool = True,
+    threshold: float = 0.015,
+    iterations: int = 500,
+    min_points: int = 6,
+    bridge: bool = False,
+    seed: int = 0,
+) -> FlowPoses:
+    """Object motion from frame 0 to every frame of a flow.
+
+    points: (T,K,3) [m] world frame; visible: (T,K) bool. A frame whose points visible in
+    both it and frame 0 are too few or degenerate raises DegenerateFlowError naming the frame,
+    unless ``bridge`` is set: then it is filled by interpolating the neighbouring good frames
+    (or holding the nearest good one at the ends) and flagged in ``bridged``.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    visible = np.asarray(visible, dtype=bool)
+    if points.ndim != 3 or points.shape[2] != 3:
+        raise ValueError(f"points must be (T,K,3); got {points.shape}")
+    if visible.shape != points.shape[:2]:
+        raise ValueError(f"visible must be (T,K)={points.shape[:2]}; got {visible.shape}")
+    n_frames = points.shape[0]
+    poses = np.tile(np.eye(4), (n_frames, 1, 1))
+    scales = np.ones(n_frames)
+    counts = np.zeros(n_frames, dtype=int)
+    rms = np.zeros(n_frames)
+    good = np.zeros(n_frames, dtype=bool)
+    counts[0] = int(visible[0].sum())
+    good[0] = True
+    failures: dict[int, str] = {}
+    for t in range(1, n_frames):
+        both = (visible[0] & visible[t]).astype(np.float64)
+        label = f"frame {t}: "
+        try:
+            if robust:
+                fit = ransac_kabsch(points[0], points[t], both, threshold=threshold,
+                                    iterations=iterations, min_inliers=min_points,
+                                    seed=seed + t, label=label)
+            else:
+                if both.sum() < min_points:
+                    raise DegenerateFlowError(f"{label}only {int(both.sum())} points visible in frames 0 and {t}")
+                fit = kabsch(points[0], points[t], both, label=label)
+        except DegenerateFlowError as err:
+            if not bridge:
+                raise
+            failures[t] = str(err)
+            continue
+        poses[t] = fit.matrix
+        scales[t], counts[t], rms[t], good[t] = fit.scale, int(fit.inliers.sum()), fit.rms, True
+    good_idx = np.flatnonzero(good)
+    for t in failures:
+        before = good_idx[good_idx < t]
+        after = good_idx[good_idx > t]
+        if len(after) == 0:
+            poses[t] = poses[before[-1]]
+        else:
+            lo, hi = before[-1], after[0]
+            poses[t] = _interpolate_pose(poses[lo], poses[hi], (t - lo) / (hi - lo))
+    return FlowPoses(poses, scales, counts, rms, ~good)

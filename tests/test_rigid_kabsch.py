@@ -1,0 +1,122 @@
+"""Kabsch/Umeyama/RANSAC recover known rigid motions from flows."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from physflow.plan.kabsch import DegenerateFlowError, kabsch, poses_from_flow, ransac_kabsch
+
+
+def _rot_err_deg(a, b):
+    return np.degrees(Rotation.from_matrix(a.T @ b).magnitude())
+
+
+def _synthetic_flow(seed, n_frames=12, n_points=120, noise=0.001, outlier_frac=0.3):
+    """Points on a 10 cm box moving along a random SE(3) path; outliers are random tracks."""
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(-0.05, 0.05, size=(n_points, 3)) + np.array([0.5, 0.0, 0.1])
+    rotvecs = np.linspace(0, 1, n_frames)[:, None] * rng.normal(size=3) * 0.6
+    shifts = np.linspace(0, 1, n_frames)[:, None] * rng.uniform(-0.2, 0.2, size=3)
+    poses = np.tile(np.eye(4), (n_frames, 1, 1))
+    centre = base.mean(axis=0)
+    for t in range(n_frames):
+        rot = Rotation.from_rotvec(rotvecs[t]).as_matrix()
+        poses[t, :3, :3] = rot
+        poses[t, :3, 3] = centre + shifts[t] - rot @ centre
+    pts = np.einsum("tij,kj->tki", poses[:, :3, :3], base) + poses[:, None, :3, 3]
+    pts += rng.normal(scale=noise, size=pts.shape)
+    outliers = rng.random(n_points) < outlier_frac
+    # Outlier tracks wander on their own (e.g. tracker jumped to the background).
+    walk = np.cumsum(rng.normal(scale=0.02, size=(n_frames, n_points, 3)), axis=0)
+    pts[:, outliers] += walk[:, outliers]
+    visible = rng.random((n_frames, n_points)) > 0.1
+    visible[0] = True
+    return pts, visible, poses
+
+
+def test_kabsch_exact_motion_and_reflection_fix():
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(30, 3))
+    rot = Rotation.random(random_state=2).as_matrix()
+    tgt = src @ rot.T + np.array([0.1, -0.2, 0.3])
+    fit = kabsch(src, tgt)
+    assert np.allclose(fit.rotation, rot, atol=1e-9)
+    assert np.allclose(fit.translation, [0.1, -0.2, 0.3], atol=1e-9)
+    assert fit.scale == pytest.approx(1.0, abs=1e-9)
+    # A mirrored target: the best proper rotation, never a reflection.
+    mirrored = tgt * np.array([1.0, 1.0, -1.0])
+    fit_m = kabsch(src, mirrored)
+    assert np.linalg.det(fit_m.rotation) == pytest.approx(1.0)
+
+
+def test_umeyama_scale_flags_depth_drift():
+    rng = np.random.default_rng(3)
+    src = rng.normal(size=(50, 3))
+    fit = kabsch(src, 1.1 * src)
+    assert fit.scale == pytest.approx(1.1, rel=1e-9)
+
+
+def test_weights_ignore_zero_weight_points():
+    rng = np.random.default_rng(4)
+    src = rng.normal(size=(20, 3))
+    tgt = src + 0.05
+    tgt[:5] += 3.0
+    w = np.ones(20)
+    w[:5] = 0
+    fit = kabsch(src, tgt, w)
+    assert np.allclose(fit.translation, 0.05, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_poses_from_flow_with_noise_and_outliers(seed):
+    pts, vis, truth = _synthetic_flow(seed)
+    result = poses_from_flow(pts, vis, threshold=0.01, seed=seed)
+    for t in range(len(truth)):
+        assert _rot_err_deg(result.poses[t, :3, :3], truth[t, :3, :3]) <= 1.0
+        # Translation of the object's centre (where the grasp is), not of the world origin.
+        centre = pts[0, vis[0]].mean(axis=0)
+        est = result.poses[t, :3, :3] @ centre + result.poses[t, :3, 3]
+        ref = truth[t, :3, :3] @ centre + truth[t, :3, 3]
+        assert np.linalg.norm(est - ref) <= 0.002
+    assert np.all(np.abs(result.scales - 1) < 0.02)
+
+
+def test_plain_kabsch_is_broken_by_outliers():
+    pts, vis, truth = _synthetic_flow(0)
+    plain = poses_from_flow(pts, vis, robust=False)
+    errs = [_rot_err_deg(plain.poses[t, :3, :3], truth[t, :3, :3]) for t in range(len(truth))]
+    assert max(errs) > 1.0  # the robust path above is what makes the test pass
+
+
+def test_too_few_points_raises_naming_frame():
+    pts, vis, _ = _synthetic_flow(5, outlier_frac=0.0)
+    vis[4, :] = False
+    vis[4, :2] = True
+    with pytest.raises(DegenerateFlowError, match="frame 4"):
+        poses_from_flow(pts, vis)
+
+
+def test_collinear_points_raise():
+    src = np.linspace(0, 1, 10)[:, None] * np.array([1.0, 2.0, 3.0])
+    with pytest.raises(DegenerateFlowError, match="collinear"):
+        kabsch(src, src + 0.1)
+    with pytest.raises(DegenerateFlowError):
+        ransac_kabsch(src, src + 0.1)
+    with pytest.raises(DegenerateFlowError, match="needs >= 3"):
+        kabsch(src[:2], src[:2])
+
+
+def test_bridging_interpolates_missing_frame():
+    pts, vis, truth = _synthetic_flow(6, outlier_frac=0.0)
+    vis[5, :] = False
+    result = poses_from_flow(pts, vis, bridge=True)
+    assert result.bridged[5] and not result.bridged[4]
+    # The path is a constant-rate screw about the centre, so the midpoint is close.
+    assert _rot_err_deg(result.poses[5, :3, :3], truth[5, :3, :3]) < 1.0
+
+
+def test_bad_shapes_raise():
+    with pytest.raises(ValueError, match=r"\(T,K,3\)"):
+        poses_from_flow(np.zeros((4, 3)), np.ones((4, 3), bool))
+    with pytest.raises(ValueError, match="visible"):
+        poses_from_flow(np.zeros((4, 5, 3)), np.ones((4, 4), bool))
