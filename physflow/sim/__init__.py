@@ -1,1 +1,13 @@
+"""The PhysTwin-style spring-mass simulator: builder -> model -> state/control -> solver."""
 
+from .builder import SpringMassBuilder
+from .errors import BuilderError, SimulationDivergedError
+from .model import Control, SpringMassModel, State
+from .params import SimParams
+from .shapes import reference_rope
+from .solver import Solver, register_backend
+
+__all__ = [
+    "SpringMassBuilder", "SpringMassModel", "State", "Control", "SimParams", "Solver", "register_backend",
+    "reference_rope", "BuilderError", "SimulationDivergedError",
+]

@@ -1,0 +1,87 @@
+"""Global simulation parameters of the PhysTwin spring-mass model."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+__all__ = ["SimParams"]
+
+
+@dataclasses.dataclass(kw_only=True)
+class SimParams:
+    """Scalars shared by every particle and spring of a model (PhysTwin ``configs/real.yaml``).
+
+    Attributes:
+        dt: substep length [s].
+        substeps: substeps per frame (PhysTwin: 667 at 30 fps and dt 5e-5).
+        gravity: gravity [m/s^2], z up.
+        dashpot_damping: spring dashpot coefficient c [N·s/m per unit mass].
+        drag_damping: exponential drag rate [1/s]: v <- v·exp(-dt·drag).
+        spring_Y_min, spring_Y_max: clamp of exp(log Y); a spring with exp(log Y) <= Y_min is pruned.
+        controller_Y: stiffness Y of the springs that attach particles to controller points.
+        controller_radius, controller_max_neighbours: default attachment search for grasps.
+        ground_height: height of the ground plane (the table surface) [m].
+        ground_elasticity, ground_friction: restitution e in [0,1] and friction mu in [0,2].
+        object_elasticity, object_friction: the same for particle-particle collisions.
+        collision_dist: particle-particle contact distance [m].
+        particle_collision: collide particles of different objects (hash grid; off by default).
+        max_speed: a particle faster than this [m/s] counts as diverged.
+    """
+
+    dt: float = 5e-5
+    substeps: int = 667
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.8)
+    dashpot_damping: float = 100.0
+    drag_damping: float = 3.0
+    spring_Y_min: float = 0.0
+    spring_Y_max: float = 1e5
+    controller_Y: float = 3e4
+    controller_radius: float = 0.04
+    controller_max_neighbours: int = 50
+    ground_height: float = 0.0
+    ground_elasticity: float = 0.5
+    ground_friction: float = 0.3
+    object_elasticity: float = 0.7
+    object_friction: float = 0.3
+    collision_dist: float = 0.02
+    particle_collision: bool = False
+    max_speed: float = 50.0
+
+    def __post_init__(self):
+        self.validate()
+
+    @property
+    def frame_dt(self) -> float:
+        """Duration of one frame [s]."""
+        return self.dt * self.substeps
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first parameter outside its valid range."""
+        checks = [
+            ("dt", self.dt > 0 and math.isfinite(self.dt), "must be a finite number > 0"),
+            ("substeps", int(self.substeps) == self.substeps and self.substeps >= 1, "must be an integer >= 1"),
+            ("gravity", len(self.gravity) == 3 and all(math.isfinite(g) for g in self.gravity), "must be 3 finite numbers"),
+            ("dashpot_damping", self.dashpot_damping >= 0, "must be >= 0"),
+            ("drag_damping", self.drag_damping >= 0, "must be >= 0"),
+            ("spring_Y_min", self.spring_Y_min >= 0, "must be >= 0"),
+            ("spring_Y_max", self.spring_Y_max > self.spring_Y_min, "must be > spring_Y_min"),
+            ("controller_Y", self.controller_Y >= 0, "must be >= 0"),
+            ("controller_radius", self.controller_radius > 0, "must be > 0"),
+            ("controller_max_neighbours", self.controller_max_neighbours >= 1, "must be >= 1"),
+            ("ground_elasticity", 0.0 <= self.ground_elasticity <= 1.0, "must lie in [0, 1]"),
+            ("ground_friction", 0.0 <= self.ground_friction <= 2.0, "must lie in [0, 2]"),
+            ("object_elasticity", 0.0 <= self.object_elasticity <= 1.0, "must lie in [0, 1]"),
+            ("object_friction", 0.0 <= self.object_friction <= 2.0, "must lie in [0, 2]"),
+            ("collision_dist", self.collision_dist > 0, "must be > 0"),
+            ("max_speed", self.max_speed > 0, "must be > 0"),
+        ]
+        for name, ok, rule in checks:
+            if not ok:
+                raise ValueError(f"SimParams.{name} = {getattr(self, name)!r} {rule}")
+        self.substeps = int(self.substeps)
+        self.gravity = tuple(float(g) for g in self.gravity)
+
+    def replace(self, **changes) -> "SimParams":
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,57 @@
+"""Shared constructors for the simulator tests (random spring systems, the NumPy reference loop)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from physflow.kernels import reference
+from physflow.sim import SimParams, SpringMassBuilder
+
+
+def random_spring_system(seed: int, *, n: int = 40, objects: int = 2, controllers: int = 1):
+    """A random system exercising every effect: springs off rest length, controllers, ground hits.
+
+    Returns the builder and the initial velocities (n, 3).
+    """
+    rng = np.random.default_rng(seed)
+    b = SpringMassBuilder()
+    per = n // objects
+    for o in range(objects):
+        pts = rng.uniform([0.0, 0.0, 0.003], [0.06, 0.06, 0.05], size=(per, 3))
+        pts[:, 0] += 0.045 * o  # objects overlap a little so particles of different objects meet
+        ids = b.add_particles(pts, mass=rng.uniform(0.5, 2.0, per))
+        for _ in range(3 * per):
+            i, j = rng.choice(ids, 2, replace=False)
+            try:
+                rest = np.linalg.norm(pts[i - ids[0]] - pts[j - ids[0]]) * rng.uniform(0.8, 1.2)
+                b.add_spring(i, j, stiffness=float(rng.uniform(1e2, 3e3)), rest_length=rest)
+            except ValueError:
+                pass  # duplicate pair drawn again
+    for c in range(controllers):
+        cid = b.add_controller(rng.uniform([0.0, 0.0, 0.02], [0.1, 0.06, 0.04]))
+        b.attach_controller(cid, radius=0.05, max_neighbours=5)
+    qd = rng.normal(0.0, 0.3, size=(b.particle_count, 3))
+    qd[:, 2] -= 0.8  # moving down: ground contacts within a few ms
+    return b, qd
+
+
+def every_effect_params(**changes) -> SimParams:
+    base = dict(dt=5e-5, substeps=100, dashpot_damping=5.0, drag_damping=3.0, spring_Y_min=150.0,
+                spring_Y_max=2.5e3, controller_Y=2e3, ground_height=0.0, ground_elasticity=0.5,
+                ground_friction=0.3, particle_collision=True, collision_dist=0.02)
+    base.update(changes)
+    return SimParams(**base)
+
+
+def reference_run(model, q, qd, controller_qd, control, substeps: int):
+    """Run the NumPy reference from (q, qd) for ``substeps``; returns the final (q, qd)."""
+    host = model.host_arrays()
+    q = q.reshape(-1, 3).astype(np.float64)
+    qd = qd.reshape(-1, 3).astype(np.float64)
+    cq = model.controller_q.numpy().astype(np.float64)
+    cqd = np.asarray(controller_qd, dtype=np.float64).reshape(-1, 3)
+    ap = control.attach_particle.numpy()
+    ar = control.attach_rest.numpy().astype(np.float64)
+    for _ in range(substeps):
+        q, qd, cq = reference.step(q, qd, cq, cqd, ap, ar, host, model.params)
+    return q, qd
