@@ -1,0 +1,155 @@
+"""Spring-mass throughput on the PhysTwin reference rope, physflow backends against Newton.
+
+    python benchmarks/sim_throughput.py --device cpu --backends warp,newton --batch 1,16 --json out.json
+
+One record per (backend, mode, batch): particle-substeps per second of the reference rope (432
+particles, ~6,100 springs, dt 5e-5, 666 substeps per frame). "newton" is Newton's own
+SolverSemiImplicit on the same springs (ke = Y/L, kd = dashpot). For the comparison drag and the
+ground are off in both (Newton has neither in this form); gravity is on in both. Every other
+name is a physflow backend (``Solver(model, backend=name)``), tried in each of its modes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+import warp as wp
+
+SUBSTEPS = 666
+PHYSFLOW_MODES = {"warp": ["fused", "graph", "eager"]}
+
+
+def card_name(device: str) -> str:
+    if device.startswith("cuda"):
+        return wp.get_device(device).name
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
+def rope_model(device: str, batch: int):
+    from physflow.sim import SimParams, reference_rope
+
+    params = SimParams(dt=5e-5, substeps=SUBSTEPS, drag_damping=0.0, ground_height=-10.0)
+    return reference_rope(height=0.5).finalize(device, world_count=batch, params=params)
+
+
+def _time(fn, frames: int, min_seconds: float) -> float:
+    """Median seconds per frame of ``fn()`` (one frame each call), after a warm-up frame."""
+    fn()
+    wp.synchronize()
+    times = []
+    start = time.perf_counter()
+    while len(times) < frames or time.perf_counter() - start < min_seconds:
+        t0 = time.perf_counter()
+        fn()
+        wp.synchronize()
+        times.append(time.perf_counter() - t0)
+        if len(times) >= 50 * frames:
+            break
+    return float(np.median(times))
+
+
+def bench_physflow(name: str, mode: str | None, model, frames: int, min_seconds: float) -> float:
+    from physflow.sim import Solver
+
+    options = {} if mode is None else {"mode": mode}
+    solver = Solver(model, backend=name, check_every=0, **options)
+    state, control = model.state(), model.control()
+    return _time(lambda: solver.simulate(state, control, frames=1), frames, min_seconds)
+
+
+def bench_newton(mode: str, model, frames: int, min_seconds: float) -> float:
+    import newton
+
+    from physflow.sim.newton_convert import to_newton_model
+
+    nm = to_newton_model(model)
+    solver = newton.solvers.SolverSemiImplicit(nm)
+    s0, s1, control = nm.state(), nm.state(), nm.control()
+    dt = model.params.dt
+
+    def frame():
+        nonlocal s0, s1
+        for _ in range(SUBSTEPS):
+            s0.clear_forces()
+            solver.step(s0, s1, control, None, dt)
+            s0, s1 = s1, s0
+
+    if mode == "eager":
+        return _time(frame, frames, min_seconds)
+    frame()  # load modules before capture
+    with wp.ScopedCapture(device=model.device) as cap:
+        frame()
+    return _time(lambda: wp.capture_launch(cap.graph), frames, min_seconds)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--backends", default="warp,newton")
+    ap.add_argument("--batch", default="1,16")
+    ap.add_argument("--frames", type=int, default=3, help="timed frames per record (at least)")
+    ap.add_argument("--min-seconds", type=float, default=2.0)
+    ap.add_argument("--json", required=True, help="output file")
+    args = ap.parse_args(argv)
+    wp.config.quiet = True
+    wp.init()
+    records = []
+    for batch in [int(b) for b in args.batch.split(",")]:
+        model = rope_model(args.device, batch)
+        for name in args.backends.split(","):
+            modes = ["graph", "eager"] if name == "newton" else PHYSFLOW_MODES.get(name, [None])
+            for mode in modes:
+                if name == "newton":
+                    sec = bench_newton(mode, model, args.frames, args.min_seconds)
+                else:
+                    sec = bench_physflow(name, mode, model, args.frames, args.min_seconds)
+                rate = batch * model.particle_count * SUBSTEPS / sec
+                rec = {"backend": name, "mode": mode, "device": args.device, "card": card_name(args.device),
+                       "batch": batch, "particles": model.particle_count, "springs": model.spring_count,
+                       "substeps_per_frame": SUBSTEPS, "seconds_per_frame": sec, "particle_substeps_per_s": rate}
+                records.append(rec)
+                print(f"{name:12s} {str(mode):6s} batch {batch:5d}: {rate / 1e6:9.2f} M particle-substeps/s "
+                      f"({sec * 1e3:.2f} ms/frame)", flush=True)
+    best = {}
+    for r in records:
+        key = (r["backend"], r["batch"])
+        best[key] = max(best.get(key, 0.0), r["particle_substeps_per_s"])
+    ratios = []
+    for (name, batch), rate in sorted(best.items()):
+        if name != "newton" and ("newton", batch) in best:
+            ratios.append({"backend": name, "batch": batch, "ratio_vs_newton_best": rate / best[("newton", batch)]})
+            print(f"{name} / newton (best modes) at batch {batch}: {rate / best[('newton', batch)]:.2f}x")
+    out = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "command": " ".join([os.path.basename(sys.argv[0])] + (argv if argv is not None else sys.argv[1:])),
+           "git": _git_rev(), "warp": wp.__version__, "records": records, "ratios": ratios}
+    tmp = args.json + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(out, f, indent=2)
+    os.replace(tmp, args.json)
+    return 0
+
+
+def _git_rev() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+    except OSError:
+        return ""
+
+
+if __name__ == "__main__":
+    sys.exit(main())
