@@ -1,0 +1,97 @@
+"""Hang a mug on a rack by its handle.
+
+Randomisation (per seed): mug xy in (-0.06, -0.12) +- (0.04, 0.04) m, yaw in [-pi, pi],
+standing upright; rack xy in (0.08, 0.10) +- (0.03, 0.03) m, yaw in [-pi/6, pi/6]. The rack's peg
+leaves the post at 0.24 m height along the rack's +y axis, tilted up 15 deg.
+Goal: the mug upright with its handle ring (axis = mug y) threaded on the peg 6 cm from the
+post, ring top resting on the peg. Via poses: lifted, then in front of the peg's tip.
+Success: the peg axis passes through the handle ring (ring centre within the ring's inner
+radius of the axis, between post and knob), the mug off the table (base >= 3 cm up), at rest.
+Metrics: ring-to-peg distance [m], position along the peg [m], base height [m].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.utils.registration import register_env
+
+from .objects import MUG, RACK, build_mug, build_rack, mug_handle_centre, peg_frame
+from .rigid_base import RigidTaskEnv, yaw_quat
+from .spec import Box, Pose
+
+MUG_REGION = ((-0.06, -0.12), (0.04, 0.04))
+RACK_REGION = ((0.08, 0.10), (0.03, 0.03))
+PEG_SLOT = 0.06  # goal position of the ring along the peg [m]
+MIN_BASE_HEIGHT = 0.03
+
+
+@register_env("PhysflowHangMug-v1", max_episode_steps=200)
+class HangMugEnv(RigidTaskEnv):
+    TASK_ID = "PhysflowHangMug-v1"
+    INSTRUCTION = "hang the mug on the rack"
+    OBJECT_NAME = "mug"
+
+    def _build_objects(self):
+        self.obj = build_mug(self.scene, "mug", seed=41)
+        self.rack = build_rack(self.scene, "rack", seed=42)
+
+    def _place_objects(self, rng, options):
+        xy, yaw = self.sample_xy_yaw(rng, *MUG_REGION, (-np.pi, np.pi))
+        self._place_actor(self.obj, xy, 0.0, yaw)
+        rxy, ryaw = self.sample_xy_yaw(rng, *RACK_REGION, (-np.pi / 6, np.pi / 6))
+        self._place_actor(self.rack, rxy, 0.0, ryaw)
+
+    def _rack_sapien_pose(self) -> sapien.Pose:
+        p = self.actor_pose(self.rack)
+        return sapien.Pose(p.position, p.quaternion_wxyz)
+
+    def _mug_pose_for_ring(self, ring_centre: np.ndarray) -> Pose:
+        """Upright mug whose y axis follows the peg (rack yaw) with its ring centre at ``ring_centre``."""
+        q = self.actor_pose(self.rack).quaternion_wxyz
+        yaw = 2 * np.arctan2(q[3], q[0])
+        rot = sapien.Pose(q=yaw_quat(yaw)).to_transformation_matrix()[:3, :3]
+        return Pose(ring_centre - rot @ mug_handle_centre(), yaw_quat(yaw))
+
+    def _goal_pose(self) -> Pose:
+        start, direction = peg_frame(self._rack_sapien_pose())
+        drop = MUG["handle_major"] - MUG["handle_minor"] - RACK["peg_radius"]
+        return self._mug_pose_for_ring(start + PEG_SLOT * direction - np.array([0, 0, drop]))
+
+    def _via_poses(self):
+        start = self.actor_pose(self.obj)
+        peg0, direction = peg_frame(self._rack_sapien_pose())
+        horizontal = np.array([direction[0], direction[1], 0.0]) / np.linalg.norm(direction[:2])
+        goal = self._goal_pose()
+        before_tip = goal.position + (RACK["peg_length"] + 0.03 - PEG_SLOT) * horizontal \
+            + np.array([0, 0, (RACK["peg_length"] + 0.03 - PEG_SLOT) * direction[2]])
+        return [Pose(start.position + [0, 0, 0.30], start.quaternion_wxyz),
+                Pose(before_tip, goal.quaternion_wxyz)]
+
+    def _task_obstacles(self):
+        p = self.actor_pose(self.rack).position
+        reach = RACK["peg_length"] + 0.02
+        return [Box("rack_base", [p[0], p[1], 0.01], [0.1, 0.1, 0.01]),
+                Box("rack_post_and_peg", [p[0], p[1], 0.17], [reach, reach, 0.15])]
+
+    def _ring_state(self):
+        """(ring centre (B,3) world, distance to the peg axis (B,), position along the peg (B,))."""
+        mat = self.obj.pose.to_transformation_matrix()
+        centre_local = torch.tensor(mug_handle_centre(), dtype=torch.float32)
+        centre = mat[:, :3, :3] @ centre_local + mat[:, :3, 3]
+        start, direction = peg_frame(self._rack_sapien_pose())
+        start = torch.tensor(start, dtype=torch.float32)
+        direction = torch.tensor(direction, dtype=torch.float32)
+        rel = centre - start
+        along = rel @ direction
+        dist = torch.linalg.norm(rel - along[:, None] * direction, dim=-1)
+        return centre, dist, along
+
+    def _evaluate(self):
+        _, dist, along = self._ring_state()
+        base = self.obj.pose.p[:, 2]
+        threaded = (dist < MUG["handle_major"] - MUG["handle_minor"]) & (along > 0) & (along < RACK["peg_length"])
+        success = threaded & (base >= MIN_BASE_HEIGHT) & self._at_rest()
+        return dict(success=success, ring_to_peg=dist, along_peg=along, base_height=base)
