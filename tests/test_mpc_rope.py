@@ -92,10 +92,16 @@ def test_identified_model_is_accepted(scenarios):
     np.testing.assert_allclose(out[0], out[1], atol=1e-6)
 
 
-def test_workspace_height_bound(scenarios):
+def test_workspace_height_bound_yaw_and_release(scenarios):
     scenario = scenarios[0]
-    _, log = run(scenario, workspace_high=(1.0, 1.0, 0.01), extra_steps=0, iterations=1)
+    config = DeformableMPCConfig(**{**CI, "workspace_high": (1.0, 1.0, 0.01), "iterations": 1, "yaw": True,
+                                    "release_at_end": True})
+    executor = DeformableExecutor(scenario.builder, scenario.flow, config=config, params=scenario.params)
+    plant = GrippedRope(scenario.builder, worlds=1, params=scenario.params, frames_per_step=config.frames_per_step)
+    log = executor.run(plant, steps=4).as_arrays()
     assert log["tcp"][:, 2].max() <= 0.01 + 1e-6
+    assert log["actions"].shape == (4, 4) and np.all(np.abs(log["actions"][:, 3]) <= config.max_yaw_step)
+    assert executor.rope.grasped() and not plant.grasped()
 
 
 def test_bad_inputs(scenarios):
@@ -129,3 +135,27 @@ def test_bad_inputs(scenarios):
         DeformableMPCConfig(workspace_low=(0, 0, 1), workspace_high=(1, 1, 0.5))
     with pytest.raises(TypeError, match="SpringMassBuilder or SpringMassModel"):
         GrippedRope(points, worlds=1)
+
+
+def test_gripper_yaw_geometry_and_velocities(scenarios):
+    from physflow.plan.gripper import gripper_points
+
+    tcp = np.array([0.1, -0.2, 0.05])
+    quarter = gripper_points(tcp, np.pi / 2, 0.01) - tcp
+    flat = gripper_points(tcp, 0.0, 0.01) - tcp
+    np.testing.assert_allclose(quarter, np.stack([-flat[:, 1], flat[:, 0], flat[:, 2]], axis=1), atol=1e-12)
+    rope = GrippedRope(scenarios[0].builder, worlds=2, params=scenarios[0].params, frames_per_step=3)
+    rope.load(RopeObservation(scenarios[0].flow_points[0], tcp, yaw=0.3))
+    actions = np.array([[[0.01, 0.0, 0.02, 0.2], [0.0, -0.03, 0.0, -0.1]]] * 2)
+    velocity = rope.gripper_velocities(actions)  # (B, H*F, 8, 3)
+    moved = gripper_points(tcp, 0.3, 0.01) + velocity.sum(axis=1)[0] * rope.frame_dt
+    np.testing.assert_allclose(moved, gripper_points(tcp + [0.01, -0.03, 0.02], 0.4, 0.01), atol=1e-12)
+
+
+def test_project_tcp_path_clips_positions():
+    from physflow.plan.gripper import project_tcp_path
+
+    deltas = np.array([[[0.0, 0.0, 0.03], [0.0, 0.0, 0.03], [0.01, 0.0, -0.05]]])
+    out = project_tcp_path(deltas, np.zeros(3), np.array([-1, -1, 0.0]), np.array([1, 1, 0.04]))
+    np.testing.assert_allclose(np.cumsum(out[0], axis=0)[:, 2], [0.03, 0.04, 0.0], atol=1e-12)
+    np.testing.assert_allclose(out[0, :, 0], [0.0, 0.0, 0.01])

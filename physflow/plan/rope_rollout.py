@@ -165,7 +165,8 @@ class GrippedRope:
 
     def finite_worlds(self, horizon: int) -> np.ndarray:
         """(B,) bool: worlds whose last-step positions are finite (not diverged)."""
-        last = self._traj.numpy()[(horizon - 1) * self.world_count * self.particle_count:]
+        start = (horizon - 1) * self.world_count * self.particle_count
+        last = self._traj[start:start + self.world_count * self.particle_count].numpy()
         return np.isfinite(last.reshape(self.world_count, -1)).all(axis=1)
 
     # -- plant use (B = 1) ---------------------------------------------------------------------
