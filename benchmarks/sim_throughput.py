@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     ap.add_argument("--min-seconds", type=float, default=2.0)
     ap.add_argument("--json", required=True, help="output file")
     args = ap.parse_args(argv)
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no greeting or per-module load lines
     wp.init()
     records = []
     for batch in [int(b) for b in args.batch.split(",")]:

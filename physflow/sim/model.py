@@ -113,17 +113,18 @@ class State:
     def _shape(self, n):
         return (self.model.world_count, n, 3)
 
+    # .numpy() of a CPU array is a view of the live buffer: hand out copies.
     def positions(self) -> np.ndarray:
-        """Particle positions [m], (world_count, particle_count, 3)."""
-        return self.particle_q.numpy().reshape(self._shape(self.model.particle_count))
+        """A copy of the particle positions [m], (world_count, particle_count, 3)."""
+        return self.particle_q.numpy().reshape(self._shape(self.model.particle_count)).copy()
 
     def velocities(self) -> np.ndarray:
-        """Particle velocities [m/s], (world_count, particle_count, 3)."""
-        return self.particle_qd.numpy().reshape(self._shape(self.model.particle_count))
+        """A copy of the particle velocities [m/s], (world_count, particle_count, 3)."""
+        return self.particle_qd.numpy().reshape(self._shape(self.model.particle_count)).copy()
 
     def controller_positions(self) -> np.ndarray:
-        """Controller positions [m], (world_count, controller_count, 3)."""
-        return self.controller_q.numpy().reshape(self._shape(self.model.controller_count))
+        """A copy of the controller positions [m], (world_count, controller_count, 3)."""
+        return self.controller_q.numpy().reshape(self._shape(self.model.controller_count)).copy()
 
     def _set(self, arr: wp.array, values, n: int, name: str):
         v = np.asarray(values, dtype=np.float32)

@@ -1,0 +1,23 @@
+"""The simulator demo writes its picture and video, and the grasped end follows the controller."""
+
+import imageio.v2 as imageio
+import numpy as np
+
+from physflow.demo_rope import main, simulate_drag
+
+
+def test_demo_writes_picture_and_video(tmp_path):
+    s = main(out_dir=str(tmp_path), frames=4)
+    assert imageio.imread(s["picture"]).shape[2] in (3, 4)
+    frames = imageio.mimread(s["video"], format="FFMPEG")
+    assert len(frames) == 5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rope_drag.mp4", "rope_drag.png"]
+
+
+def test_grasped_end_follows_the_controller_and_stays_above_table():
+    traj, ctrl, _, _ = simulate_drag(frames=6)
+    end = traj[:, :6].mean(axis=1)  # the grasped first ring
+    offset0 = end[0] - ctrl[0]
+    assert np.linalg.norm(ctrl[-1] - ctrl[0]) > 0.02
+    assert np.abs((end[-1] - ctrl[-1]) - offset0).max() < 3e-3
+    assert traj[..., 2].min() > -1e-3
