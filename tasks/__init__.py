@@ -20,7 +20,7 @@ TASK_IDS = (
     "PhysflowStraightenRope-v1",
 )
 # Modules whose import registers the ids above (mani_skill's @register_env) and the Spot agent.
-_TASK_MODULES = ("hang_mug", "insert_block", "place_cup", "water_plant", "open_drawer")
+_TASK_MODULES = ("hang_mug", "insert_block", "place_cup", "water_plant", "open_drawer", "straighten_rope")
 
 for _name in _TASK_MODULES:
     importlib.import_module(f"{__name__}.{_name}")

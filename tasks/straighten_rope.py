@@ -1,0 +1,178 @@
+"""Straighten a rope: a physflow spring-mass rope living inside the ManiSkill env.
+
+Each ``env.step`` first runs PhysX (robot), then advances the rope by the control period
+(``1 / control_freq`` s = 1000 substeps of 5e-5 s at 20 Hz) with the gripper's 8 controller
+points moving to the robot's actual TCP pose. Closing the gripper (finger opening below half)
+attaches the rope particles within 2 cm of the controller points; opening releases them. The
+table top is the rope's ground. The rope is drawn by one kinematic visual sphere per particle
+(each its own segmentation id, listed in ``TaskSpec.segmentation_ids``), in coloured bands.
+
+Randomisation (per seed): a C/S-shaped planar curve (see ``rope_coupling.curve_points``),
+random yaw, end-to-end <= 0.75 x length, centroid in (0.0, 0.0) +- (0.04, 0.06) m.
+Goal: the straight line of the same length through the current centroid, along the current
+end-to-end direction. Success: end-to-end >= 0.9 x length and every particle within 2 cm of
+the line through the ends. Metrics: end_to_end [m], max_deviation [m].
+State: ``get_state_dict()["rope"]`` (and the flat ``get_state``) include the rope.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.utils.registration import register_env
+
+from .rope_coupling import RopeConfig, RopeCoupling, curve_points, straightness
+from .scene_base import PhysflowTaskEnv, _to_np
+from .spec import DeformableGoal
+from .textures import speckle_texture, stripe_texture, textured_material
+
+ROPE_REGION = ((0.0, 0.0), (0.04, 0.06))
+END_RATIO, MAX_DEVIATION = 0.9, 0.02
+BAND = 6  # beads per colour band
+_ROPE_KEYS = ("positions", "velocities", "controllers", "attach_particle", "attach_rest")
+
+
+@register_env("PhysflowStraightenRope-v1", max_episode_steps=300)
+class StraightenRopeEnv(PhysflowTaskEnv):
+    TASK_ID = "PhysflowStraightenRope-v1"
+    INSTRUCTION = "straighten the rope"
+    OBJECT_NAME = "rope"
+    OBJECT_KIND = "deformable"
+
+    def __init__(self, *args, rope_config: RopeConfig = RopeConfig(), **kwargs):
+        self.rope_config = rope_config
+        self.rope = RopeCoupling(rope_config)
+        super().__init__(*args, **kwargs)
+
+    def _build_objects(self):
+        colours = [(0.85, 0.2, 0.15), (0.95, 0.85, 0.75), (0.15, 0.35, 0.8), (0.95, 0.75, 0.1)]
+        mats = [textured_material(stripe_texture(c, tuple(0.6 * np.asarray(c)), seed=70 + k, stripes=6))
+                for k, c in enumerate(colours)]
+        mats.append(textured_material(speckle_texture((0.1, 0.1, 0.1), seed=79)))  # dark end markers
+        self.beads = []
+        n = self.rope_config.count
+        for i in range(n):
+            b = self.scene.create_actor_builder()
+            mat = mats[-1] if i in (0, n - 1) else mats[(i // BAND) % 4]
+            b.add_sphere_visual(radius=self.rope_config.radius, material=mat)
+            b.initial_pose = sapien.Pose([0, 0, 0.5 + 0.01 * i])
+            self.beads.append(b.build_kinematic(name=f"rope_bead_{i}"))
+
+    def _tcp_matrix(self) -> np.ndarray:
+        return _to_np(self.agent.tcp.pose.to_transformation_matrix())[0].astype(np.float64)
+
+    def _gripper_closed(self) -> bool:
+        q = _to_np(self.agent.robot.get_qpos())[0]
+        desc = self.robot_description()
+        value = q[len(desc.qpos_joint_names) - len(desc.gripper_joint_names):].mean()
+        return abs(value - desc.gripper_closed) < 0.5 * abs(desc.gripper_open - desc.gripper_closed)
+
+    def _place_objects(self, rng, options):
+        centre = np.asarray(ROPE_REGION[0]) + rng.uniform(-1, 1, 2) * np.asarray(ROPE_REGION[1])
+        pts = curve_points(np.random.default_rng(rng.randint(2**31)), self.rope_config, centre)
+        self.rope.reset(pts, self._tcp_matrix())
+        self._was_closed = self._gripper_closed()
+        self._update_beads()
+
+    def _after_control_step(self):
+        super()._after_control_step()
+        closed = self._gripper_closed()
+        if closed and not self._was_closed:
+            self.rope.grasp()
+        elif not closed and self._was_closed:
+            self.rope.release()
+        self._was_closed = closed
+        self.rope.advance(self._tcp_matrix(), 1.0 / self.control_freq)
+        self._update_beads()
+
+    def _update_beads(self):
+        for bead, p in zip(self.beads, self.rope.positions()):
+            bead._objs[0].set_pose(sapien.Pose(p))  # raw entity pose: ~us per bead, no tensor round-trip
+
+    # ---- interfaces -----------------------------------------------------------------------
+    def rope_positions(self) -> np.ndarray:
+        """(N,3) particle positions [m], particle 0 and N-1 are the ends."""
+        return self.rope.positions().copy()
+
+    def set_rope_particles(self, points) -> None:
+        """Set the rope's particle positions (N,3) kinematically (zero velocity, grasp kept)."""
+        pts = np.asarray(points, float)
+        if pts.shape != (self.rope_config.count, 3) or not np.isfinite(pts).all():
+            raise ValueError(f"set_rope_particles: need finite ({self.rope_config.count}, 3), got {pts.shape}")
+        self.rope.state.set_positions(pts)
+        self.rope.state.set_velocities(np.zeros_like(pts))
+        self._update_beads()
+
+    def _goal(self) -> DeformableGoal:
+        pts = self.rope_positions()
+        d = pts[-1] - pts[0]
+        d[2] = 0.0
+        u = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else np.array([1.0, 0, 0])
+        s = np.arange(len(pts)) * self.rope_config.spacing - self.rope_config.length / 2
+        centre = pts.mean(0)
+        goal = np.c_[centre[:2] + s[:, None] * u[:2], np.full(len(pts), self.rope_config.ground_height)]
+        return DeformableGoal(start_particles=pts, goal_particles=goal)
+
+    def _object_seg_ids(self):
+        return [i for b in self.beads for i in self.actor_seg_ids(b)]
+
+    def _metrics(self):
+        e2e, dev = straightness(self.rope.positions())
+        return torch.tensor([e2e], dtype=torch.float32), torch.tensor([dev], dtype=torch.float32)
+
+    def _evaluate(self):
+        e2e, dev = self._metrics()
+        success = (e2e >= END_RATIO * self.rope_config.length) & (dev <= MAX_DEVIATION)
+        return dict(success=success, end_to_end=e2e, max_deviation=dev,
+                    grasped=torch.tensor([self.rope.grasped]))
+
+    def _reach_point(self) -> torch.Tensor:
+        pts = self.rope.positions()
+        tcp = self._tcp_matrix()[:3, 3]
+        end = pts[0] if np.linalg.norm(pts[0] - tcp) < np.linalg.norm(pts[-1] - tcp) else pts[-1]
+        return torch.tensor(end, dtype=torch.float32)[None]
+
+    def _goal_distance(self) -> torch.Tensor:
+        e2e, dev = self._metrics()
+        return torch.clamp(self.rope_config.length - e2e, min=0) + dev
+
+    def _privileged_obs(self) -> dict:
+        return dict(rope_positions=torch.tensor(self.rope.positions(), dtype=torch.float32)[None])
+
+    # ---- state ----------------------------------------------------------------------------
+    def get_state_dict(self):
+        state = super().get_state_dict()
+        rope = self.rope.get_state()
+        state["rope"] = {k: torch.tensor(rope[k], dtype=torch.float32).reshape(1, -1) for k in _ROPE_KEYS}
+        return state
+
+    def set_state_dict(self, state: dict, env_idx=None):
+        state = dict(state)
+        rope = state.pop("rope", None)
+        super().set_state_dict(state, env_idx)
+        if rope is not None:
+            self._set_rope_state({k: _to_np(v)[0] for k, v in rope.items()})
+
+    def _set_rope_state(self, flat: dict):
+        n, c = self.rope_config.count, len(self.rope.offsets)
+        self.rope.set_state(dict(positions=flat["positions"].reshape(n, 3), velocities=flat["velocities"].reshape(n, 3),
+                                 controllers=flat["controllers"].reshape(c, 3),
+                                 attach_particle=np.round(flat["attach_particle"]).astype(np.int32),
+                                 attach_rest=flat["attach_rest"]))
+        self._was_closed = self._gripper_closed()
+        self._update_beads()
+
+    def _rope_sizes(self) -> list[int]:
+        rope = self.rope.get_state()
+        return [rope[k].size for k in _ROPE_KEYS]
+
+    def set_state(self, state, env_idx=None):
+        """Flat state (``get_state()``): the rope's arrays are the last entries, in _ROPE_KEYS order."""
+        state = torch.as_tensor(state)
+        sizes = self._rope_sizes()
+        tail = state[:, -sum(sizes):]
+        super().set_state(state[:, :-sum(sizes)], env_idx)
+        parts = torch.split(tail, sizes, dim=1)
+        self._set_rope_state({k: _to_np(v)[0] for k, v in zip(_ROPE_KEYS, parts)})
