@@ -32,6 +32,7 @@ demo: setup
 	$(VENV)/bin/physflow demo $(DEMO_ARGS)
 
 test: setup
+	@PHYSFLOW_WITH_BROWSER=1 bash scripts/install_system.sh
 	$(PY) -m pytest -n 2 --timeout 900 $(TEST_ARGS)
 
 bench: setup
