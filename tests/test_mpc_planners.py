@@ -151,3 +151,12 @@ def test_icem_population_shrinks_and_bad_args():
     with pytest.raises(FloatingPointError, match="non-finite"):
         MPPI(lambda s, a: type(ROLLOUT(s, a))(np.full(a.shape[0], np.nan)), horizon=3, action_dim=2,
              action_low=-1, action_high=1, iterations=1).optimise(np.zeros(4))
+
+
+def test_mppi_execute_mean():
+    planner = MPPI(ROLLOUT, horizon=15, action_dim=2, action_low=-1, action_high=1, num_samples=32,
+                   iterations=3, noise_sigma=0.6, execute="mean")
+    result = planner.optimise(np.zeros(4))
+    assert np.isnan(result.cost) and result.trajectory is None
+    np.testing.assert_array_equal(planner.action(), planner.nominal[0])
+    assert ROLLOUT(np.zeros(4), result.actions[None]).costs[0] < ROLLOUT(np.zeros(4), np.zeros((1, 15, 2))).costs[0]

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -28,7 +29,23 @@ from physflow.plan.mppi import MPPI
 from physflow.plan.planner import RolloutResult
 from physflow.plan.rope_rollout import GrippedRope, RopeObservation
 
-__all__ = ["DeformableMPCConfig", "DeformableExecutor", "ExecutionLog"]
+__all__ = ["DeformableMPCConfig", "DeformableExecutor", "ExecutionLog", "RopePlant"]
+
+
+class RopePlant(Protocol):
+    """What the closed loop drives: the simulated rope (``GrippedRope``) or a ManiSkill scene's."""
+
+    def observe(self) -> RopeObservation:
+        """The actual particle state and TCP now."""
+
+    def grasp_at(self, tcp: np.ndarray) -> int:
+        """Bring the gripper to ``tcp`` [m] and close it; returns the number of particles held."""
+
+    def apply(self, action: np.ndarray) -> None:
+        """Move the TCP by ``action`` (dx, dy, dz[, dyaw]) over one MPC step."""
+
+    def release(self) -> None:
+        """Open the gripper."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -242,21 +259,16 @@ class DeformableExecutor:
         return float(np.linalg.norm(diff, axis=1).mean())
 
     # -- closed loop -------------------------------------------------------------------------------
-    def run(self, plant: GrippedRope, *, steps: int | None = None) -> ExecutionLog:
-        """Closed loop on a plant with ``observe()``, ``load()``, ``grasp()``, ``apply(a)``, ``release()``.
-
-        Grasps at the flow's grasp point (the plant's gripper is placed there), then replans
-        every step from the plant's actual state for ``steps`` (default: the flow's length plus
-        ``extra_steps``).
+    def run(self, plant: RopePlant, *, steps: int | None = None) -> ExecutionLog:
+        """Closed loop on a ``RopePlant``: grasp at the flow's grasp point, then replan every
+        step from the plant's actual state for ``steps`` (default: the flow's length plus
+        ``extra_steps``); release at the end if configured.
         """
-        first = plant.observe()
-        grasp_tcp = self.start(first)
-        at_grasp = RopeObservation(first.positions, grasp_tcp, first.velocities, first.yaw)
-        plant.load(at_grasp)
-        plant.grasp()
-        self.grasp(at_grasp)
-        log = ExecutionLog()
+        grasp_tcp = self.start(plant.observe())
+        plant.grasp_at(grasp_tcp)
         obs = plant.observe()
+        self.grasp(obs)
+        log = ExecutionLog()
         log.positions.append(obs.positions)
         log.tcp.append(obs.tcp)
         log.tracking_error.append(self.tracking_error(obs.positions, 0))

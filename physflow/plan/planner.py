@@ -57,7 +57,8 @@ class PlanResult:
 
     Attributes:
         actions: (horizon, action_dim) the sequence to execute (its first row is ``action()``).
-        cost: the rollout cost of ``actions``.
+        cost: the rollout cost of ``actions`` (NaN if the executed plan, e.g. MPPI's final
+            mean, was not itself rolled out).
         cost_history: (iterations,) the best cost found after each iteration.
         trajectory: predicted states along ``actions`` if the rollout provides them, else None.
         rollouts: number of candidate sequences evaluated.
@@ -165,8 +166,8 @@ class SamplingPlanner(abc.ABC):
             self._update(it, samples, costs)
             history[it] = best_cost
         actions = self._executed_plan(best_actions)
-        if actions is not best_actions:
-            best_traj = None  # the executed plan was never rolled out as such
+        if actions is not best_actions:  # the executed plan was never rolled out as such
+            best_cost, best_traj = float("nan"), None
         self._best = PlanResult(actions, best_cost, history, best_traj, evaluated)
         return self._best
 

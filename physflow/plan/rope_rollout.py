@@ -116,6 +116,12 @@ class GrippedRope:
         for c in self.controllers:
             self.control.detach(controller=c)
 
+    def grasp_at(self, tcp: np.ndarray, world: int = 0) -> int:
+        """Plant use: place the gripper at ``tcp`` [m] (teleport) and close it; returns the count."""
+        current = self.observe(world)
+        self.load(RopeObservation(current.positions, np.asarray(tcp, dtype=np.float64), current.velocities))
+        return self.grasp()
+
     def grasped(self) -> bool:
         return any(self.control.attached_particles(c).size for c in self.controllers)
 

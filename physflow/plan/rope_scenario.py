@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from physflow.plan.gripper import GripperSpec
-from physflow.plan.rope_rollout import GrippedRope, RopeObservation
+from physflow.plan.rope_rollout import GrippedRope
 
 __all__ = ["curved_centreline", "chain_on_curve", "straightening_flow", "straightness", "RopeScenario", "make_scenario"]
 
@@ -82,8 +82,7 @@ def straightening_flow(builder, params, *, grasp_particle: int = 0, duration: fl
     tau = np.arange(frames + 1) / frames
     tcp = start + (0.5 - 0.5 * np.cos(np.pi * tau))[:, None] * (goal - start)
     tcp[:, 2] += lift * np.sin(np.pi * tau)
-    plant.load(RopeObservation(rest, start))
-    plant.grasp()
+    plant.grasp_at(start)
     positions = [plant.observe().positions]
     for delta in np.diff(tcp, axis=0):
         plant.apply(delta)
