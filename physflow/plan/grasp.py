@@ -1,0 +1,269 @@
+"""Antipodal grasp proposals on an object's point cloud, without a network (Dex-Net/GPD style).
+
+Pipeline: object points (from depth + mask + intrinsics) → voxel downsample → open3d normals
+oriented towards the camera → optional symmetry completion of the unseen side (the cloud is
+mirrored through the vertical axis of its top face; one camera sees at most half an object) →
+contact pairs: a surface point p, a closing direction d inside the friction cone of −n(p), the
+opposite contact q on the line p + s·d whose normal lies in the cone of +d → approach
+directions sampled around d → finger-volume, palm, closing-region and table checks → scored.
+
+Grasp frame (world): TCP at the midpoint of the contacts, ``approach`` a (unit, the direction
+the gripper moves in), ``closing`` d (unit, finger motion), mapped onto each gripper's own TCP
+axes by ``GripperModel``. Poses are (4,4) TCP → world; ``pose_in_object`` is relative to the
+object frame (the cloud centroid, world-aligned) so that T_ee(t) = T_obj(t) · T_grasp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class NoGraspError(RuntimeError):
+    """No candidate passed the checks; the message says which check rejected most."""
+
+
+@dataclass(frozen=True)
+class GripperModel:
+    """Parallel-jaw geometry in the TCP frame [m].
+
+    approach_axis / closing_axis: the TCP-frame unit axes the gripper approaches along and the
+    fingers close along. Fingers span ``finger_depth`` behind the TCP to ``finger_tip`` ahead of
+    it along the approach, ``finger_thickness`` along closing, ``finger_breadth`` across; the
+    palm is a box of ``palm_depth`` × (2·palm_half_width) × (2·palm_half_breadth) behind them.
+    """
+
+    name: str
+    max_width: float
+    approach_axis: tuple[float, float, float]
+    closing_axis: tuple[float, float, float]
+    finger_depth: float
+    finger_tip: float
+    finger_thickness: float
+    finger_breadth: float
+    palm_depth: float
+    palm_half_width: float
+    palm_half_breadth: float
+
+    def tcp_pose(self, center: np.ndarray, approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
+        """(4,4) TCP pose whose approach/closing axes point along the given world directions."""
+        u, v = np.array(self.approach_axis, float), np.array(self.closing_axis, float)
+        local = np.stack([u, v, np.cross(u, v)], axis=1)
+        world = np.stack([approach, closing, np.cross(approach, closing)], axis=1)
+        out = np.eye(4)
+        out[:3, :3] = world @ local.T
+        out[:3, 3] = center
+        return out
+
+
+# Franka hand: fingers from 0.0584 to ~0.113 m below the hand frame, TCP at 0.1034 (URDF).
+PANDA_HAND = GripperModel("panda_hand", 0.08, (0, 0, 1), (0, 1, 0), finger_depth=0.045, finger_tip=0.01,
+                          finger_thickness=0.02, finger_breadth=0.022, palm_depth=0.06,
+                          palm_half_width=0.105, palm_half_breadth=0.035)
+# Spot's jaws (robots/spot_urdf.py): 0.09 m long ahead of the wrist, TCP at mid-length, closing
+# about the wrist's y axis; ~0.07 m usable opening at the TCP.
+SPOT_GRIPPER = GripperModel("spot_gripper", 0.07, (1, 0, 0), (0, 0, 1), finger_depth=0.05, finger_tip=0.04,
+                            finger_thickness=0.02, finger_breadth=0.04, palm_depth=0.06,
+                            palm_half_width=0.035, palm_half_breadth=0.035)
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """pose (4,4) TCP → world; pose_in_object (4,4) TCP → object frame; width [m] between
+    the contacts; score (higher is better); contacts (2,3) world [m]."""
+
+    pose: np.ndarray
+    pose_in_object: np.ndarray
+    width: float
+    score: float
+    contacts: np.ndarray
+
+
+def object_points_from_depth(depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
+                             cam_to_world: np.ndarray) -> np.ndarray:
+    """World points (M,3) [m] of masked pixels with depth > 0. depth (H,W) [m] along the
+    optical axis, K (3,3) pixels, cam_to_world (4,4) in OpenCV convention (z forward)."""
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.ndim != 2 or mask.shape != depth.shape:
+        raise ValueError(f"depth (H,W) and mask must match; got {depth.shape} and {np.shape(mask)}")
+    v, u = np.nonzero((depth > 0) & mask)
+    if len(v) == 0:
+        raise NoGraspError("the object mask has no pixels with valid depth: is the object in view?")
+    z = depth[v, u]
+    cam = np.stack([(u + 0.5 - K[0, 2]) * z / K[0, 0], (v + 0.5 - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return cam @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
+
+
+def estimate_normals(points: np.ndarray, camera_position: np.ndarray, *, voxel: float = 0.004,
+                     neighbours: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel-downsampled points (M,3) and outward unit normals (M,3) facing the camera."""
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    cloud = cloud.voxel_down_sample(voxel)
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(neighbours))
+    cloud.orient_normals_towards_camera_location(np.asarray(camera_position, dtype=np.float64))
+    return np.asarray(cloud.points), np.asarray(cloud.normals)
+
+
+def complete_by_symmetry(points: np.ndarray, normals: np.ndarray, *, top_band: float = 0.01):
+    """Add the mirror image of the cloud through the vertical axis of its top face's centre.
+
+    Returns (points, normals, axis_xy). Exact for boxes and cylinders standing upright, the
+    shapes of physflow's rigid tasks; the unseen side of other shapes is only approximated.
+    """
+    top = points[:, 2] >= points[:, 2].max() - top_band
+    lo, hi = points[top, :2].min(axis=0), points[top, :2].max(axis=0)
+    axis = 0.5 * (lo + hi)
+    mirrored = points.copy()
+    mirrored[:, :2] = 2 * axis - points[:, :2]
+    m_normals = normals.copy()
+    m_normals[:, :2] *= -1
+    return np.vstack([points, mirrored]), np.vstack([normals, m_normals]), axis
+
+
+def _perpendicular(d: np.ndarray) -> np.ndarray:
+    helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    p = np.cross(d, helper)
+    return p / np.linalg.norm(p)
+
+
+def _in_box(local: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.all((local >= lo) & (local <= hi), axis=1)
+
+
+def sample_grasps(
+    points: np.ndarray,
+    normals: np.ndarray,
+    gripper: GripperModel,
+    *,
+    table_height: float | None = None,
+    table_clearance: float = 0.01,
+    friction: float = 0.5,
+    preferred_approach: np.ndarray = (0.0, 0.0, -1.0),
+    contact_samples: int = 200,
+    approach_samples: int = 12,
+    min_points_between: int = 10,
+    max_grasps: int = 20,
+    seed: int = 0,
+) -> list[Grasp]:
+    """Antipodal grasps on a cloud with outward normals (world frame [m]), best first.
+
+    friction: Coulomb μ; the cone half-angle is atan μ. preferred_approach: world direction the
+    approach should follow (default top-down). Raises NoGraspError naming the dominant rejection.
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or nrm.shape != pts.shape:
+        raise ValueError(f"points and normals must both be (N,3); got {pts.shape}, {nrm.shape}")
+    if len(pts) < min_points_between:
+        raise NoGraspError(f"only {len(pts)} object points; need >= {min_points_between}")
+    pref = np.asarray(preferred_approach, dtype=float)
+    pref /= np.linalg.norm(pref)
+    cone = np.arctan(friction)
+    cos_cone = np.cos(cone)
+    rng = np.random.default_rng(seed)
+    tree = cKDTree(pts)
+    centroid = pts.mean(axis=0)
+    extent = np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))
+    g = gripper
+    w_open = g.max_width
+    finger_lo = np.array([-g.finger_depth, w_open / 2, -g.finger_breadth / 2])
+    finger_hi = np.array([g.finger_tip, w_open / 2 + g.finger_thickness, g.finger_breadth / 2])
+    palm_lo = np.array([-g.finger_depth - g.palm_depth, -g.palm_half_width, -g.palm_half_breadth])
+    palm_hi = np.array([-g.finger_depth, g.palm_half_width, g.palm_half_breadth])
+    reach = float(np.linalg.norm(np.maximum(np.abs(palm_lo), np.abs(finger_hi))))
+    rejects = {"no antipodal contact": 0, "too wide": 0, "finger collision": 0, "palm collision": 0,
+               "table collision": 0, "too few points between fingers": 0}
+    found: list[Grasp] = []
+    for i in rng.choice(len(pts), size=min(contact_samples, len(pts)), replace=False):
+        p, n = pts[i], nrm[i]
+        # Closing direction into the object, tilted inside the friction cone.
+        tilt = rng.uniform(0, 0.5 * cone)
+        perp = _perpendicular(n)
+        phi = rng.uniform(0, 2 * np.pi)
+        perp = np.cos(phi) * perp + np.sin(phi) * np.cross(n, perp)
+        d = -np.cos(tilt) * n + np.sin(tilt) * perp
+        near = tree.query_ball_point(p + d * (w_open / 2), r=w_open / 2 + 0.005)
+        rel = pts[near] - p
+        s = rel @ d
+        off = np.linalg.norm(rel - s[:, None] * d, axis=1)
+        ok = (s > 0.004) & (s <= w_open) & (off < 0.004) & (nrm[near] @ d > cos_cone)
+        if not np.any(ok):
+            rejects["no antipodal contact"] += 1
+            continue
+        for j in {int(np.argmin(np.where(ok, s, np.inf))), int(np.argmax(np.where(ok, s, -np.inf)))}:
+            width = float(s[j])
+            q = pts[near][j]
+            if width > w_open - 0.01:
+                rejects["too wide"] += 1
+                continue
+            axis_d = (q - p) / np.linalg.norm(q - p)
+            center = 0.5 * (p + q)
+            antipodal = min(-(n @ axis_d), nrm[near][j] @ axis_d)
+            b0 = _perpendicular(axis_d)
+            b1 = np.cross(axis_d, b0)
+            # Only points within the gripper's reach of the centre can collide with it.
+            local_pts = pts[tree.query_ball_point(center, r=reach)] - center
+            for ang in np.linspace(0, 2 * np.pi, approach_samples, endpoint=False):
+                a = np.cos(ang) * b0 + np.sin(ang) * b1
+                frame = np.stack([a, axis_d, np.cross(a, axis_d)], axis=1)  # columns: a, d, b
+                local = local_pts @ frame
+                if np.any(_in_box(local, finger_lo, finger_hi)) or np.any(
+                        _in_box(local * [1, -1, 1], finger_lo, finger_hi)):
+                    rejects["finger collision"] += 1
+                    continue
+                if np.any(_in_box(local, palm_lo, palm_hi)):
+                    rejects["palm collision"] += 1
+                    continue
+                if table_height is not None and _lowest_point(center, frame, g) < table_height + table_clearance:
+                    rejects["table collision"] += 1
+                    continue
+                between = _in_box(local, [-g.finger_depth, -w_open / 2, -g.finger_breadth / 2],
+                                  [g.finger_tip, w_open / 2, g.finger_breadth / 2])
+                if between.sum() < min_points_between:
+                    rejects["too few points between fingers"] += 1
+                    continue
+                score = (1.0 * float(a @ pref) + 0.5 * antipodal
+                         - 2.0 * np.linalg.norm(center - centroid) / max(extent, 1e-6)
+                         + 0.2 * (1 - width / w_open))
+                pose = g.tcp_pose(center, a, axis_d)
+                obj = np.eye(4)
+                obj[:3, 3] = centroid
+                found.append(Grasp(pose, np.linalg.inv(obj) @ pose, width, float(score), np.stack([p, q])))
+    if not found:
+        worst = max(rejects, key=rejects.get)
+        raise NoGraspError(f"no grasp for the {g.name} (max width {g.max_width} m) on {len(pts)} points; "
+                           f"most candidates failed '{worst}' ({rejects})")
+    found.sort(key=lambda gr: -gr.score)
+    return _non_duplicate(found, max_grasps)
+
+
+def _lowest_point(center: np.ndarray, frame: np.ndarray, g: GripperModel) -> float:
+    """Lowest world z of the open fingers' and palm's boxes."""
+    w = g.max_width
+    corners = []
+    for lo, hi in [((-g.finger_depth, -w / 2 - g.finger_thickness, -g.finger_breadth / 2),
+                    (g.finger_tip, w / 2 + g.finger_thickness, g.finger_breadth / 2)),
+                   ((-g.finger_depth - g.palm_depth, -g.palm_half_width, -g.palm_half_breadth),
+                    (-g.finger_depth, g.palm_half_width, g.palm_half_breadth))]:
+        for x in (lo[0], hi[0]):
+            for y in (lo[1], hi[1]):
+                for z in (lo[2], hi[2]):
+                    corners.append(center + frame @ np.array([x, y, z]))
+    return float(np.min(np.array(corners)[:, 2]))
+
+
+def _non_duplicate(grasps: list[Grasp], count: int) -> list[Grasp]:
+    """Keep the best of grasps closer than 1 cm and 15° apart."""
+    kept: list[Grasp] = []
+    for gr in grasps:
+        if all(np.linalg.norm(gr.pose[:3, 3] - k.pose[:3, 3]) > 0.01
+               or np.trace(gr.pose[:3, :3].T @ k.pose[:3, :3]) < 1 + 2 * np.cos(np.radians(15)) for k in kept):
+            kept.append(gr)
+        if len(kept) >= count:
+            break
+    return kept
