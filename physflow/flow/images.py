@@ -1,0 +1,93 @@
+"""Flow images: an object flow back-projected onto the first frame as coloured tracks.
+
+NovaFlow's rejection-sampling input (one numbered image per candidate) and the user's first
+look at a flow. Written as PNG atomically (temp file + rename).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from physflow.flow.geometry import project
+from physflow.flow.types import ObjectFlow
+
+
+def draw_flow_image(first_frame: np.ndarray, flow: ObjectFlow, intrinsics: np.ndarray,
+                    world_to_camera: np.ndarray, *, label: str | None = None,
+                    max_tracks: int = 150, seed: int = 0) -> np.ndarray:
+    """(H, W, 3) uint8 RGB: ``first_frame`` with up to ``max_tracks`` tracks drawn on it.
+
+    Each track is a polyline over its visible frames, coloured by its start position (so
+    neighbouring tracks share hues), with a dot at the start and a bigger dot at the end.
+    """
+    import cv2
+
+    img = np.ascontiguousarray(first_frame[..., ::-1].copy())  # cv2 draws in BGR
+    h, w = img.shape[:2]
+    rng = np.random.default_rng(seed)
+    k = flow.point_count
+    pick = np.sort(rng.choice(k, size=min(k, max_tracks), replace=False))
+    px, depth = project(flow.points[:, pick], intrinsics, world_to_camera)
+    ok = flow.visible[:, pick] & (depth > 0) & np.isfinite(px).all(axis=2)
+    start = px[0]
+    span = np.ptp(start, axis=0) + 1e-9
+    hue = ((start[:, 0] - start[:, 0].min()) / span[0] * 150).astype(np.uint8)
+    colours = cv2.cvtColor(np.stack([hue, np.full_like(hue, 255), np.full_like(hue, 255)], -1)[None],
+                           cv2.COLOR_HSV2BGR)[0]
+    thick = max(1, round(w / 400))
+    for j in range(len(pick)):
+        c = tuple(int(v) for v in colours[j])
+        vis = np.nonzero(ok[:, j])[0]
+        if len(vis) == 0:
+            continue
+        pts = np.clip(px[vis, j], -w, 2 * w).round().astype(np.int32)
+        cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, c, thick, cv2.LINE_AA)
+        cv2.circle(img, tuple(int(v) for v in pts[0]), thick + 1, c, -1, cv2.LINE_AA)
+        cv2.circle(img, tuple(int(v) for v in pts[-1]), 2 * thick + 1, c, -1, cv2.LINE_AA)
+    if label:
+        scale = h / 400
+        (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
+        cv2.rectangle(img, (4, 4), (12 + tw, 12 + th + base), (255, 255, 255), -1)
+        cv2.putText(img, label, (8, 8 + th), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 2, cv2.LINE_AA)
+    return img[..., ::-1].copy()
+
+
+def write_png_atomic(path: str | os.PathLike, rgb: np.ndarray) -> Path:
+    """Write an (H, W, 3) uint8 RGB image as PNG via a temp file renamed into place."""
+    import cv2
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.png", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(buf.tobytes())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_flow_images(out_dir: str | os.PathLike, first_frames, flows, intrinsics: np.ndarray,
+                      world_to_camera: np.ndarray, *, prefix: str = "flow") -> list[Path]:
+    """One numbered PNG per candidate: ``<out_dir>/<prefix>_<i>.png`` labelled ``#i``.
+
+    ``first_frames`` is a list of (H, W, 3) uint8 (one per flow) or a single frame for all.
+    """
+    flows = list(flows)
+    if isinstance(first_frames, np.ndarray) and first_frames.ndim == 3:
+        first_frames = [first_frames] * len(flows)
+    if len(first_frames) != len(flows):
+        raise ValueError(f"write_flow_images: {len(first_frames)} frames for {len(flows)} flows")
+    images = [draw_flow_image(f, fl, intrinsics, world_to_camera, label=f"#{i}")
+              for i, (f, fl) in enumerate(zip(first_frames, flows))]
+    return [write_png_atomic(Path(out_dir) / f"{prefix}_{i}.png", img) for i, img in enumerate(images)]

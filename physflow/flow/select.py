@@ -1,0 +1,162 @@
+"""Selection stage: pick the most plausible of N candidate flows (NovaFlow's rejection sampling).
+
+Embedded default: a geometric plausibility scorer — smoothness (no teleporting), rigidity
+residual for rigid objects, penetration of the table, and agreement with the task's target
+region. For users with a model endpoint: :class:`VLMSelector` writes the numbered flow images,
+builds the prompt and asks a :class:`VLMClient` (an interface to implement; none ships here).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from physflow.flow.images import write_flow_images
+from physflow.flow.types import ObjectFlow
+
+
+@dataclass(frozen=True)
+class TargetRegion:
+    """Where the object should end up: points (M, 3) [m] world frame, within ``radius`` [m]."""
+
+    points: np.ndarray
+    radius: float = 0.02
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
+            raise ValueError(f"TargetRegion.points: expected finite (M >= 1, 3), got {pts.shape}")
+        object.__setattr__(self, "points", pts)
+
+
+@dataclass(frozen=True)
+class PlausibilityScore:
+    """Components in metres (acceleration in m/frame^2) and the combined cost (dimensionless)."""
+
+    acceleration: float
+    rigidity: float
+    penetration: float
+    target: float
+    cost: float
+    plausible: bool
+    reasons: tuple[str, ...]
+
+
+def _kabsch_rms(p: np.ndarray, q: np.ndarray) -> float:
+    """RMS residual [m] of the best rigid fit of points p (M, 3) onto q (M, 3)."""
+    pc, qc = p - p.mean(0), q - q.mean(0)
+    u, _, vt = np.linalg.svd(pc.T @ qc)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return float(np.sqrt(np.mean(np.sum((pc @ r.T - qc) ** 2, axis=1))))
+
+
+class GeometricSelector:
+    """Scores flows by physical plausibility and picks the cheapest plausible one.
+
+    Args:
+        table_height: z [m] of the table surface the object must not pass through.
+        target: the target region, or None to skip that term.
+        max_acceleration: [m/frame^2] largest median point acceleration of a plausible flow.
+        max_rigidity: [m] largest Kabsch RMS residual (rigid/articulated objects only).
+        max_penetration: [m] how far below the table the lowest points may go.
+        max_target: [m] largest median distance of the final points beyond the target radius.
+    """
+
+    def __init__(self, table_height: float, target: TargetRegion | None = None, *,
+                 max_acceleration: float = 0.015, max_rigidity: float = 0.01,
+                 max_penetration: float = 0.01, max_target: float = 0.05) -> None:
+        self.table_height, self.target = float(table_height), target
+        self.limits = {"acceleration": max_acceleration, "rigidity": max_rigidity,
+                       "penetration": max_penetration, "target": max_target}
+
+    def score(self, flow: ObjectFlow) -> PlausibilityScore:
+        pts, vis = flow.points.astype(np.float64), flow.visible
+        acc = 0.0
+        for t in range(1, flow.frame_count - 1):
+            ok = vis[t - 1] & vis[t] & vis[t + 1]
+            if ok.any():
+                a = pts[t + 1, ok] - 2 * pts[t, ok] + pts[t - 1, ok]
+                acc = max(acc, float(np.median(np.linalg.norm(a, axis=1))))
+        rigidity = 0.0
+        if flow.object_kind != "deformable":
+            for t in range(1, flow.frame_count):
+                ok = vis[0] & vis[t]
+                if ok.sum() >= 3:
+                    rigidity = max(rigidity, _kabsch_rms(pts[0, ok], pts[t, ok]))
+        lowest = [np.percentile(pts[t, vis[t], 2], 2) for t in range(flow.frame_count) if vis[t].any()]
+        penetration = max(0.0, self.table_height - float(min(lowest)))
+        target = 0.0
+        if self.target is not None:
+            from scipy.spatial import cKDTree
+
+            last = np.nonzero(vis.any(axis=1))[0][-1]
+            dist, _ = cKDTree(self.target.points).query(pts[last, vis[last]])
+            target = max(0.0, float(np.median(dist)) - self.target.radius)
+        values = {"acceleration": acc, "rigidity": rigidity, "penetration": penetration, "target": target}
+        reasons = tuple(f"{k} {v:.4f} > {self.limits[k]:.4f}" for k, v in values.items() if v > self.limits[k])
+        cost = float(sum(v / self.limits[k] for k, v in values.items()))
+        return PlausibilityScore(acc, rigidity, penetration, target, cost, not reasons, reasons)
+
+    def select(self, flows: Sequence[ObjectFlow]) -> tuple[int, list[PlausibilityScore]]:
+        """Index of the lowest-cost plausible flow (lowest cost overall if none is), and all scores."""
+        if len(flows) == 0:
+            raise ValueError("GeometricSelector.select: no candidate flows")
+        scores = [self.score(f) for f in flows]
+        order = sorted(range(len(flows)), key=lambda i: (not scores[i].plausible, scores[i].cost))
+        return order[0], scores
+
+
+class VLMClient(Protocol):
+    """A vision-language model endpoint: answers ``prompt`` about the images, as text.
+
+    Implement this around your model's API (Gemini, GPT-4o, a local VLM); physflow ships none.
+    """
+
+    def ask(self, prompt: str, images: Sequence[Path]) -> str: ...
+
+
+def build_vlm_prompt(instruction: str, candidate_count: int) -> str:
+    """The rejection-sampling prompt for ``candidate_count`` numbered flow images."""
+    if candidate_count < 1:
+        raise ValueError(f"candidate_count: expected >= 1, got {candidate_count}")
+    return (
+        f"The robot's task: \"{instruction.strip()}\".\n"
+        f"You see {candidate_count} images numbered #0 to #{candidate_count - 1}. Each shows the "
+        "first camera frame with the planned motion of the object drawn as coloured tracks: a "
+        "small dot where a point starts, a line along its path, a large dot where it ends.\n"
+        "Pick the candidate whose motion accomplishes the task most plausibly: the object moves "
+        "towards the right goal, stays above the table and clear of other objects, moves "
+        "smoothly without jumps, and keeps its shape if it is rigid.\n"
+        "Answer with the number only, in the form: CHOICE: <number>"
+    )
+
+
+def parse_vlm_choice(reply: str, candidate_count: int) -> int:
+    """The candidate index in a VLM reply (``CHOICE: k`` or a lone number); errors if absent."""
+    m = re.search(r"CHOICE:\s*#?(\d+)", reply, flags=re.IGNORECASE)
+    numbers = [m.group(1)] if m else re.findall(r"#?\b(\d+)\b", reply)
+    if len(numbers) != 1:
+        raise ValueError(f"parse_vlm_choice: no single candidate number in the reply {reply!r}")
+    k = int(numbers[0])
+    if not 0 <= k < candidate_count:
+        raise ValueError(f"parse_vlm_choice: candidate {k} is out of range 0..{candidate_count - 1}")
+    return k
+
+
+class VLMSelector:
+    """Rejection sampling with a VLM: numbered flow images + instruction -> chosen index."""
+
+    def __init__(self, client: VLMClient, instruction: str, image_dir) -> None:
+        self.client, self.instruction, self.image_dir = client, instruction, Path(image_dir)
+
+    def select(self, flows: Sequence[ObjectFlow], first_frames, intrinsics: np.ndarray,
+               world_to_camera: np.ndarray) -> int:
+        paths = write_flow_images(self.image_dir, first_frames, flows, intrinsics, world_to_camera,
+                                  prefix="candidate")
+        reply = self.client.ask(build_vlm_prompt(self.instruction, len(flows)), paths)
+        return parse_vlm_choice(reply, len(flows))
