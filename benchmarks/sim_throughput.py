@@ -2,7 +2,8 @@
 
     python benchmarks/sim_throughput.py --device cpu --backends warp,newton --batch 1,16 --json out.json
 
-One record per (backend, mode, batch): particle-substeps per second of the reference rope (432
+Frames of all (backend, mode) pairs are timed round-robin in one process, so the ratios are
+side by side. One record per (backend, mode, batch): particle-substeps per second of the reference rope (432
 particles, ~6,100 springs, dt 5e-5, 666 substeps per frame). "newton" is Newton's own
 SolverSemiImplicit on the same springs (ke = Y/L, kd = dashpot). For the comparison drag and the
 ground are off in both (Newton has neither in this form); gravity is on in both. Every other
@@ -46,32 +47,18 @@ def rope_model(device: str, batch: int):
     return reference_rope(height=0.5).finalize(device, world_count=batch, params=params)
 
 
-def _time(fn, frames: int, min_seconds: float) -> float:
-    """Median seconds per frame of ``fn()`` (one frame each call), after a warm-up frame."""
-    fn()
-    wp.synchronize()
-    times = []
-    start = time.perf_counter()
-    while len(times) < frames or time.perf_counter() - start < min_seconds:
-        t0 = time.perf_counter()
-        fn()
-        wp.synchronize()
-        times.append(time.perf_counter() - t0)
-        if len(times) >= 50 * frames:
-            break
-    return float(np.median(times))
-
-
-def bench_physflow(name: str, mode: str | None, model, frames: int, min_seconds: float) -> float:
+def physflow_frame(name: str, mode: str | None, model):
+    """A callable advancing a fresh state of ``model`` by one frame with a physflow backend."""
     from physflow.sim import Solver
 
     options = {} if mode is None else {"mode": mode}
     solver = Solver(model, backend=name, check_every=0, **options)
     state, control = model.state(), model.control()
-    return _time(lambda: solver.simulate(state, control, frames=1), frames, min_seconds)
+    return lambda: solver.simulate(state, control, frames=1)
 
 
-def bench_newton(mode: str, model, frames: int, min_seconds: float) -> float:
+def newton_frame(mode: str, model):
+    """A callable advancing Newton's SolverSemiImplicit on the same springs by one frame."""
     import newton
 
     from physflow.sim.newton_convert import to_newton_model
@@ -86,14 +73,32 @@ def bench_newton(mode: str, model, frames: int, min_seconds: float) -> float:
         for _ in range(SUBSTEPS):
             s0.clear_forces()
             solver.step(s0, s1, control, None, dt)
-            s0, s1 = s1, s0
+            s0, s1 = s1, s0  # SUBSTEPS is even: the captured graph ends where it began
 
     if mode == "eager":
-        return _time(frame, frames, min_seconds)
+        return frame
     frame()  # load modules before capture
     with wp.ScopedCapture(device=model.device) as cap:
         frame()
-    return _time(lambda: wp.capture_launch(cap.graph), frames, min_seconds)
+    return lambda: wp.capture_launch(cap.graph)
+
+
+def time_interleaved(runners: dict, rounds: int, min_seconds: float) -> dict:
+    """Median seconds per frame of each runner, timed round-robin so load noise hits all alike."""
+    for fn in runners.values():  # warm-up: compilation, graph capture, caches
+        fn()
+    wp.synchronize()
+    times = {k: [] for k in runners}
+    start = time.perf_counter()
+    r = 0
+    while r < rounds or (time.perf_counter() - start < min_seconds and r < 20 * rounds):
+        for key, fn in runners.items():
+            t0 = time.perf_counter()
+            fn()
+            wp.synchronize()
+            times[key].append(time.perf_counter() - t0)
+        r += 1
+    return {k: float(np.median(v)) for k, v in times.items()}
 
 
 def main(argv=None) -> int:
@@ -101,7 +106,7 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--backends", default="warp,newton")
     ap.add_argument("--batch", default="1,16")
-    ap.add_argument("--frames", type=int, default=3, help="timed frames per record (at least)")
+    ap.add_argument("--frames", type=int, default=5, help="timed rounds (at least)")
     ap.add_argument("--min-seconds", type=float, default=2.0)
     ap.add_argument("--json", required=True, help="output file")
     args = ap.parse_args(argv)
@@ -110,20 +115,20 @@ def main(argv=None) -> int:
     records = []
     for batch in [int(b) for b in args.batch.split(",")]:
         model = rope_model(args.device, batch)
+        runners = {}
         for name in args.backends.split(","):
-            modes = ["graph", "eager"] if name == "newton" else PHYSFLOW_MODES.get(name, [None])
-            for mode in modes:
-                if name == "newton":
-                    sec = bench_newton(mode, model, args.frames, args.min_seconds)
-                else:
-                    sec = bench_physflow(name, mode, model, args.frames, args.min_seconds)
-                rate = batch * model.particle_count * SUBSTEPS / sec
-                rec = {"backend": name, "mode": mode, "device": args.device, "card": card_name(args.device),
-                       "batch": batch, "particles": model.particle_count, "springs": model.spring_count,
-                       "substeps_per_frame": SUBSTEPS, "seconds_per_frame": sec, "particle_substeps_per_s": rate}
-                records.append(rec)
-                print(f"{name:12s} {str(mode):6s} batch {batch:5d}: {rate / 1e6:9.2f} M particle-substeps/s "
-                      f"({sec * 1e3:.2f} ms/frame)", flush=True)
+            for mode in (["graph", "eager"] if name == "newton" else PHYSFLOW_MODES.get(name, [None])):
+                runners[(name, mode)] = (newton_frame(mode, model) if name == "newton"
+                                         else physflow_frame(name, mode, model))
+        seconds = time_interleaved(runners, args.frames, args.min_seconds)
+        for (name, mode), sec in seconds.items():
+            rate = batch * model.particle_count * SUBSTEPS / sec
+            records.append({"backend": name, "mode": mode, "device": args.device, "card": card_name(args.device),
+                            "batch": batch, "particles": model.particle_count, "springs": model.spring_count,
+                            "substeps_per_frame": SUBSTEPS, "seconds_per_frame": sec,
+                            "particle_substeps_per_s": rate})
+            print(f"{name:12s} {str(mode):6s} batch {batch:5d}: {rate / 1e6:9.2f} M particle-substeps/s "
+                  f"({sec * 1e3:.2f} ms/frame)", flush=True)
     best = {}
     for r in records:
         key = (r["backend"], r["batch"])
