@@ -42,7 +42,7 @@ class NoisyRenderedDepth:
             raise FlowFormatError("NoisyRenderedDepth: the video has no rendered depth")
         rng = np.random.default_rng(self.seed)
         depth = video.depth * self.scale_error
-        depth = depth * (1.0 + self.noise * rng.standard_normal(depth.shape).astype(np.float32))
+        depth = depth * (1.0 + np.float32(self.noise) * rng.standard_normal(depth.shape, dtype=np.float32))
         return np.where(video.depth > 0, depth, 0.0).astype(np.float32)
 
 

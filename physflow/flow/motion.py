@@ -10,20 +10,23 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-SPEED_PROFILES = ("min-jerk", "linear", "ease-in", "ease-out")
+SPEED_PROFILES = ("min-jerk", "smoothstep", "sine", "linear")
 
 
 def speed_profile(s: np.ndarray, kind: str = "min-jerk") -> np.ndarray:
-    """Map normalised time s in [0, 1] to progress in [0, 1] (monotone, 0 -> 0, 1 -> 1)."""
+    """Map normalised time s in [0, 1] to progress in [0, 1] (monotone, 0 -> 0, 1 -> 1).
+
+    min-jerk, smoothstep (cubic) and sine start and stop at rest; linear does not.
+    """
     s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
     if kind == "min-jerk":
         return 10 * s**3 - 15 * s**4 + 6 * s**5
     if kind == "linear":
         return s
-    if kind == "ease-in":
-        return s**2
-    if kind == "ease-out":
-        return 1 - (1 - s) ** 2
+    if kind == "smoothstep":
+        return 3 * s**2 - 2 * s**3
+    if kind == "sine":
+        return 0.5 - 0.5 * np.cos(np.pi * s)
     raise ValueError(f"speed profile: expected one of {SPEED_PROFILES}, got {kind!r}")
 
 
@@ -81,17 +84,28 @@ def rigid_pick_place_path(start: np.ndarray, goal: np.ndarray, frame_count: int,
     return out
 
 
-def keyframe_path(keyframes: np.ndarray, frame_count: int, profile: str = "min-jerk") -> np.ndarray:
-    """Object poses (T, 4, 4) through keyframe poses (M, 4, 4), M >= 2, equally spaced in time.
+def keyframe_path(keyframes: np.ndarray, frame_count: int, profile: str = "min-jerk",
+                  durations: np.ndarray | None = None) -> np.ndarray:
+    """Object poses (T, 4, 4) through keyframe poses (M, 4, 4), M >= 2.
 
-    Each segment between keyframes is traversed with ``profile``; rotations by slerp.
+    Each segment between keyframes is traversed with ``profile`` (rotations by slerp) and
+    takes a share of the time proportional to ``durations`` (M-1,); by default to its length
+    (translation [m] + 0.05 m per radian of rotation), so the speed is even along the path.
     """
     keys = np.asarray(keyframes, dtype=np.float64)
     if keys.ndim != 3 or keys.shape[1:] != (4, 4) or len(keys) < 2:
         raise ValueError(f"keyframes: expected (M >= 2, 4, 4) poses, got {keys.shape}")
-    seg = np.linspace(0.0, len(keys) - 1, frame_count)
-    idx = np.minimum(seg.astype(int), len(keys) - 2)
-    frac = speed_profile(seg - idx, profile)
+    if durations is None:
+        step = np.linalg.norm(np.diff(keys[:, :3, 3], axis=0), axis=1)
+        rel = [Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude() for a, b in zip(keys[:-1], keys[1:])]
+        durations = step + 0.05 * np.asarray(rel) + 1e-3
+    durations = np.asarray(durations, dtype=np.float64)
+    if durations.shape != (len(keys) - 1,) or (durations <= 0).any():
+        raise ValueError(f"durations: expected {len(keys) - 1} positive values, got {durations}")
+    bounds = np.r_[0.0, np.cumsum(durations)] / durations.sum()
+    s = np.linspace(0.0, 1.0, frame_count)
+    idx = np.clip(np.searchsorted(bounds, s, side="right") - 1, 0, len(keys) - 2)
+    frac = speed_profile((s - bounds[idx]) / (bounds[idx + 1] - bounds[idx]), profile)
     out = np.tile(np.eye(4), (frame_count, 1, 1))
     for t in range(frame_count):
         k0, k1 = keys[idx[t]], keys[idx[t] + 1]

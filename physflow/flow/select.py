@@ -46,13 +46,15 @@ class PlausibilityScore:
     reasons: tuple[str, ...]
 
 
-def _kabsch_rms(p: np.ndarray, q: np.ndarray) -> float:
-    """RMS residual [m] of the best rigid fit of points p (M, 3) onto q (M, 3)."""
-    pc, qc = p - p.mean(0), q - q.mean(0)
+def _kabsch(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Best rigid fit q ~ R p + t of points p (M, 3) onto q (M, 3): (R, t, RMS residual [m])."""
+    pm, qm = p.mean(0), q.mean(0)
+    pc, qc = p - pm, q - qm
     u, _, vt = np.linalg.svd(pc.T @ qc)
     d = np.sign(np.linalg.det(vt.T @ u.T))
     r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return float(np.sqrt(np.mean(np.sum((pc @ r.T - qc) ** 2, axis=1))))
+    rms = float(np.sqrt(np.mean(np.sum((pc @ r.T - qc) ** 2, axis=1))))
+    return r, qm - r @ pm, rms
 
 
 class GeometricSelector:
@@ -65,12 +67,17 @@ class GeometricSelector:
         max_rigidity: [m] largest Kabsch RMS residual (rigid/articulated objects only).
         max_penetration: [m] how far below the table the lowest points may go.
         max_target: [m] largest median distance of the final points beyond the target radius.
+        object_points: (M, 3) [m] the object's first-frame point cloud (e.g. from the real
+            depth); for rigid objects it is carried along the flow's fitted motion, so that a
+            part sinking out of view into the table still counts as penetration.
     """
 
     def __init__(self, table_height: float, target: TargetRegion | None = None, *,
                  max_acceleration: float = 0.015, max_rigidity: float = 0.01,
-                 max_penetration: float = 0.01, max_target: float = 0.05) -> None:
+                 max_penetration: float = 0.01, max_target: float = 0.05,
+                 object_points: np.ndarray | None = None) -> None:
         self.table_height, self.target = float(table_height), target
+        self.object_points = None if object_points is None else np.asarray(object_points, dtype=np.float64)
         self.limits = {"acceleration": max_acceleration, "rigidity": max_rigidity,
                        "penetration": max_penetration, "target": max_target}
 
@@ -83,12 +90,15 @@ class GeometricSelector:
                 a = pts[t + 1, ok] - 2 * pts[t, ok] + pts[t - 1, ok]
                 acc = max(acc, float(np.median(np.linalg.norm(a, axis=1))))
         rigidity = 0.0
+        lowest = [np.percentile(pts[t, vis[t], 2], 2) for t in range(flow.frame_count) if vis[t].any()]
         if flow.object_kind != "deformable":
             for t in range(1, flow.frame_count):
                 ok = vis[0] & vis[t]
                 if ok.sum() >= 3:
-                    rigidity = max(rigidity, _kabsch_rms(pts[0, ok], pts[t, ok]))
-        lowest = [np.percentile(pts[t, vis[t], 2], 2) for t in range(flow.frame_count) if vis[t].any()]
+                    r, shift, rms = _kabsch(pts[0, ok], pts[t, ok])
+                    rigidity = max(rigidity, rms)
+                    if self.object_points is not None:
+                        lowest.append(np.percentile(self.object_points @ r[2] + shift[2], 2))
         penetration = max(0.0, self.table_height - float(min(lowest)))
         target = 0.0
         if self.target is not None:

@@ -1,0 +1,159 @@
+"""FlowGenerator: video -> depth -> calibrate -> track -> ground, per candidate, then select.
+
+Every stage is a swappable object (see each module's protocol); the seconds spent in each
+stage are recorded over all candidates (NovaFlow's runtime table). A candidate whose flow
+cannot be extracted (no track survives, the object leaves the view) is rejected with the
+reason kept, not silently dropped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from physflow.flow.calibrate import CalibrationResult, MedianScaleCalibrator
+from physflow.flow.depth import DepthEstimator, NoisyRenderedDepth
+from physflow.flow.ground import GroundingReport, ObjectGrounder, SegmentationGrounder, ground_tracks
+from physflow.flow.images import draw_flow_image, write_png_atomic
+from physflow.flow.select import GeometricSelector, PlausibilityScore, TargetRegion
+from physflow.flow.track import LucasKanadeTracker, PointTracker
+from physflow.flow.types import FlowFormatError, ObjectFlow, Tracks3D
+from physflow.flow.video import VideoSource
+
+STAGES = ("video", "depth", "calibrate", "track", "ground", "select", "images")
+
+
+@dataclass(frozen=True)
+class FlowRequest:
+    """What the generator needs besides the video: the object and the real first frame.
+
+    reference_depth: (H, W) [m] real depth of the initial observation (0 = invalid).
+    reference_valid: (H, W) bool pixels usable for calibration (e.g. not the robot), or None.
+    target: where the object should end up (for selection), or None.
+    object_points: (M, 3) [m] the object's points in the initial observation, or None.
+    """
+
+    object_name: str
+    object_kind: str
+    instruction: str
+    reference_depth: np.ndarray
+    table_height: float = 0.0
+    reference_valid: np.ndarray | None = None
+    target: TargetRegion | None = None
+    object_points: np.ndarray | None = None
+
+
+@dataclass
+class CandidateResult:
+    """One candidate's outcome: its flow (None if extraction failed, with ``error``)."""
+
+    label: str
+    plausible: bool | None
+    flow: ObjectFlow | None = None
+    tracks: Tracks3D | None = None
+    calibration: CalibrationResult | None = None
+    grounding: GroundingReport | None = None
+    score: PlausibilityScore | None = None
+    error: str | None = None
+    first_frame: np.ndarray | None = None
+    intrinsics: np.ndarray | None = None
+    world_to_camera: np.ndarray | None = None
+
+
+@dataclass
+class FlowResult:
+    """The selected flow, every candidate, seconds per stage (summed over candidates), images."""
+
+    flow: ObjectFlow
+    selected: int
+    candidates: list[CandidateResult]
+    seconds: dict[str, float] = field(default_factory=dict)
+    images: list[Path] = field(default_factory=list)
+
+
+class FlowGenerator:
+    """Chains the stages. Defaults: embedded depth (scale error + noise), median calibration
+    with IRLS, LK tracking, segmentation grounding, geometric selection."""
+
+    def __init__(self, video: VideoSource, *, depth: DepthEstimator | None = None,
+                 calibrator: MedianScaleCalibrator | None = None, tracker: PointTracker | None = None,
+                 grounder: ObjectGrounder | None = None, min_visible: float = 0.6,
+                 image_dir: str | Path | None = None) -> None:
+        self.video = video
+        self.depth = depth if depth is not None else NoisyRenderedDepth()
+        self.calibrator = calibrator if calibrator is not None else MedianScaleCalibrator()
+        self.tracker = tracker if tracker is not None else LucasKanadeTracker()
+        self.grounder = grounder if grounder is not None else SegmentationGrounder()
+        self.min_visible, self.image_dir = float(min_visible), image_dir
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def _stage(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] += time.perf_counter() - start
+
+    def extract(self, candidate, request: FlowRequest) -> CandidateResult:
+        """Depth, calibration, tracking and grounding of one candidate video."""
+        video = candidate.video
+        result = CandidateResult(candidate.label, candidate.plausible, first_frame=video.rgb[0],
+                                 intrinsics=video.intrinsics, world_to_camera=video.world_to_camera)
+        try:
+            with self._stage("depth"):
+                estimated = self.depth.estimate(video)
+            with self._stage("calibrate"):
+                result.calibration = self.calibrator.calibrate(estimated[0], request.reference_depth,
+                                                               request.reference_valid)
+                depth = self.calibrator.apply(estimated, result.calibration)
+            with self._stage("ground"):
+                masks = self.grounder.masks(video, request.object_name)
+            with self._stage("track"):
+                result.tracks = self.tracker.track(video, depth, masks[0], support_masks=masks)
+            with self._stage("ground"):
+                result.flow, result.grounding = ground_tracks(
+                    result.tracks, masks, object_name=request.object_name, object_kind=request.object_kind,
+                    min_visible=self.min_visible, source=f"embedded:{candidate.label}")
+        except FlowFormatError as err:
+            result.error = str(err)
+        return result
+
+    def generate(self, request: FlowRequest) -> FlowResult:
+        """Run every candidate through the stages and select one; raises if none yields a flow."""
+        self.seconds = defaultdict(float)
+        results: list[CandidateResult] = []
+        stream = iter(self.video.candidates())
+        while True:
+            with self._stage("video"):
+                candidate = next(stream, None)
+            if candidate is None:
+                break
+            results.append(self.extract(candidate, request))
+            if results[-1].flow is not None:  # keep what selection and images need, not the video
+                results[-1].tracks = None
+        usable = [i for i, r in enumerate(results) if r.flow is not None]
+        if not usable:
+            reasons = "; ".join(f"{r.label}: {r.error}" for r in results)
+            raise FlowFormatError(f"FlowGenerator: no candidate yielded a flow ({reasons})")
+        with self._stage("select"):
+            selector = GeometricSelector(request.table_height, request.target,
+                                         object_points=request.object_points)
+            best, scores = selector.select([results[i].flow for i in usable])
+            for i, s in zip(usable, scores):
+                results[i].score = s
+        images: list[Path] = []
+        if self.image_dir is not None:
+            with self._stage("images"):
+                for i in usable:  # numbered by candidate index, as ``selected`` is
+                    r = results[i]
+                    img = draw_flow_image(r.first_frame, r.flow, r.intrinsics, r.world_to_camera,
+                                          label=f"#{i}")
+                    images.append(write_png_atomic(Path(self.image_dir) / f"candidate_{i}.png", img))
+        chosen = usable[best]
+        return FlowResult(results[chosen].flow, chosen, results, dict(self.seconds), images)

@@ -1,0 +1,150 @@
+"""The embedded video source: imagined object motions rendered in the task's ManiSkill scene.
+
+It stands in for the video model. From the task's :class:`physflow.tasks.spec.TaskSpec` it
+builds the object's path to the goal (rigid: lift, carry through the task's via poses, lower
+and place; drawer: the joint's motion; rope: the simulated rope pulled into its goal shape by
+invisible controller points), renders each candidate from the task's sensor camera with the
+robot hidden, and restores the scene afterwards. Natural variations plus, on request,
+implausible candidates (see :mod:`physflow.flow.candidates`).
+"""
+
+from __future__ import annotations
+
+from typing import Iterator
+
+import numpy as np
+
+from physflow.flow.candidates import CandidateMotion, joint_candidates, rigid_candidates
+from physflow.flow.motion import pose_quat_wxyz
+from physflow.flow.types import RGBDVideo
+from physflow.flow.video import VideoCandidate
+
+DEFAULT_FRAME_COUNT = 41  # NovaFlow: 41 frames
+DEFAULT_FPS = 16.0
+
+
+def opencv_intrinsics(k_sapien: np.ndarray) -> np.ndarray:
+    """K with OpenCV's pixel-centre convention from SAPIEN's (centres at +0.5)."""
+    k = np.array(k_sapien, dtype=np.float64)
+    k[:2, 2] -= 0.5
+    return k
+
+
+def translation(offset) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, 3] = offset
+    return out
+
+
+class ImaginedTaskVideoSource:
+    """Renders ``count`` natural and the requested implausible candidate videos of a task env.
+
+    Args:
+        env: a physflow ManiSkill task env (wrapped or not), reset to the episode to solve.
+        frame_count, fps: video length (NovaFlow: 41 frames at 16 fps).
+        count: natural variations. implausible: kinds from ``IMPLAUSIBLE_KINDS``.
+        keyframes: (M, 4, 4) object poses that override the generated rigid path.
+        seed: seed of the variations.
+    """
+
+    def __init__(self, env, *, frame_count: int = DEFAULT_FRAME_COUNT, fps: float = DEFAULT_FPS,
+                 count: int = 4, implausible: tuple[str, ...] = (), keyframes=None, seed: int = 0) -> None:
+        self.env = getattr(env, "unwrapped", env)
+        self.spec = self.env.task_spec()
+        self.frame_count, self.fps, self.count = int(frame_count), float(fps), int(count)
+        self.implausible, self.keyframes, self.seed = tuple(implausible), keyframes, int(seed)
+
+    def motions(self) -> list[CandidateMotion]:
+        spec, goal = self.spec, self.spec.goal
+        if spec.object_kind == "rigid":
+            return rigid_candidates(goal.start.matrix(), goal.goal.matrix(), [v.matrix() for v in goal.via],
+                                    self.frame_count, count=self.count, implausible=self.implausible,
+                                    table_height=spec.table_height, keyframes=self.keyframes, seed=self.seed)
+        if spec.object_kind == "articulated":
+            return joint_candidates(goal.start_opening, goal.goal_opening, self.frame_count, count=self.count,
+                                    implausible=self.implausible, seed=self.seed)
+        from physflow.flow.rope_motion import rope_candidates
+
+        return rope_candidates(goal.start_particles, goal.goal_particles, self.frame_count, count=self.count,
+                               implausible=self.implausible, table_height=spec.table_height,
+                               fps=self.fps, seed=self.seed)
+
+    def candidates(self) -> Iterator[VideoCandidate]:
+        for motion in self.motions():
+            yield VideoCandidate(motion.label, self.render(motion), motion.plausible)
+
+    def render(self, motion: CandidateMotion) -> RGBDVideo:
+        """Render one motion from the task's sensor camera, robot hidden; the scene is restored."""
+        from physflow.tasks.camera import read_camera
+
+        env, spec = self.env, self.spec
+        state = env.get_state_dict()
+        poses = particles = None
+        if motion.object_poses is not None:
+            poses = motion.object_poses
+
+            def set_frame(t):
+                env.set_object_pose(poses[t][:3, 3], pose_quat_wxyz(poses[t]))
+        elif motion.joint_values is not None:
+            q = motion.joint_values
+            direction = np.asarray(spec.goal.open_direction, dtype=np.float64)
+            poses = np.stack([translation((v - q[0]) * direction) for v in q])
+
+            def set_frame(t):
+                env.set_drawer_opening(float(q[t]))
+        else:
+            particles = motion.particles
+
+            def set_frame(t):
+                env.set_rope_particles(particles[t])
+        frames = []
+        try:
+            env.set_robot_visible(False)
+            for t in range(self.frame_count):
+                set_frame(t)
+                frames.append(read_camera(env, spec.camera_name))
+        finally:
+            env.set_state_dict(state)
+            env.set_robot_visible(True)
+        first = frames[0]
+        return RGBDVideo(
+            rgb=np.stack([f.rgb for f in frames]), depth=np.stack([f.depth for f in frames]),
+            intrinsics=opencv_intrinsics(first.K), world_to_camera=first.world_to_cam, fps=self.fps,
+            segmentation=np.stack([f.segmentation for f in frames]),
+            segment_ids={spec.object_name: tuple(spec.segmentation_ids)},
+            object_poses=poses, particles=particles,
+        )
+
+
+def task_request(env, frame=None):
+    """A :class:`physflow.flow.generator.FlowRequest` for a task env's current episode.
+
+    ``frame``: the initial observation's ``CameraFrame`` (read from the env if None). The
+    target region is the object's observed points moved to the goal (rigid: goal pose; drawer:
+    goal opening) or the rope's goal particles; robot pixels are left out of calibration.
+    """
+    from physflow.flow.generator import FlowRequest
+    from physflow.flow.select import TargetRegion
+    from physflow.tasks.camera import read_camera
+
+    env = getattr(env, "unwrapped", env)
+    spec = env.task_spec()
+    if frame is None:
+        frame = read_camera(env, spec.camera_name)
+    mask = np.isin(frame.segmentation, np.asarray(spec.segmentation_ids))
+    points = frame.backproject(mask)
+    goal = spec.goal
+    if spec.object_kind == "rigid":
+        move = goal.goal.matrix() @ np.linalg.inv(goal.start.matrix())
+        target = points @ move[:3, :3].T + move[:3, 3]
+    elif spec.object_kind == "articulated":
+        target = points + (goal.goal_opening - goal.start_opening) * np.asarray(goal.open_direction)
+    else:
+        target = np.asarray(goal.goal_particles)
+    robot_ids = [i for link in env.agent.robot.links for i in env.link_seg_ids(link)]
+    valid = ~np.isin(frame.segmentation, np.asarray(robot_ids, dtype=np.int64))
+    return FlowRequest(
+        object_name=spec.object_name, object_kind=spec.object_kind, instruction=spec.instruction,
+        reference_depth=frame.depth, table_height=spec.table_height, reference_valid=valid,
+        target=TargetRegion(target, radius=0.02), object_points=points if len(points) else None,
+    )
