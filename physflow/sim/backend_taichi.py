@@ -1,0 +1,183 @@
+"""The Taichi backend: the kernels of ``kernels/taichi`` on ``ti.cpu`` (multi-threaded) or ``ti.cuda``.
+
+The model, state and control stay physflow's (Warp arrays); the backend keeps Taichi ndarrays
+of the same data and copies the state in and out once per ``simulate_frame`` call (once per
+``step`` call), never per substep. Taichi is initialised lazily, once per process, on the
+device of the first model; asking for another architecture later raises ``RuntimeError``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from physflow.kernels.reference import controller_stiffness as _controller_stiffness
+
+from .backend_gather import spring_csr
+from .model import Control, SpringMassModel, State
+from .solver import register_backend
+
+MODES = ("fused", "eager")
+_initialised_arch: list[str] = []  # the Taichi arch of this process ("cpu" or "cuda"), set once
+
+
+def init_taichi(device) -> str:
+    """Initialise Taichi for a Warp ``device`` (cpu -> ti.cpu, cuda:0 -> ti.cuda) once per process.
+
+    Returns the arch name. Raises ``RuntimeError`` if Taichi already runs on another arch and
+    ``ValueError`` for a CUDA ordinal other than 0 (Taichi uses the first visible GPU).
+    """
+    import taichi as ti
+
+    want = "cuda" if device.is_cuda else "cpu"
+    if device.is_cuda and device.ordinal != 0:
+        raise ValueError(f"the taichi backend runs on the first visible GPU only, got device {device}; "
+                         "select the GPU with CUDA_VISIBLE_DEVICES instead")
+    if not _initialised_arch:
+        runtime = ti.lang.impl.get_runtime()
+        if runtime.prog is not None:  # someone called ti.init already: adopt its arch
+            _initialised_arch.append(str(ti.lang.impl.current_cfg().arch).split(".")[-1])
+        else:
+            ti.init(arch=ti.cuda if want == "cuda" else ti.cpu, default_fp=ti.f32, default_ip=ti.i32,
+                    log_level=ti.WARN, offline_cache=True)
+            _initialised_arch.append(want)
+    have = _initialised_arch[0]
+    if have != want:
+        raise RuntimeError(f"Taichi is already initialised on '{have}' in this process and cannot also run on "
+                           f"'{want}' (device {device}); use one device per process for the taichi backend")
+    return have
+
+
+def _vec_nd(ti, n: int):
+    return ti.Vector.ndarray(3, ti.f32, max(n, 1))
+
+
+def _nd(ti, dtype, values: np.ndarray, fill):
+    """An ndarray holding ``values`` (at least one element: Taichi has no empty ndarrays)."""
+    arr = np.asarray(values)
+    if arr.shape[0] == 0:
+        arr = np.full((1,) + arr.shape[1:], fill, dtype=arr.dtype)
+    nd = ti.ndarray(dtype, arr.shape)
+    nd.from_numpy(np.ascontiguousarray(arr))
+    return nd
+
+
+@register_backend("taichi")
+class TaichiBackend:
+    """Taichi kernels of ``kernels/taichi``.
+
+    mode:
+        "fused": one launch per substep (controllers, CSR gather of the springs, drag, ground);
+            deterministic; no particle collision.
+        "eager": one launch per effect, the springs scattered with atomic adds (as Warp's eager),
+            with particle collision on a hashed grid rebuilt per frame.
+        Default: "fused" without particle collision, else "eager".
+    """
+
+    def __init__(self, model: SpringMassModel, *, mode: str | None = None):
+        p = model.params
+        mode = mode or ("eager" if p.particle_collision else "fused")
+        if mode not in MODES:
+            raise ValueError(f"unknown taichi mode {mode!r}; choose one of {MODES}")
+        if mode == "fused" and p.particle_collision:
+            raise ValueError("taichi mode='fused' does not run particle collision; use mode='eager'")
+        self.arch = init_taichi(model.device)
+        import taichi as ti
+
+        from physflow.kernels.taichi import fused, grid, spring_mass
+
+        self._K, self._F, self._G, self._ti = spring_mass, fused, grid, ti
+        self.model, self.mode = model, mode
+        B, N, C = model.world_count, model.particle_count, model.controller_count
+        h = model.host_arrays()
+        self._q = [_vec_nd(ti, B * N) for _ in range(2)]
+        self._qd = [_vec_nd(ti, B * N) for _ in range(2)]
+        self._cq = [_vec_nd(ti, B * C) for _ in range(2)]
+        self._cqd = _vec_nd(ti, B * C)
+        self._f, self._v, self._v2 = (_vec_nd(ti, B * N) for _ in range(3))
+        self._attach_particle = _nd(ti, ti.i32, model._attach_particle0, -1)
+        self._attach_rest = _nd(ti, ti.f32, model._attach_rest0.astype(np.float32), 1.0)
+        self._springs = _nd(ti, ti.i32, h["spring_indices"].astype(np.int32).reshape(-1, 2), 0)
+        self._rest = _nd(ti, ti.f32, h["spring_rest_length"].astype(np.float32), 1.0)
+        self._log_y = _nd(ti, ti.f32, h["spring_log_stiffness"].astype(np.float32), -1e30)  # dummy: pruned
+        self._stiffness = _nd(ti, ti.f32, np.zeros(model.spring_count, np.float32), 0.0)
+        self._spring_k = _nd(ti, ti.f32, np.zeros(model.spring_count, np.float32), 0.0)
+        offsets, partner, entry = spring_csr(h["spring_indices"], N)
+        self._offsets = _nd(ti, ti.i32, offsets, 0)
+        self._partner = _nd(ti, ti.i32, partner, 0)
+        self._entry = _nd(ti, ti.i32, entry, 0)
+        self._inv_mass = _nd(ti, ti.f32, h["particle_inv_mass"].astype(np.float32), 1.0)
+        self._object = _nd(ti, ti.i32, h["particle_object"].astype(np.int32), 0)
+        if p.particle_collision:
+            table = 1 << max(10, int(math.ceil(math.log2(2 * B * N))))
+            self._cell_start, self._cell_count, self._cell_cursor = (ti.ndarray(ti.i32, table) for _ in range(3))
+            self._cell_particles = ti.ndarray(ti.i32, B * N)
+
+    # -- boundary: physflow arrays <-> Taichi ndarrays ----------------------------------------
+    def _load(self, state: State, control: Control) -> None:
+        m = self.model
+        self._q[0].from_numpy(state.particle_q.numpy())
+        self._qd[0].from_numpy(state.particle_qd.numpy())
+        if m.controller_count:
+            self._cq[0].from_numpy(state.controller_q.numpy())
+            self._cqd.from_numpy(control.controller_qd.numpy())
+            self._attach_particle.from_numpy(control.attach_particle.numpy())
+            self._attach_rest.from_numpy(control.attach_rest.numpy())
+        if m.spring_count:  # log Y may be changed between frames (identification)
+            self._log_y.from_numpy(m.spring_log_stiffness.numpy())
+        p = m.params
+        self._K.compute_spring_stiffness(self._log_y, self._rest, p.spring_Y_min, p.spring_Y_max, self._stiffness,
+                                         self._spring_k)
+        if p.particle_collision:
+            self._G.build_grid(self._q[0], p.collision_dist, m.particle_count, self._cell_start, self._cell_count,
+                               self._cell_cursor, self._cell_particles)
+
+    def _store(self, state: State, slot: int) -> None:
+        state.particle_q.assign(self._q[slot].to_numpy())
+        state.particle_qd.assign(self._qd[slot].to_numpy())
+        if self.model.controller_count:
+            state.controller_q.assign(self._cq[slot].to_numpy())
+
+    # -- the Solver backend interface ----------------------------------------------------------
+    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
+        self._load(state_in, control)
+        self._substep(0, 1, float(dt))
+        self._store(state_out, 1)
+
+    def simulate_frame(self, state: State, control: Control, substeps: int) -> None:
+        self._load(state, control)
+        a = 0
+        for _ in range(substeps):
+            self._substep(a, 1 - a, self.model.params.dt)
+            a = 1 - a
+        self._store(state, a)
+
+    def _substep(self, a: int, b: int, dt: float) -> None:
+        m, p, K = self.model, self.model.params, self._K
+        cy = _controller_stiffness(p.controller_Y, p.spring_Y_min, p.spring_Y_max)
+        drag = math.exp(-dt * p.drag_damping)
+        g = self._ti.Vector(list(p.gravity), dt=self._ti.f32)
+        N, C = m.particle_count, m.controller_count
+        if self.mode == "fused":
+            self._F.simulate_substep_gather(
+                dt, self._q[a], self._qd[a], self._cq[a], self._cqd, self._offsets, self._partner, self._entry,
+                self._spring_k, self._stiffness, self._attach_particle, self._attach_rest, cy, self._inv_mass,
+                p.dashpot_damping, g, drag, p.ground_height, p.ground_elasticity, p.ground_friction, N, C,
+                self._f, self._q[b], self._qd[b], self._cq[b])
+            return
+        K.move_controllers(self._cq[a], self._cqd, dt, self._cq[b])
+        self._f.fill(0.0)
+        K.eval_springs(self._q[a], self._qd[a], self._springs, self._spring_k, self._stiffness, p.dashpot_damping, N,
+                       self._f)
+        K.eval_controller_springs(self._q[a], self._qd[a], self._cq[b], self._cqd, self._attach_particle,
+                                  self._attach_rest, cy, p.dashpot_damping, N, C, self._f)
+        K.integrate_velocity(self._qd[a], self._f, self._inv_mass, N, g, dt, drag, self._v)
+        v = self._v
+        if p.particle_collision:
+            K.eval_particle_collisions(self._cell_start, self._cell_count, self._cell_particles, p.collision_dist,
+                                       self._q[a], self._v, self._object, N, p.collision_dist, p.object_elasticity,
+                                       p.object_friction, self._v2)
+            v = self._v2
+        K.integrate_ground(self._q[a], v, p.ground_height, p.ground_elasticity, p.ground_friction, dt, self._q[b],
+                           self._qd[b])
