@@ -1,4 +1,5 @@
-"""The Warp backend: per-effect kernels (eager or graph-captured) and the fused CPU frame kernel."""
+"""The Warp backend: per-effect kernels (eager or graph-captured), the fused CPU frame kernel and
+the tiled frame kernel (a block per world, particles in shared memory)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,12 @@ import warp as wp
 from physflow.kernels.reference import controller_stiffness as _controller_stiffness
 from physflow.kernels.warp import spring_mass as K
 from physflow.kernels.warp.fused import simulate_frame_fused
+from physflow.kernels.warp.tiled import TiledFrame
 
 from .model import Control, SpringMassModel, State
 from .solver import register_backend
 
-MODES = ("fused", "graph", "eager")
+MODES = ("fused", "graph", "eager", "tiled")
 
 
 @register_backend("warp")
@@ -26,10 +28,17 @@ class WarpBackend:
             replay) and replayed;
         "fused": one launch per frame, a thread per world looping over substeps (fastest on CPU;
             no particle collision).
+        "tiled": one launch per frame, a block of ``block_dim`` threads per world with the
+            world's particles in shared memory (``kernels/warp/tiled.py``; no particle collision).
         Default: "fused" on CPU without particle collision, "graph" on CUDA, else "eager".
+    block_dim, row_width, min_blocks_per_sm: "tiled" mode only: threads per world (default: the
+        particle count rounded up to a multiple of 32, at most 1024, on CUDA; 1 on CPU unless
+        ``wp.config.enable_cpu_blocks``), floats per particle in the state tile (6 or 7), and a
+        CUDA launch bound capping registers (see ``kernels/warp/tiled.py``).
     """
 
-    def __init__(self, model: SpringMassModel, *, mode: str | None = None):
+    def __init__(self, model: SpringMassModel, *, mode: str | None = None, block_dim: int | None = None,
+                 row_width: int | None = None, min_blocks_per_sm: int | None = None):
         p = model.params
         if mode is None:
             if model.device.is_cuda:
@@ -38,8 +47,12 @@ class WarpBackend:
                 mode = "eager" if p.particle_collision else "fused"
         if mode not in MODES:
             raise ValueError(f"unknown warp mode {mode!r}; choose one of {MODES}")
-        if mode == "fused" and p.particle_collision:
-            raise ValueError("mode='fused' does not run particle collision; use mode='eager' or 'graph'")
+        if mode in ("fused", "tiled") and p.particle_collision:
+            raise ValueError(f"mode={mode!r} does not run particle collision; use mode='eager' or 'graph'")
+        tiled_options = {"block_dim": block_dim, "row_width": row_width, "min_blocks_per_sm": min_blocks_per_sm}
+        tiled_options = {k: v for k, v in tiled_options.items() if v is not None}
+        if tiled_options and mode != "tiled":
+            raise ValueError(f"{', '.join(tiled_options)} apply to mode='tiled' only, not {mode!r}")
         self.model = model
         self.mode = mode
         d = model.device
@@ -54,6 +67,7 @@ class WarpBackend:
             self._grid = wp.HashGrid(128, 128, 128, device=d)
         self._scratch: State | None = None
         self._graphs: dict = {}
+        self._tiled = TiledFrame(model, **tiled_options) if mode == "tiled" else None
 
     # -- one substep -------------------------------------------------------------------------
     def update_stiffness(self) -> None:
@@ -105,6 +119,9 @@ class WarpBackend:
     def simulate_frame(self, state: State, control: Control, substeps: int) -> None:
         if self.mode == "fused":
             self._frame_fused(state, control, substeps)
+        elif self.mode == "tiled":
+            self.update_stiffness()
+            self._tiled.launch(state, control, substeps, self._spring_k, self._stiffness)
         elif self.mode == "graph":
             key = (id(state), id(control), substeps)
             graph = self._graphs.get(key)
