@@ -9,7 +9,7 @@ builds the prompt and asks a :class:`VLMClient` (an interface to implement; none
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol, Sequence
 
@@ -47,14 +47,15 @@ class PlausibilityScore:
 
 
 def _kabsch(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Best rigid fit q ~ R p + t of points p (M, 3) onto q (M, 3): (R, t, RMS residual [m])."""
+    """Best rigid fit q ~ R p + t of points p (M, 3) onto q (M, 3): (R, t, median residual [m])."""
     pm, qm = p.mean(0), q.mean(0)
     pc, qc = p - pm, q - qm
     u, _, vt = np.linalg.svd(pc.T @ qc)
     d = np.sign(np.linalg.det(vt.T @ u.T))
     r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    rms = float(np.sqrt(np.mean(np.sum((pc @ r.T - qc) ** 2, axis=1))))
-    return r, qm - r @ pm, rms
+    # Median, not RMS: a few tracks sliding at a silhouette must not fail a rigid motion.
+    residual = float(np.median(np.linalg.norm(pc @ r.T - qc, axis=1)))
+    return r, qm - r @ pm, residual
 
 
 class GeometricSelector:
@@ -64,19 +65,21 @@ class GeometricSelector:
         table_height: z [m] of the table surface the object must not pass through.
         target: the target region, or None to skip that term.
         max_acceleration: [m/frame^2] largest median point acceleration of a plausible flow.
-        max_rigidity: [m] largest Kabsch RMS residual (rigid/articulated objects only).
+        max_rigidity: [m] largest median Kabsch residual (rigid/articulated objects only).
         max_penetration: [m] how far below the table the lowest points may go.
         max_target: [m] largest median distance of the final points beyond the target radius.
         object_points: (M, 3) [m] the object's first-frame point cloud (e.g. from the real
             depth); for rigid objects it is carried along the flow's fitted motion, so that a
             part sinking out of view into the table still counts as penetration.
+        min_track_share: see :meth:`select`.
     """
 
     def __init__(self, table_height: float, target: TargetRegion | None = None, *,
                  max_acceleration: float = 0.015, max_rigidity: float = 0.01,
                  max_penetration: float = 0.01, max_target: float = 0.05,
-                 object_points: np.ndarray | None = None) -> None:
+                 object_points: np.ndarray | None = None, min_track_share: float = 0.4) -> None:
         self.table_height, self.target = float(table_height), target
+        self.min_track_share = float(min_track_share)
         self.object_points = None if object_points is None else np.asarray(object_points, dtype=np.float64)
         self.limits = {"acceleration": max_acceleration, "rigidity": max_rigidity,
                        "penetration": max_penetration, "target": max_target}
@@ -105,18 +108,32 @@ class GeometricSelector:
             from scipy.spatial import cKDTree
 
             last = np.nonzero(vis.any(axis=1))[0][-1]
-            dist, _ = cKDTree(self.target.points).query(pts[last, vis[last]])
-            target = max(0.0, float(np.median(dist)) - self.target.radius)
+            final = pts[last, vis[last]]
+            # Both ways: the flow must end on the target, and cover it (a rope bunched up in
+            # the middle of its goal line ends "on" the line but does not cover it).
+            to_target, _ = cKDTree(self.target.points).query(final)
+            to_flow, _ = cKDTree(final).query(self.target.points)
+            target = max(0.0, max(float(np.median(to_target)), float(np.median(to_flow))) - self.target.radius)
         values = {"acceleration": acc, "rigidity": rigidity, "penetration": penetration, "target": target}
         reasons = tuple(f"{k} {v:.4f} > {self.limits[k]:.4f}" for k, v in values.items() if v > self.limits[k])
         cost = float(sum(v / self.limits[k] for k, v in values.items()))
         return PlausibilityScore(acc, rigidity, penetration, target, cost, not reasons, reasons)
 
     def select(self, flows: Sequence[ObjectFlow]) -> tuple[int, list[PlausibilityScore]]:
-        """Index of the lowest-cost plausible flow (lowest cost overall if none is), and all scores."""
+        """Index of the lowest-cost plausible flow (lowest cost overall if none is), and all scores.
+
+        Candidates share the first frame and its query grid, so a flow that kept fewer than
+        ``min_track_share`` of the best candidate's tracks lost the object on the way (it
+        jumped, vanished or was occluded) and is marked implausible.
+        """
         if len(flows) == 0:
             raise ValueError("GeometricSelector.select: no candidate flows")
         scores = [self.score(f) for f in flows]
+        most = max(f.point_count for f in flows)
+        for i, f in enumerate(flows):
+            if f.point_count < self.min_track_share * most:
+                why = f"kept {f.point_count} tracks < {self.min_track_share:.0%} of {most}"
+                scores[i] = replace(scores[i], plausible=False, reasons=scores[i].reasons + (why,))
         order = sorted(range(len(flows)), key=lambda i: (not scores[i].plausible, scores[i].cost))
         return order[0], scores
 
