@@ -1,0 +1,184 @@
+"""Driving a ManiSkill task robot by its TCP, and the rope task as a ``RopePlant``.
+
+``TcpDriver`` moves the TCP of the Panda or Spot (control mode ``"pd_ee_delta_pose"``) to world
+poses in closed loop: each control step commands a bounded position change toward the target
+and a proportional rotation correction. The rotation action's sign convention differs between
+controllers (the Panda's rotates the TCP opposite to the world axis), so it is measured once by
+a tiny test rotation instead of assumed.
+
+``ManiSkillRopePlant`` implements ``physflow.plan.deformable_executor.RopePlant`` on
+``PhysflowStraightenRope-v1``: ``observe`` reads the env's spring-mass rope particles and the
+actual TCP; ``grasp_at`` descends onto the rope and closes the gripper (the env attaches the
+particles near the fingers); ``apply`` moves the TCP target by one MPC action over
+``env_steps`` control steps. Units: m, rad; poses are (4,4) world transforms.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+POS_SCALE = 0.1  # pd_ee_delta_pose: action 1 = 0.1 m / 0.1 rad (both robots)
+
+
+def _np(x) -> np.ndarray:
+    return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
+
+
+def top_down_rotation(closing_xy, uid: str = "panda") -> np.ndarray:
+    """(3,3) TCP rotation with the approach pointing down and the fingers closing along
+    ``closing_xy``. TCP axes: Panda approach z, closing y; Spot approach x, closing z."""
+    c = np.r_[np.asarray(closing_xy, float)[:2], 0.0]
+    c /= np.linalg.norm(c)
+    a = np.array([0.0, 0.0, -1.0])
+    if uid == "spot_arm":
+        return np.stack([a, np.cross(c, a), c], axis=1)
+    return np.stack([np.cross(c, a), c, a], axis=1)
+
+
+class TcpDriver:
+    """Closed-loop TCP pose control of a physflow task env in ``pd_ee_delta_pose`` mode.
+
+    Args:
+        env: the gym env (wrapped); its robot is "panda" or "spot_arm".
+        max_step: largest TCP target motion per control step [m].
+        on_step: called with the env after every control step (video frames, logs).
+    """
+
+    def __init__(self, env, *, max_step: float = 0.025, on_step=None) -> None:
+        self.env, self.u = env, env.unwrapped
+        if self.u.control_mode != "pd_ee_delta_pose":
+            raise ValueError(f"TcpDriver needs control_mode='pd_ee_delta_pose', env has {self.u.control_mode!r}")
+        self.desc = self.u.robot_description()
+        self.uid = self.u.robot_uids
+        self.max_step, self.on_step = float(max_step), on_step
+        self.closed = False
+        self.info: dict = {}
+        self.steps = 0
+        self.rot_sign = 0.0  # measured on first use
+
+    # -- reading ---------------------------------------------------------------------------
+    def tcp(self) -> np.ndarray:
+        """(4,4) actual TCP pose."""
+        return _np(self.u.agent.tcp.pose.to_transformation_matrix())[0].astype(np.float64)
+
+    def gripper_opening(self) -> float:
+        """Mean gripper joint value now (the robot's units: m per finger or rad)."""
+        q = _np(self.u.agent.robot.get_qpos())[0]
+        return float(q[len(self.desc.qpos_joint_names) - len(self.desc.gripper_joint_names):].mean())
+
+    # -- commanding ------------------------------------------------------------------------
+    def _gripper_value(self) -> float:
+        if self.uid == "panda":  # normalised [-1, 1] target
+            return -1.0 if self.closed else 1.0
+        return self.desc.gripper_closed if self.closed else self.desc.gripper_open
+
+    def _raw_step(self, arm: np.ndarray) -> None:
+        action = np.r_[arm, self._gripper_value()]
+        if self.uid == "spot_arm":
+            action = np.r_[action, np.zeros(3)]  # hold the base
+        _, _, _, _, self.info = self.env.step(action.astype(np.float32))
+        self.steps += 1
+        if self.on_step is not None:
+            self.on_step(self.env)
+
+    def _measure_rotation_sign(self) -> None:
+        before = self.tcp()[:3, :3]
+        self._raw_step(np.r_[0, 0, 0, 0, 0, 0.3])
+        after = self.tcp()[:3, :3]
+        turned = Rotation.from_matrix(after @ before.T).as_rotvec()[2]
+        self.rot_sign = 1.0 if turned >= 0 else -1.0
+
+    def step_toward(self, position, rotation) -> None:
+        """One control step toward ``position`` (3,) [m] and ``rotation`` (3,3)."""
+        if self.rot_sign == 0.0:
+            self._measure_rotation_sign()
+        cur = self.tcp()
+        dp = np.asarray(position, float) - cur[:3, 3]
+        dp = dp * min(1.0, self.max_step / max(np.linalg.norm(dp), 1e-9))
+        target = Rotation.from_matrix(rotation)
+        err = (target * Rotation.from_matrix(cur[:3, :3]).inv()).as_rotvec()
+        if np.linalg.norm(err) > np.pi / 2:  # a parallel gripper is symmetric under a half turn about its axis
+            target = target * Rotation.from_rotvec([0, 0, np.pi])
+            err = (target * Rotation.from_matrix(cur[:3, :3]).inv()).as_rotvec()
+        rot = np.clip(self.rot_sign * err / POS_SCALE, -1, 1)
+        self._raw_step(np.r_[np.clip(dp / POS_SCALE, -1, 1), rot])
+
+    def move(self, position, rotation, *, steps: int = 60, tol: float = 0.004) -> float:
+        """Step until within ``tol`` m of ``position`` (or ``steps`` run out); returns the error [m]."""
+        err = np.inf
+        for _ in range(int(steps)):
+            self.step_toward(position, rotation)
+            err = float(np.linalg.norm(self.tcp()[:3, 3] - np.asarray(position)))
+            if err < tol:
+                break
+        return err
+
+    def hold(self, steps: int) -> None:
+        here = self.tcp()
+        for _ in range(int(steps)):
+            self.step_toward(here[:3, 3], here[:3, :3])
+
+    def set_gripper(self, closed: bool, steps: int = 10) -> None:
+        self.closed = bool(closed)
+        self.hold(steps)
+
+
+class ManiSkillRopePlant:
+    """The rope task's robot and rope as a ``RopePlant`` for ``DeformableExecutor.run``.
+
+    Args:
+        env: a ``PhysflowStraightenRope-v1`` env in ``pd_ee_delta_pose`` mode, reset.
+        env_steps: control steps per MPC step (the MPC's step time = env_steps / control_freq).
+        grasp_height: TCP height above the table when closing [m].
+        on_step: callback after every control step.
+    """
+
+    def __init__(self, env, *, env_steps: int = 2, grasp_height: float = 0.012, approach: float = 0.08,
+                 on_step=None) -> None:
+        self.u = env.unwrapped
+        if not hasattr(self.u, "rope_positions"):
+            raise ValueError(f"ManiSkillRopePlant needs the rope task env, got {type(self.u).__name__}")
+        self.driver = TcpDriver(env, on_step=on_step)
+        self.env_steps = int(env_steps)
+        self.grasp_height, self.approach = float(grasp_height), float(approach)
+        self.rotation = None
+        self.target = None
+        self.tcp_error: list[float] = []  # |commanded - actual| TCP after each MPC step [m]
+
+    def observe(self):
+        from physflow.plan.rope_rollout import RopeObservation
+
+        tcp = self.driver.tcp()
+        vel = self.u.rope.state.velocities()[0].astype(np.float64)
+        return RopeObservation(self.u.rope_positions(), tcp[:3, 3].copy(), vel, 0.0)
+
+    def grasp_at(self, tcp) -> int:
+        tcp = np.asarray(tcp, dtype=np.float64)
+        pts = self.u.rope_positions()
+        i = int(np.argmin(np.linalg.norm(pts - tcp, axis=1)))
+        tangent = pts[min(i + 1, len(pts) - 1)] - pts[max(i - 1, 0)]
+        # fingers close across the rope
+        closing = np.array([-tangent[1], tangent[0]]) if np.linalg.norm(tangent[:2]) > 1e-6 else np.array([1.0, 0])
+        self.rotation = top_down_rotation(closing, self.u.robot_uids)
+        low = np.r_[tcp[:2], self.u.task_spec().table_height + self.grasp_height]
+        d = self.driver
+        d.closed = False
+        d.move(low + [0, 0, self.approach], self.rotation, steps=80, tol=0.006)
+        d.move(low, self.rotation, steps=50, tol=0.003)
+        d.set_gripper(True, steps=8)
+        self.target = d.tcp()[:3, 3].copy()
+        return int((self.u.rope.control.attach_particle.numpy() >= 0).sum())
+
+    def apply(self, action) -> None:
+        action = np.asarray(action, dtype=np.float64)
+        start = self.target.copy()
+        self.target = start + action[:3]
+        for k in range(1, self.env_steps + 1):
+            self.driver.step_toward(start + (k / self.env_steps) * action[:3], self.rotation)
+        self.tcp_error.append(float(np.linalg.norm(self.driver.tcp()[:3, 3] - self.target)))
+
+    def release(self) -> None:
+        self.driver.set_gripper(False, steps=6)
+        up = self.driver.tcp()[:3, 3] + [0, 0, 0.08]
+        self.driver.move(up, self.rotation, steps=15)
