@@ -16,6 +16,7 @@ from .model import Control, SpringMassModel, State
 from .solver import register_backend
 
 MODES = ("fused", "graph", "eager", "tiled")
+CUDA_DEFAULT_MODE = "graph"  # the mode a CUDA model gets when none is named (and particle collision is off)
 
 
 @register_backend("warp")
@@ -42,7 +43,7 @@ class WarpBackend:
         p = model.params
         if mode is None:
             if model.device.is_cuda:
-                mode = "graph"
+                mode = "graph" if p.particle_collision else CUDA_DEFAULT_MODE
             else:
                 mode = "eager" if p.particle_collision else "fused"
         if mode not in MODES:
