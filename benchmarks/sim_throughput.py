@@ -7,7 +7,8 @@ side by side. One record per (backend, mode, batch): particle-substeps per secon
 particles, ~6,100 springs, dt 5e-5, 666 substeps per frame). "newton" is Newton's own
 SolverSemiImplicit on the same springs (ke = Y/L, kd = dashpot). For the comparison drag and the
 ground are off in both (Newton has neither in this form); gravity is on in both. Every other
-name is a physflow backend (``Solver(model, backend=name)``), tried in each of its modes.
+name is a physflow backend (``Solver(model, backend=name)``), tried in each of its modes;
+"physflow-newton" is physflow's "newton" backend (Newton's solver plus physflow's drag and ground).
 """
 
 from __future__ import annotations
@@ -25,7 +26,11 @@ import numpy as np
 import warp as wp
 
 SUBSTEPS = 666
-PHYSFLOW_MODES = {"warp": ["fused", "graph", "eager"]}
+PHYSFLOW_MODES = {"warp": ["fused", "graph", "eager"], "warp-gather": ["eager", "graph"], "taichi": ["lanes", "gather"],
+                  "physflow-newton": ["semi_implicit"]}
+# Benchmark names that differ from the Solver's backend names ("newton" here is Newton's own baseline).
+PHYSFLOW_BACKENDS = {"physflow-newton": "newton"}
+MODE_OPTION = {"physflow-newton": "solver"}  # the backend option a mode sets (default "mode")
 
 
 def card_name(device: str) -> str:
@@ -51,8 +56,8 @@ def physflow_frame(name: str, mode: str | None, model):
     """A callable advancing a fresh state of ``model`` by one frame with a physflow backend."""
     from physflow.sim import Solver
 
-    options = {} if mode is None else {"mode": mode}
-    solver = Solver(model, backend=name, check_every=0, **options)
+    options = {} if mode is None else {MODE_OPTION.get(name, "mode"): mode}
+    solver = Solver(model, backend=PHYSFLOW_BACKENDS.get(name, name), check_every=0, **options)
     state, control = model.state(), model.control()
     return lambda: solver.simulate(state, control, frames=1)
 

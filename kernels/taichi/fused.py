@@ -56,3 +56,4 @@ def simulate_substep_gather(
         v1 = ground_velocity(xi, v0, ground_height, elasticity, friction, dt)
         q_out[t] = ground_position(xi, v0, v1, ground_height, dt)
         qd_out[t] = v1
+

@@ -18,7 +18,8 @@ from .backend_gather import spring_csr
 from .model import Control, SpringMassModel, State
 from .solver import register_backend
 
-MODES = ("fused", "eager")
+MODES = ("lanes", "gather", "eager")
+LANE_WIDTHS = (1, 2, 4, 8, 16)
 _initialised_arch: list[str] = []  # the Taichi arch of this process ("cpu" or "cuda"), set once
 
 
@@ -63,31 +64,66 @@ def _nd(ti, dtype, values: np.ndarray, fill):
     return nd
 
 
+def default_lanes(world_count: int) -> int:
+    """Widest lane count (<= 16) that still gives each CPU core a chunk of worlds."""
+    import os
+
+    cores = max(os.cpu_count() or 1, 1)
+    for width in reversed(LANE_WIDTHS):
+        if world_count >= width * cores:
+            return width
+    return 1
+
+
+def to_lanes(x: np.ndarray, lanes: int) -> np.ndarray:
+    """(B, n, 3) -> (3, chunks·n, lanes): world b goes to chunk b // lanes, lane b % lanes (padded by copies)."""
+    B, n, _ = x.shape
+    chunks = -(-B // lanes)
+    pad = np.concatenate([x, np.broadcast_to(x[:1], (chunks * lanes - B, n, 3))]) if chunks * lanes > B else x
+    return np.ascontiguousarray(pad.reshape(chunks, lanes, n, 3).transpose(3, 0, 2, 1).reshape(3, chunks * n, lanes))
+
+
+def from_lanes(parts, world_count: int, n: int) -> np.ndarray:
+    """Inverse of ``to_lanes``: three (chunks·n, lanes) arrays -> (B·n, 3)."""
+    x = np.stack(parts)  # (3, chunks·n, lanes)
+    chunks, lanes = x.shape[1] // n, x.shape[2]
+    x = x.reshape(3, chunks, n, lanes).transpose(1, 3, 2, 0).reshape(chunks * lanes, n, 3)
+    return np.ascontiguousarray(x[:world_count].reshape(-1, 3))
+
+
 @register_backend("taichi")
 class TaichiBackend:
     """Taichi kernels of ``kernels/taichi``.
 
     mode:
-        "fused": one launch per substep (controllers, CSR gather of the springs, drag, ground);
-            deterministic; no particle collision.
+        "lanes": one launch per frame; the worlds of a chunk are the lanes of Taichi vectors (SIMD)
+            and a thread runs a chunk through every substep (``kernels/taichi/lanes.py``);
+            deterministic; no particle collision. The CPU fast path.
+        "gather": one launch per substep, a thread per particle (controllers, CSR gather of the
+            springs, drag, ground); deterministic; no particle collision. The GPU path.
         "eager": one launch per effect, the springs scattered with atomic adds (as Warp's eager),
             with particle collision on a hashed grid rebuilt per frame.
-        Default: "fused" without particle collision, else "eager".
+        Default: "eager" with particle collision, else "lanes" on CPU and "gather" on CUDA.
+    lanes: worlds per chunk in mode "lanes" (1, 2, 4, 8 or 16); default: the widest that still
+        gives every CPU core a chunk.
     """
 
-    def __init__(self, model: SpringMassModel, *, mode: str | None = None):
+    def __init__(self, model: SpringMassModel, *, mode: str | None = None, lanes: int | None = None):
         p = model.params
-        mode = mode or ("eager" if p.particle_collision else "fused")
+        if mode is None:
+            mode = "eager" if p.particle_collision else ("gather" if model.device.is_cuda else "lanes")
         if mode not in MODES:
             raise ValueError(f"unknown taichi mode {mode!r}; choose one of {MODES}")
-        if mode == "fused" and p.particle_collision:
-            raise ValueError("taichi mode='fused' does not run particle collision; use mode='eager'")
+        if lanes is not None and (mode != "lanes" or lanes not in LANE_WIDTHS):
+            raise ValueError(f"lanes={lanes!r} needs mode='lanes' and one of {LANE_WIDTHS}")
+        if mode in ("lanes", "gather") and p.particle_collision:
+            raise ValueError(f"taichi mode={mode!r} does not run particle collision; use mode='eager'")
         self.arch = init_taichi(model.device)
         import taichi as ti
 
-        from physflow.kernels.taichi import fused, grid, spring_mass
+        from physflow.kernels.taichi import fused, grid, lanes as lanes_kernels, spring_mass
 
-        self._K, self._F, self._G, self._ti = spring_mass, fused, grid, ti
+        self._K, self._F, self._G, self._L, self._ti = spring_mass, fused, grid, lanes_kernels, ti
         self.model, self.mode = model, mode
         B, N, C = model.world_count, model.particle_count, model.controller_count
         h = model.host_arrays()
@@ -113,6 +149,17 @@ class TaichiBackend:
             table = 1 << max(10, int(math.ceil(math.log2(2 * B * N))))
             self._cell_start, self._cell_count, self._cell_cursor = (ti.ndarray(ti.i32, table) for _ in range(3))
             self._cell_particles = ti.ndarray(ti.i32, B * N)
+        if mode == "lanes":
+            self._lanes = lanes or default_lanes(B)
+            chunks = -(-B // self._lanes)
+            self._chunks = chunks
+            vec = lambda n: ti.Vector.ndarray(self._lanes, ti.f32, max(n, 1))
+            self._lane_q = [vec(chunks * N) for _ in range(6)]   # qx, qy, qz, vx, vy, vz
+            self._lane_f = [vec(chunks * N) for _ in range(3)]
+            self._lane_c = [vec(chunks * C) for _ in range(6)]   # controller x, y, z, vx, vy, vz
+            cap = model.attach_capacity
+            self._lane_attach = ti.ndarray(ti.i32, max(chunks * C * cap * self._lanes, 1))
+            self._lane_rest = ti.ndarray(ti.f32, max(chunks * C * cap * self._lanes, 1))
 
     # -- boundary: physflow arrays <-> Taichi ndarrays ----------------------------------------
     def _load(self, state: State, control: Control) -> None:
@@ -133,6 +180,38 @@ class TaichiBackend:
             self._G.build_grid(self._q[0], p.collision_dist, m.particle_count, self._cell_start, self._cell_count,
                                self._cell_cursor, self._cell_particles)
 
+    def _frame_lanes(self, substeps: int) -> None:
+        """Pack the loaded state into lanes, run the frame kernel, unpack into slot 0."""
+        m, p, ti = self.model, self.model.params, self._ti
+        B, N, C, L = m.world_count, m.particle_count, m.controller_count, self._lanes
+        q, qd = self._q[0].to_numpy(), self._qd[0].to_numpy()
+        for k, arr in enumerate((q, qd)):
+            packed = to_lanes(arr.reshape(B, N, 3), L)
+            for d in range(3):
+                self._lane_q[3 * k + d].from_numpy(packed[d])
+        if C:
+            cq, cqd = self._cq[0].to_numpy(), self._cqd.to_numpy()
+            for k, arr in enumerate((cq, cqd)):
+                packed = to_lanes(arr.reshape(B, C, 3), L)
+                for d in range(3):
+                    self._lane_c[3 * k + d].from_numpy(packed[d])
+            cap = m.attach_capacity
+            for nd, src, fill in ((self._lane_attach, self._attach_particle, -1), (self._lane_rest, self._attach_rest, 1)):
+                a = src.to_numpy().reshape(B, C * cap)
+                a = np.concatenate([a, np.full((self._chunks * L - B, C * cap), fill, a.dtype)])
+                nd.from_numpy(np.ascontiguousarray(a.reshape(self._chunks, L, C * cap).transpose(0, 2, 1)).ravel())
+        cy = _controller_stiffness(p.controller_Y, p.spring_Y_min, p.spring_Y_max)
+        g = p.gravity
+        self._L.simulate_frame_lanes(
+            L, substeps, p.dt, *self._lane_q, *self._lane_c, self._springs, self._spring_k, self._stiffness,
+            self._lane_attach, self._lane_rest, cy, self._inv_mass, p.dashpot_damping, g[0], g[1], g[2],
+            math.exp(-p.dt * p.drag_damping), p.ground_height, p.ground_elasticity, p.ground_friction, N, C,
+            *self._lane_f)
+        self._q[0].from_numpy(from_lanes([a.to_numpy() for a in self._lane_q[:3]], B, N))
+        self._qd[0].from_numpy(from_lanes([a.to_numpy() for a in self._lane_q[3:]], B, N))
+        if C:
+            self._cq[0].from_numpy(from_lanes([a.to_numpy() for a in self._lane_c[:3]], B, C))
+
     def _store(self, state: State, slot: int) -> None:
         state.particle_q.assign(self._q[slot].to_numpy())
         state.particle_qd.assign(self._qd[slot].to_numpy())
@@ -147,6 +226,10 @@ class TaichiBackend:
 
     def simulate_frame(self, state: State, control: Control, substeps: int) -> None:
         self._load(state, control)
+        if self.mode == "lanes":
+            self._frame_lanes(substeps)
+            self._store(state, 0)
+            return
         a = 0
         for _ in range(substeps):
             self._substep(a, 1 - a, self.model.params.dt)
@@ -159,7 +242,7 @@ class TaichiBackend:
         drag = math.exp(-dt * p.drag_damping)
         g = self._ti.Vector(list(p.gravity), dt=self._ti.f32)
         N, C = m.particle_count, m.controller_count
-        if self.mode == "fused":
+        if self.mode in ("lanes", "gather"):  # a lone substep (``step``) of "lanes" runs as "gather"
             self._F.simulate_substep_gather(
                 dt, self._q[a], self._qd[a], self._cq[a], self._cqd, self._offsets, self._partner, self._entry,
                 self._spring_k, self._stiffness, self._attach_particle, self._attach_rest, cy, self._inv_mass,
