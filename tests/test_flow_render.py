@@ -36,9 +36,7 @@ def run_stages(width, height, frames, scale_error, seed=0):
     masks = SegmentationGrounder().masks(video, "box")
     tracks = LucasKanadeTracker().track(video, depth, masks[0], support_masks=masks)
     flow, report = ground_tracks(tracks, masks, object_name="box", object_kind="rigid")
-    # Recover which tracks grounding kept by matching first-frame points.
-    idx = [int(np.argmin(np.linalg.norm(tracks.points[0] - p, axis=1))) for p in flow.points[0]]
-    truth = true_flow(video, tracks.pixels[0, idx])
+    truth = true_flow(video, tracks.pixels[0, report.kept_index])
     err = np.linalg.norm(flow.points - truth, axis=2)[flow.visible]
     return video, cal, flow, report, err
 

@@ -127,7 +127,7 @@ def test_grounding_drops_off_mask_short_jumping_and_non_rigid_tracks():
     pts[5:, 3, 2] += 0.01 * np.arange(1, 8)  # slides off the rigid body, 1 cm per frame
     flow, report = ground_tracks(Tracks3D(pts, vis, px, 10), masks, object_name="box", object_kind="rigid")
     assert (report.off_mask, report.too_short, report.jumping, report.non_rigid) == (1, 1, 1, 1)
-    assert report.kept == flow.point_count == 56
+    assert report.kept == flow.point_count == 56 and list(report.kept_index) == list(range(4, 60))
     np.testing.assert_allclose(flow.points, tracks.points[:, 4:], atol=1e-6)
 
 

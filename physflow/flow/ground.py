@@ -8,7 +8,7 @@ first-frame neighbours.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -48,7 +48,10 @@ class MaskFileGrounder:
 
 @dataclass(frozen=True)
 class GroundingReport:
-    """How many tracks each filter removed (counts of tracks)."""
+    """How many tracks each filter removed (counts of tracks), and which input tracks were kept.
+
+    ``kept_index``: (K,) int indices into the input tracks of the flow's points, in order.
+    """
 
     tracks_in: int
     off_mask: int
@@ -56,6 +59,7 @@ class GroundingReport:
     jumping: int
     non_rigid: int
     kept: int
+    kept_index: np.ndarray = field(default=None, repr=False, compare=False)
 
 
 def _on_mask(pixels: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -142,8 +146,8 @@ def ground_tracks(tracks: Tracks3D, masks: np.ndarray, *, object_name: str, obje
     points, visible, idx = points[:, calm], visible[:, calm], idx[calm]
     rigid = _rigidity_score(points, visible, neighbours) <= rigidity_tolerance
     non_rigid = int((~rigid).sum())
-    points, visible = points[:, rigid], visible[:, rigid]
-    report = GroundingReport(n_in, off_mask, too_short, jumping, non_rigid, int(points.shape[1]))
+    points, visible, idx = points[:, rigid], visible[:, rigid], idx[rigid]
+    report = GroundingReport(n_in, off_mask, too_short, jumping, non_rigid, int(points.shape[1]), idx)
     if points.shape[1] == 0:
         raise FlowFormatError(f"ground_tracks: no track of {object_name!r} survived grounding ({report})")
     flow = ObjectFlow(points=points, visible=visible, fps=tracks.fps, object_name=object_name,

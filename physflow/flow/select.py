@@ -35,7 +35,7 @@ class TargetRegion:
 
 @dataclass(frozen=True)
 class PlausibilityScore:
-    """Components in metres (acceleration in m/frame^2) and the combined cost (dimensionless)."""
+    """Components in metres (acceleration in m/s^2) and the combined cost (dimensionless)."""
 
     acceleration: float
     rigidity: float
@@ -64,7 +64,8 @@ class GeometricSelector:
     Args:
         table_height: z [m] of the table surface the object must not pass through.
         target: the target region, or None to skip that term.
-        max_acceleration: [m/frame^2] largest median point acceleration of a plausible flow.
+        max_acceleration: [m/s^2] largest median point acceleration of a plausible flow (a hand
+            moving an object stays well under 1.5 g; a video that teleports it does not).
         max_rigidity: [m] largest median Kabsch residual (rigid/articulated objects only).
         max_penetration: [m] how far below the table the lowest points may go.
         max_target: [m] largest median distance of the final points beyond the target radius.
@@ -75,7 +76,7 @@ class GeometricSelector:
     """
 
     def __init__(self, table_height: float, target: TargetRegion | None = None, *,
-                 max_acceleration: float = 0.015, max_rigidity: float = 0.01,
+                 max_acceleration: float = 15.0, max_rigidity: float = 0.01,
                  max_penetration: float = 0.01, max_target: float = 0.05,
                  object_points: np.ndarray | None = None, min_track_share: float = 0.4) -> None:
         self.table_height, self.target = float(table_height), target
@@ -91,7 +92,7 @@ class GeometricSelector:
             ok = vis[t - 1] & vis[t] & vis[t + 1]
             if ok.any():
                 a = pts[t + 1, ok] - 2 * pts[t, ok] + pts[t - 1, ok]
-                acc = max(acc, float(np.median(np.linalg.norm(a, axis=1))))
+                acc = max(acc, float(np.median(np.linalg.norm(a, axis=1))) * flow.fps**2)
         rigidity = 0.0
         lowest = [np.percentile(pts[t, vis[t], 2], 2) for t in range(flow.frame_count) if vis[t].any()]
         if flow.object_kind != "deformable":
@@ -115,7 +116,7 @@ class GeometricSelector:
             to_flow, _ = cKDTree(final).query(self.target.points)
             target = max(0.0, max(float(np.median(to_target)), float(np.median(to_flow))) - self.target.radius)
         values = {"acceleration": acc, "rigidity": rigidity, "penetration": penetration, "target": target}
-        reasons = tuple(f"{k} {v:.4f} > {self.limits[k]:.4f}" for k, v in values.items() if v > self.limits[k])
+        reasons = tuple(f"{k} {v:.4g} > {self.limits[k]:.4g}" for k, v in values.items() if v > self.limits[k])
         cost = float(sum(v / self.limits[k] for k, v in values.items()))
         return PlausibilityScore(acc, rigidity, penetration, target, cost, not reasons, reasons)
 
