@@ -1,0 +1,369 @@
+"""PhysTwin-style system identification of a spring-mass model from observed motion.
+
+    result = identify(builder, observation, params=SimParams(...), space=ParamSpace([...]),
+                      initial={"spring_Y": 3e4, ...}, config=IdentifyConfig())
+    result.save("rope_twin.npz")              # parameters plus topology (physflow.sim.identify_io)
+    model = result.finalize("cpu", world_count=64)   # or GrippedRope(result.model("cpu"), ...)
+
+Stage 1 (``fit_globals``): CMA-ES over normalised global parameters (``ParamSpace``), each
+candidate one forward simulation of the whole observed motion (any registered backend; the Warp
+backend's fused CPU kernel by default); objective = mean tracking distance (+ Chamfer).
+Stage 2 (``fit_springs``): Adam on per-spring log-stiffness and chosen globals (by default the
+ground contact scalars; also dashpot and drag) through ``wp.Tape``, backpropagating through one frame of substeps at a time (``FrameTape``),
+stepping after every frame; loss = tracking + Chamfer + acceleration (``identify_loss``).
+Only the Warp backend has gradients: Taichi or Newton backends are refused for stage 2.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .builder import SpringMassBuilder
+from .errors import SimulationDivergedError
+from .identify_loss import LossWeights, MotionObservation, ObservationError, tracking_error, trajectory_loss
+from .identify_params import GLOBAL_STIFFNESS, TOPOLOGY_PARAMS, ParamSpace
+from .params import SimParams
+
+__all__ = ["IdentifyConfig", "identify", "fit_globals", "fit_springs", "simulate_path", "GRADIENT_BACKENDS",
+           "DIVERGED_LOSS", "STAGE2_GLOBALS"]
+
+log = logging.getLogger("physflow.identify")
+GRADIENT_BACKENDS = ("warp",)
+DIVERGED_LOSS = 10.0  # [m] stage-1 objective of a candidate whose simulation diverged
+STAGE2_GLOBALS = ("dashpot_damping", "drag_damping", "ground_elasticity", "ground_friction")
+_STAGE2_LOG = (True, True, False, False)  # dashpot and drag are stepped in log space (kept > 0)
+_STAGE2_BOUNDS = ((-np.inf, np.inf), (-np.inf, np.inf), (0.0, 1.0), (0.0, 2.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class IdentifyConfig:
+    """Settings of both stages.
+
+    Attributes:
+        cma_iterations: stage-1 CMA-ES generations (PhysTwin: ~20).
+        cma_population: candidates per generation (None: CMA-ES's default 4 + 3 ln D).
+        cma_sigma: initial step in unit coordinates (PhysTwin: 1/6).
+        seed: CMA-ES seed.
+        adam_epochs: stage-2 passes over the observed frames (one Adam step per frame).
+        adam_lr: Adam learning rate of log Y (PhysTwin: 1e-3 for long real sequences).
+        window_frames: frames per taped window; backpropagation is truncated to it (PhysTwin: 1).
+        step_every: "frame" (PhysTwin: an Adam step after every taped window) or "epoch" (one
+            step per pass with the windows' truncated gradients summed).
+        global_lr: Adam learning rate of the stage-2 globals (log dashpot, log drag, e, mu).
+        stage2_globals: the globals stage 2 also fits (of ``STAGE2_GLOBALS``, e.g. PhysTwin's
+            contact scalars). Off by default: through stick-slip ground contact the one-frame
+            gradient of friction and restitution disagrees with finite differences by tens of
+            percent, and stage 1 already fits them well.
+        weights: loss weights.
+        backend: forward backend of stage 1; stage 2 needs one of ``GRADIENT_BACKENDS``.
+        progress: show a tqdm bar with the loss (logging at INFO happens either way).
+    """
+
+    cma_iterations: int = 20
+    cma_population: int | None = None
+    cma_sigma: float = 1.0 / 6.0
+    seed: int = 0
+    adam_epochs: int = 10
+    adam_lr: float = 1e-3
+    global_lr: float = 1e-2
+    step_every: str = "frame"
+    window_frames: int = 1
+    stage2_globals: tuple = ()
+    weights: LossWeights = field(default_factory=LossWeights)
+    backend: str = "warp"
+    progress: bool = False
+
+    def __post_init__(self):
+        if self.cma_iterations < 0 or self.adam_epochs < 0:
+            raise ValueError(f"cma_iterations and adam_epochs must be >= 0, got {self.cma_iterations}, "
+                             f"{self.adam_epochs}")
+        if self.cma_population is not None and self.cma_population < 2:
+            raise ValueError(f"cma_population must be >= 2, got {self.cma_population}")
+        if not (0 < self.cma_sigma <= 1):
+            raise ValueError(f"cma_sigma must lie in (0, 1], got {self.cma_sigma}")
+        if not (self.adam_lr >= 0 and self.global_lr >= 0):
+            raise ValueError(f"learning rates must be >= 0, got {self.adam_lr}, {self.global_lr}")
+        if self.window_frames < 1:
+            raise ValueError(f"window_frames must be >= 1, got {self.window_frames}")
+        if self.step_every not in ("frame", "epoch"):
+            raise ValueError(f"step_every must be 'frame' or 'epoch', got {self.step_every!r}")
+        unknown = [n for n in self.stage2_globals if n not in STAGE2_GLOBALS]
+        if unknown:
+            raise ValueError(f"stage2_globals {unknown} cannot be fitted by gradient; choose from {STAGE2_GLOBALS}")
+
+
+# -- forward simulation of an observed motion -----------------------------------------------------
+def simulate_path(model, controller_path: np.ndarray, *, backend: str = "warp", solver=None) -> np.ndarray:
+    """Simulate ``model`` (world 0, from rest) along ``controller_path`` (T, C, 3) [m]; returns (T, N, 3) [m].
+
+    Within a frame the controllers move at constant velocity; at each frame start they are put
+    exactly on the path. Raises ``SimulationDivergedError`` if the simulation blows up.
+    """
+    from .solver import Solver
+
+    path = np.asarray(controller_path, dtype=np.float64)
+    if path.ndim != 3 or path.shape[1] != model.controller_count or path.shape[2] != 3:
+        raise ObservationError(f"controller path must have shape (T, {model.controller_count}, 3), got {path.shape}")
+    solver = solver or Solver(model, backend=backend)
+    state, control = model.state(), model.control()
+    fdt = model.params.frame_dt
+    traj = np.empty((len(path), model.particle_count, 3))
+    traj[0] = state.positions()[0]
+    for t in range(len(path) - 1):
+        if model.controller_count:
+            state.set_controller_positions(path[t])
+            control.set_controller_velocity((path[t + 1] - path[t]) / fdt)
+        solver.simulate(state, control, frames=1)
+        traj[t + 1] = state.positions()[0]
+    return traj
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, leave=False)
+
+
+# -- stage 1 --------------------------------------------------------------------------------------
+def _candidate(builder_for, base: SimParams, space: ParamSpace, values: dict, device: str):
+    """The model of one candidate: topology (rebuilt if searched), params and global stiffness."""
+    topo = tuple(values.get(n) for n in TOPOLOGY_PARAMS) if space.has_topology else None
+    builder = builder_for(topo)
+    model = builder.finalize(device, params=ParamSpace.sim_params(base, values))
+    if GLOBAL_STIFFNESS in values:
+        model.set_spring_stiffness(values[GLOBAL_STIFFNESS])
+    return model
+
+
+def fit_globals(builder_for, observation: MotionObservation, *, params: SimParams, space: ParamSpace,
+                initial: dict, config: IdentifyConfig = IdentifyConfig(), device: str = "cpu"):
+    """Stage 1: CMA-ES over ``space`` from ``initial`` values; returns (best values, history).
+
+    ``builder_for(topology)`` returns the builder to simulate (``topology`` is None or the
+    (object_radius, object_max_neighbours) candidate). history: per generation, the best
+    objective so far [m].
+    """
+    import cma
+
+    x0 = space.to_unit(initial)
+
+    def objective(u) -> float:
+        values = space.to_values(u)
+        model = _candidate(builder_for, params, space, values, device)
+        idx = observation.check_model(model.rest_positions, model.controller_count, model.params.frame_dt)
+        try:
+            traj = simulate_path(model, observation.controller_points, backend=config.backend)
+        except SimulationDivergedError:
+            return DIVERGED_LOSS
+        loss = trajectory_loss(traj, observation, idx, config.weights)
+        return loss if math.isfinite(loss) else DIVERGED_LOSS
+
+    best_u, best_f = x0.copy(), objective(x0)
+    history = [best_f]
+    log.info("stage 1: initial objective %.6g m", best_f)
+    if config.cma_iterations == 0:
+        return space.to_values(best_u), history
+    opts = {"bounds": [0.0, 1.0], "seed": int(config.seed) + 1, "verbose": -9, "maxiter": config.cma_iterations}
+    if config.cma_population:
+        opts["popsize"] = int(config.cma_population)
+    es = cma.CMAEvolutionStrategy(x0, config.cma_sigma, opts)
+    bar = _progress(config.cma_iterations, "identify stage 1 (CMA-ES)", config.progress)
+    for it in range(config.cma_iterations):
+        xs = es.ask()
+        fs = [objective(x) for x in xs]
+        es.tell(xs, fs)
+        k = int(np.argmin(fs))
+        if fs[k] < best_f:
+            best_u, best_f = np.asarray(xs[k]).copy(), fs[k]
+        history.append(best_f)
+        log.info("stage 1 iteration %d: best %.6g m (generation min %.6g)", it + 1, best_f, fs[k])
+        if bar is not None:
+            bar.set_postfix(loss=f"{best_f:.3e}")
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return space.to_values(best_u), history
+
+
+# -- stage 2 --------------------------------------------------------------------------------------
+class _Adam:
+    """Adam on a NumPy vector (Kingma & Ba; bias-corrected moments)."""
+
+    def __init__(self, size: int, lr: float, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8):
+        self.lr, self.b1, self.b2, self.eps = lr, beta1, beta2, eps
+        self.m = np.zeros(size)
+        self.v = np.zeros(size)
+        self.t = 0
+
+    def step(self, x: np.ndarray, grad: np.ndarray) -> np.ndarray:
+        self.t += 1
+        self.m = self.b1 * self.m + (1 - self.b1) * grad
+        self.v = self.b2 * self.v + (1 - self.b2) * grad * grad
+        m_hat = self.m / (1 - self.b1 ** self.t)
+        v_hat = self.v / (1 - self.b2 ** self.t)
+        return x - self.lr * m_hat / (np.sqrt(v_hat) + self.eps)
+
+
+def frame_targets(observation: MotionObservation, particle_index: np.ndarray, t: int, weights: LossWeights,
+                  device):
+    """Loss targets of the step from frame t to t+1 (tracking at t+1, acceleration at t, cloud at t+1)."""
+    from .identify_tape import FrameTargets
+
+    vis = observation.visible
+    pts = observation.points
+    nvis = int(vis[t + 1].sum())
+    track_w = vis[t + 1] / max(nvis, 1)
+    accel = np.zeros_like(pts[0])
+    accel_w = np.zeros(len(track_w))
+    if t >= 1 and weights.acceleration > 0:
+        ok = vis[t + 1] & vis[t] & vis[t - 1]
+        accel = pts[t + 1] - 2.0 * pts[t] + pts[t - 1]
+        accel_w = weights.acceleration * ok / max(int(ok.sum()), 1)
+    cloud = None if observation.clouds is None else observation.clouds[t + 1]
+    return FrameTargets(device, particle_index, pts[t + 1], track_w, accel, accel_w, cloud=cloud,
+                        chamfer_weight=weights.chamfer if cloud is not None else 0.0)
+
+
+def check_gradient_backend(backend: str) -> None:
+    """Raise ``NotImplementedError`` for a backend without gradients (stage 2 needs Warp's tape)."""
+    if backend not in GRADIENT_BACKENDS:
+        raise NotImplementedError(f"backend {backend!r} has no gradients: stage 2 of identification backpropagates "
+                                  f"through wp.Tape and needs one of {GRADIENT_BACKENDS}; run stage 1 with "
+                                  f"{backend!r} (IdentifyConfig.backend) and stage 2 with 'warp'")
+
+
+def fit_springs(model, observation: MotionObservation, *, config: IdentifyConfig = IdentifyConfig(),
+                backend: str = "warp"):
+    """Stage 2: Adam on per-spring log Y and on the globals named in ``config.stage2_globals``.
+
+    ``model`` supplies topology, params and the starting log Y. Every epoch runs the observed
+    motion from rest, one taped frame at a time from the simulation's own (detached) state, with
+    one Adam step per frame. Returns (log Y (spring_count,), globals dict, per-epoch mean frame
+    loss [m^2]).
+    """
+    from .identify_tape import FrameTape
+
+    check_gradient_backend(backend)
+    if model.params.particle_collision:
+        raise NotImplementedError("stage 2 does not differentiate particle-particle collision; "
+                                  "set SimParams.particle_collision=False for identification")
+    p = model.params
+    idx = observation.check_model(model.rest_positions, model.controller_count, p.frame_dt)
+    log_y = model.spring_log_stiffness.numpy().astype(np.float64)
+    values = np.array([getattr(p, n) for n in STAGE2_GLOBALS], dtype=np.float64)
+    learn = np.array([n in config.stage2_globals for n in STAGE2_GLOBALS])
+    is_log = np.array(_STAGE2_LOG) & (values > 0)
+    learn &= ~(np.array(_STAGE2_LOG) & (values <= 0))  # a zero dashpot/drag stays zero
+    control = model.control()
+    W = config.window_frames
+    tape = FrameTape(model, control, log_y, values, frames=W)
+    targets = [frame_targets(observation, idx, t, config.weights, model.device)
+               for t in range(observation.frame_count - 1)]
+    adam_y = _Adam(len(log_y), config.adam_lr)
+    adam_g = _Adam(len(values), config.global_lr)
+    hi = math.log(p.spring_Y_max)
+    lo = math.log(p.spring_Y_min) + 1e-3 if p.spring_Y_min > 0 else -math.inf
+    bounds = np.array(_STAGE2_BOUNDS)
+    path = observation.controller_points
+    starts = list(range(0, len(targets), W))
+    history = []
+    bar = _progress(config.adam_epochs, "identify stage 2 (Adam)", config.progress)
+    for epoch in range(config.adam_epochs):
+        q = model.rest_positions.copy()
+        qd = np.zeros_like(q)
+        q_prev = q.copy()
+        losses = []
+        acc_y, acc_g = np.zeros_like(log_y), np.zeros_like(values)
+        for t in starts:
+            w = min(W, len(targets) - t)
+            tape.set_history(q_prev)
+            loss = tape.run(q, qd, path[t:t + w + 1], targets[t:t + w])
+            if not math.isfinite(loss):
+                raise SimulationDivergedError(f"stage 2 diverged in epoch {epoch}, frames {t}..{t + w}: loss {loss}",
+                                              frame=t, particles=[])
+            grad_y, grad_g = tape.backward()
+            acc_y, acc_g = acc_y + np.nan_to_num(grad_y), acc_g + np.nan_to_num(grad_g)
+            if config.step_every == "frame" or t == starts[-1]:
+                log_y = np.clip(adam_y.step(log_y, acc_y), lo, hi)
+                tape.log_stiffness.assign(log_y.astype(np.float32))
+                if learn.any() and config.global_lr > 0:
+                    u = np.where(is_log, np.log(np.maximum(values, 1e-30)), values)
+                    g = np.where(learn, acc_g * np.where(is_log, values, 1.0), 0.0)
+                    u = np.where(learn, adam_g.step(u, g), u)
+                    values = np.clip(np.where(is_log, np.exp(u), u), bounds[:, 0], bounds[:, 1])
+                    tape.globals.assign(values.astype(np.float32))
+                acc_y, acc_g = np.zeros_like(acc_y), np.zeros_like(acc_g)
+            q, qd, q_prev = tape.final_state()
+            losses.append(loss / w)
+        history.append(float(np.mean(losses)))
+        log.info("stage 2 epoch %d: mean frame loss %.6g m^2", epoch + 1, history[-1])
+        if bar is not None:
+            bar.set_postfix(loss=f"{history[-1]:.3e}")
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return log_y, dict(zip(STAGE2_GLOBALS, values.tolist())), history
+
+
+# -- both stages ----------------------------------------------------------------------------------
+def identify(builder: SpringMassBuilder, observation: MotionObservation, *, params: SimParams, space: ParamSpace,
+             initial: dict, config: IdentifyConfig = IdentifyConfig(), rebuild=None, device: str = "cpu"):
+    """Fit ``builder``'s object to ``observation``: stage 1 (CMA-ES on ``space``), then stage 2 (Adam).
+
+    Args:
+        builder: topology from the first observed frame, with the controllers attached.
+        observation: the observed motion (frame 0 = the builder's rest pose, at rest).
+        params: known settings (dt, substeps, gravity, ...) and the values of unsearched globals.
+        space: the searched globals; ``initial``: their starting values by name.
+        rebuild: ``rebuild(object_radius, object_max_neighbours) -> SpringMassBuilder``, needed
+            when ``space`` searches the topology.
+    Returns an ``IdentifiedModel``; ``info`` holds the loss histories and seconds per stage.
+    """
+    from .identify_io import IdentifiedModel
+
+    if config.adam_epochs:
+        check_gradient_backend("warp")
+    if space.has_topology and rebuild is None:
+        raise ValueError(f"space searches {[n for n in space.names if n in TOPOLOGY_PARAMS]}: pass rebuild="
+                         "callable(object_radius, object_max_neighbours) -> SpringMassBuilder")
+    if GLOBAL_STIFFNESS in space.names:
+        r = space.ranges[space.names.index(GLOBAL_STIFFNESS)]
+        if r.high > params.spring_Y_max or r.low <= params.spring_Y_min:
+            raise ValueError(f"spring_Y search range [{r.low}, {r.high}] must lie inside (spring_Y_min, spring_Y_max]"
+                             f" = ({params.spring_Y_min}, {params.spring_Y_max}] of params")
+    observation.check_model(builder.positions(), builder.controller_count, params.frame_dt)
+    cache: dict = {}
+
+    def builder_for(topology):
+        if topology is None:
+            return builder
+        key = (round(float(topology[0]), 4), int(topology[1]))
+        if key not in cache:
+            cache[key] = rebuild(*key)
+        return cache[key]
+
+    t0 = time.perf_counter()
+    values, hist1 = fit_globals(builder_for, observation, params=params, space=space, initial=initial,
+                                config=config, device=device)
+    t1 = time.perf_counter()
+    model = _candidate(builder_for, params, space, values, device)
+    log_y, hist2 = model.spring_log_stiffness.numpy().astype(np.float64), []
+    if config.adam_epochs:
+        log_y, learned, hist2 = fit_springs(model, observation, config=config)
+        learned = {k: v for k, v in learned.items() if k in config.stage2_globals}
+        model.params = model.params.replace(**learned)
+        values = {**values, **learned}
+    t2 = time.perf_counter()
+    fitted = dict(values)
+    if GLOBAL_STIFFNESS in fitted:
+        fitted[GLOBAL_STIFFNESS] = float(np.exp(np.mean(log_y)))  # geometric mean after stage 2
+    info = {"stage1_seconds": t1 - t0, "stage2_seconds": t2 - t1, "stage1_history": hist1,
+            "stage2_history": hist2, "stage1_values": values}
+    return IdentifiedModel.from_model(model, log_stiffness=log_y, fitted=fitted, info=info)

@@ -1,0 +1,117 @@
+"""Synthetic identification problems: a rope with hidden parameters, moved along known paths.
+
+The rope is a chain of particles (structural and next-but-one springs) lying on the ground; one
+controller point above its first particle grips it. Each path drags the end along the ground
+(friction), lifts it with a sudden start and stop (stretch: stiffness and dashpot) and holds it
+while the rope swings (drag). The training path and the held-out path differ in direction,
+speed and height, so the held-out error measures the fitted model, not a memorised motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .builder import SpringMassBuilder
+from .identify_loss import MotionObservation
+from .params import SimParams
+
+__all__ = ["RopeProblem", "rope_problem", "waypoint_path", "TRAIN_WAYPOINTS", "HELDOUT_WAYPOINTS",
+           "observe"]
+
+# (time [s], controller displacement from its start [m]) — piecewise linear between them
+TRAIN_WAYPOINTS = [(0.0, (0.0, 0.0, 0.0)), (0.06, (0.0, 0.0, 0.0)), (0.42, (0.02, 0.16, 0.0)),
+                   (0.62, (0.06, 0.18, 0.20)), (0.66, (0.06, 0.18, 0.20)), (0.76, (0.04, 0.17, 0.14))]
+HELDOUT_WAYPOINTS = [(0.0, (0.0, 0.0, 0.0)), (0.05, (0.0, 0.0, 0.0)), (0.35, (0.10, -0.10, 0.0)),
+                     (0.50, (0.12, -0.10, 0.16)), (0.75, (0.12, 0.0, 0.18)), (0.80, (0.12, 0.0, 0.18))]
+
+
+def waypoint_path(waypoints, start, frame_count: int, frame_dt: float) -> np.ndarray:
+    """Controller positions (T, 1, 3) [m]: ``start`` plus the piecewise-linear displacement; held after the last."""
+    times = np.array([w[0] for w in waypoints])
+    disp = np.array([w[1] for w in waypoints], dtype=np.float64)
+    t = np.arange(frame_count) * frame_dt
+    out = np.stack([np.interp(t, times, disp[:, a]) for a in range(3)], axis=1)
+    return (np.asarray(start, dtype=np.float64) + out)[:, None, :]
+
+
+@dataclass
+class RopeProblem:
+    """A hidden-parameter rope and its observed motions.
+
+    Attributes:
+        builder: the true rope (per-spring Y set), with its controller attached.
+        params: the true ``SimParams`` (dashpot, drag, ground friction, ...).
+        true_stiffness: (spring_count,) true Y [N].
+        train, heldout: observations along ``TRAIN_WAYPOINTS`` and ``HELDOUT_WAYPOINTS``.
+    """
+
+    builder: SpringMassBuilder
+    params: SimParams
+    true_stiffness: np.ndarray
+    train: MotionObservation
+    heldout: MotionObservation
+
+    def guess_builder(self, stiffness: float) -> SpringMassBuilder:
+        """The same topology with every spring at ``stiffness`` Y [N] (an initial guess)."""
+        return rope_builder(self.builder.particle_count, stiffness)
+
+
+def chain_springs(count: int) -> list[tuple[int, int]]:
+    """Spring pairs of a chain: (k, k+1) and (k, k+2), in builder order."""
+    pairs = []
+    for k in range(count - 1):
+        pairs.append((k, k + 1))
+        if k + 2 < count:
+            pairs.append((k, k + 2))
+    return pairs
+
+
+def rope_builder(count: int, stiffness, *, length: float = 0.5, height: float = 0.002,
+                 grip_height: float = 0.015) -> SpringMassBuilder:
+    """A chain of ``count`` particles along x on the ground, gripped above particle 0 by one controller.
+
+    ``stiffness`` is one Y [N] or a per-spring array in the chain's spring order.
+    """
+    b = SpringMassBuilder()
+    ids = b.add_particles(np.linspace((0.0, 0.0, height), (length, 0.0, height), count))
+    pairs = chain_springs(count)
+    y = np.broadcast_to(np.asarray(stiffness, dtype=np.float64), (len(pairs),))
+    for (i, j), value in zip(pairs, y):
+        b.add_spring(ids[i], ids[j], stiffness=float(value))
+    c = b.add_controller((0.0, 0.0, height + grip_height))
+    b.attach_controller(c, ids[:3])
+    return b
+
+
+def observe(builder: SpringMassBuilder, params: SimParams, controller_path: np.ndarray,
+            backend: str = "warp") -> MotionObservation:
+    """Simulate ``builder`` along ``controller_path`` (T, C, 3) and observe every particle, always visible."""
+    from .identify import simulate_path
+
+    model = builder.finalize("cpu", params=params)
+    traj = simulate_path(model, controller_path, backend=backend)
+    T, N = traj.shape[:2]
+    return MotionObservation(points=traj, visible=np.ones((T, N), dtype=bool), controller_points=controller_path,
+                             fps=1.0 / params.frame_dt)
+
+
+def rope_problem(*, count: int = 40, stiffness=2e3, halves_ratio: float = 1.0, frames: int = 26,
+                 params: SimParams | None = None) -> RopeProblem:
+    """A rope whose springs have Y = ``stiffness`` [N], the second half ``halves_ratio`` times that.
+
+    ``params`` holds the hidden globals (default: dashpot 8, drag 1.5, ground friction 0.5 at
+    dt 2.5e-4 and 128 substeps per frame, 31.25 fps).
+    """
+    params = params or SimParams(dt=2.5e-4, substeps=128, dashpot_damping=8.0, drag_damping=1.5,
+                                 ground_friction=0.5, ground_elasticity=0.3, controller_Y=1e4, spring_Y_max=1e5)
+    keys = np.array(chain_springs(count))
+    y = np.full(len(keys), float(stiffness))
+    y[keys.mean(axis=1) >= (count - 1) / 2.0] *= halves_ratio
+    builder = rope_builder(count, y)
+    start = builder.positions()[0] + (0.0, 0.0, 0.015)
+    fdt = params.frame_dt
+    train = observe(builder, params, waypoint_path(TRAIN_WAYPOINTS, start, frames, fdt))
+    heldout = observe(builder, params, waypoint_path(HELDOUT_WAYPOINTS, start, frames, fdt))
+    return RopeProblem(builder=builder, params=params, true_stiffness=y, train=train, heldout=heldout)
