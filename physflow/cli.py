@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+from physflow.config import ROBOTS
 
 
 def _demo(args) -> int:
@@ -20,6 +23,73 @@ def _demo(args) -> int:
     return 0
 
 
+def _quiet_libraries() -> None:
+    import logging
+    import warnings
+
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+    warnings.filterwarnings("ignore")
+    logging.getLogger("mani_skill").setLevel(logging.ERROR)
+
+
+def _config_error(err) -> int:
+    print(f"physflow: config error:\n{err}", file=sys.stderr)
+    return 2
+
+
+def _run(args) -> int:
+    from physflow.config import ConfigError, load_config
+
+    try:
+        cfg = load_config(args.config).with_overrides(
+            robot=args.robot, seed=args.seed, output_dir=None if args.out is None else Path(args.out).resolve().parent)
+    except ConfigError as err:
+        return _config_error(err)
+    _quiet_libraries()
+    from physflow.run_outputs import summary_table
+    from physflow.run_task import run_task
+
+    results, folder = run_task(cfg, out_dir=None if args.out is None else Path(args.out).resolve(),
+                               show_progress=not args.no_progress)
+    print(summary_table(results))
+    print(f"wrote {folder}")
+    return 0
+
+
+def _eval(args) -> int:
+    from physflow.config import ConfigError, load_config
+
+    try:
+        configs = [load_config(p) for p in args.configs]
+        if args.robot is not None:
+            configs = [c.with_overrides(robot=args.robot) for c in configs]
+    except ConfigError as err:
+        return _config_error(err)
+    _quiet_libraries()
+    from physflow.evaluate import evaluate
+
+    report = evaluate(configs, trials=args.trials, out_dir=Path(args.out), first_seed=args.first_seed,
+                      show_progress=not args.no_progress)
+    print(report.text)
+    print(f"wrote {report.folder}")
+    return 0
+
+
+def _add_view(sub) -> None:
+    """``view`` comes from the viewer package; without it the command explains what is missing."""
+    try:
+        from physflow.viz.cli_view import add_view_parser
+    except ImportError as err:
+        view = sub.add_parser("view", help="interactive 3D viewer of a run (unavailable: see its message)")
+        view.add_argument("path")
+        message = f"the viewer is not available ({err}); reinstall physflow with its viz dependencies"
+        view.set_defaults(func=lambda args: (print(f"physflow view: error: {message}", file=sys.stderr), 2)[1])
+        return
+    add_view_parser(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="physflow", description="Physics-centred manipulation from 3D object flow.")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -28,6 +98,25 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--frames", type=int, default=60, help="frames at 30 fps (default: 60)")
     demo.add_argument("--device", default="cpu", help='"cpu" or "cuda:N"')
     demo.set_defaults(func=_demo)
+
+    run = sub.add_parser("run", help="run one task config end to end: observe, flow, plan, execute, evaluate")
+    run.add_argument("config", help="task config YAML (e.g. tasks/configs/straighten_rope_panda.yaml)")
+    run.add_argument("--robot", choices=ROBOTS, default=None, help="override the config's robot")
+    run.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    run.add_argument("--out", default=None, help="run folder (default: <output_dir>/<task>_<robot>_seed<S>)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run.set_defaults(func=_run)
+
+    ev = sub.add_parser("eval", help="seeded repeated runs of task configs; success, runtime, failure tables")
+    ev.add_argument("configs", nargs="+", help="task config YAML files")
+    ev.add_argument("--trials", type=int, default=10, help="seeds per config (default: 10)")
+    ev.add_argument("--first-seed", type=int, default=0, help="seed of the first trial (default: 0)")
+    ev.add_argument("--robot", choices=ROBOTS, default=None, help="override every config's robot")
+    ev.add_argument("--out", default="out/eval", help="evaluation folder; rerunning skips finished trials")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ev.set_defaults(func=_eval)
+
+    _add_view(sub)
     return ap
 
 

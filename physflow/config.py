@@ -6,8 +6,9 @@ not exist raises ``ConfigError`` naming the config file and the dotted key::
 
     tasks/configs/rope_panda.yaml: flow.candidates: Input should be a valid integer ...
 
-Relative paths in a config (``goal.keyframes``, ``flow.file``, ``output_dir``) are resolved
-against the folder of the config file, so a config works from any working directory.
+Relative input paths in a config (``goal.keyframes``, ``flow.file``) are resolved against the
+folder of the config file, so a config works from any working directory; ``output_dir`` is
+relative to the working directory.
 """
 
 from __future__ import annotations
@@ -202,9 +203,6 @@ def _validate(data: dict, source: Optional[Path]) -> TaskConfig:
         updates[section] = getattr(cfg, section).model_copy(update={attr: full})
     if cfg.flow.source == "file" and cfg.flow.file is None:
         raise ConfigError(f"{where}: flow.file: required when flow.source is 'file'")
-    out = resolve(cfg.output_dir) if source is not None else None
-    if out is not None:
-        updates["output_dir"] = out
     updates["source_file"] = source
     return cfg.model_copy(update=updates)
 

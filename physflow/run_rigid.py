@@ -69,7 +69,8 @@ def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecut
     u = env.unwrapped
     spec = u.task_spec()
     try:
-        motion = poses_from_flow(flow.points, flow.visible, bridge=True, seed=cfg.seed).poses
+        points = np.where(flow.visible[..., None], flow.points, 0.0)  # invisible entries may be NaN
+        motion = poses_from_flow(points, flow.visible, bridge=True, seed=cfg.seed).poses
     except DegenerateFlowError as err:
         return RigidExecution(None, np.zeros((0, 4, 4)), failure="tracking", message=str(err))
     if spec.object_kind == "articulated":  # a drawer translates: keep the rotation out of the noise

@@ -2,7 +2,7 @@
 task: PhysflowStraightenRope-v1
 robot: panda
 seed: 0
-output_dir: ../../out/runs
+output_dir: out/runs
 camera: {width: 320, height: 240}
 flow:
   candidates: 2

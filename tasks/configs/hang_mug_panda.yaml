@@ -1,0 +1,17 @@
+# hang the mug on the rack with the panda. Keys and defaults: physflow/config.py.
+task: PhysflowHangMug-v1
+robot: panda
+seed: 0
+output_dir: out/runs
+camera: {width: 320, height: 240}
+flow:
+  candidates: 3
+  implausible: [wrong_way]
+  frame_count: 31
+  fps: 12.0
+  track_grid: 24
+rigid:
+  approach_height: 0.10
+  steps_per_waypoint: 2
+  settle_steps: 10
+execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}

@@ -1,0 +1,22 @@
+# Straighten a rope with Spot (the `make demo` task). Keys and defaults: physflow/config.py.
+task: PhysflowStraightenRope-v1
+robot: spot_arm
+seed: 0
+output_dir: out/runs
+camera: {width: 320, height: 240}
+flow:
+  candidates: 2
+  frame_count: 31
+  fps: 12.0
+  track_grid: 24
+deformable:
+  planner: mppi
+  cost: correspondence
+  num_samples: 16
+  iterations: 2
+  horizon: 4
+  max_step: 0.05
+  env_steps_per_mpc_step: 2
+  extra_steps: 4
+  max_steps: 40
+execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}
