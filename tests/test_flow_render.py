@@ -5,21 +5,13 @@ import pytest
 
 from physflow.flow.calibrate import MedianScaleCalibrator
 from physflow.flow.depth import NoisyRenderedDepth
-from physflow.flow.geometry import project, transform_points, unproject
+from physflow.flow.geometry import project, unproject
 from physflow.flow.ground import SegmentationGrounder, ground_tracks
 from physflow.flow.motion import pose_matrix, rigid_pick_place_path
-from physflow.flow.track import LucasKanadeTracker, sample_depth
+from physflow.flow.track import LucasKanadeTracker
+from physflow.flow.truth import true_surface_motion
 
 pytestmark = pytest.mark.render
-
-
-def true_flow(video, flow_pixels0):
-    """True 3D motion (T, K, 3) of the surface points under first-frame pixels (K, 2)."""
-    masks = video.object_mask("box")
-    z0 = sample_depth(video.depth[0], flow_pixels0, 2, masks[0])
-    p0 = unproject(flow_pixels0, z0, video.intrinsics, video.camera_to_world())
-    local = transform_points(np.linalg.inv(video.object_poses[0]), p0)
-    return np.stack([transform_points(pose, local) for pose in video.object_poses])
 
 
 def run_stages(width, height, frames, scale_error, seed=0):
@@ -36,7 +28,7 @@ def run_stages(width, height, frames, scale_error, seed=0):
     masks = SegmentationGrounder().masks(video, "box")
     tracks = LucasKanadeTracker().track(video, depth, masks[0], support_masks=masks)
     flow, report = ground_tracks(tracks, masks, object_name="box", object_kind="rigid")
-    truth = true_flow(video, tracks.pixels[0, report.kept_index])
+    truth = true_surface_motion(video, tracks.pixels[0, report.kept_index], masks[0])
     err = np.linalg.norm(flow.points - truth, axis=2)[flow.visible]
     return video, cal, flow, report, err
 

@@ -1,0 +1,83 @@
+"""Imagined motions: paths, keyframes, candidates, and the simulated pulled rope."""
+
+import numpy as np
+import pytest
+
+from physflow.flow.candidates import IMPLAUSIBLE_KINDS, joint_candidates, rigid_candidates
+from physflow.flow.motion import keyframe_path, pose_matrix, rigid_pick_place_path, speed_profile
+
+
+@pytest.mark.parametrize("kind", ["min-jerk", "smoothstep", "sine", "linear"])
+def test_speed_profiles_are_monotone_from_0_to_1(kind):
+    s = np.linspace(0, 1, 101)
+    p = speed_profile(s, kind)
+    assert p[0] == pytest.approx(0) and p[-1] == pytest.approx(1) and (np.diff(p) >= -1e-12).all()
+
+
+def test_pick_place_path_lifts_carries_and_places():
+    start = pose_matrix([0, 0, 0.05], [1, 0, 0, 0])
+    goal = pose_matrix([0.2, 0.1, 0.07], [np.cos(0.5), 0, 0, np.sin(0.5)])
+    poses = rigid_pick_place_path(start, goal, 41, lift=0.08, carry_height=0.2)
+    np.testing.assert_allclose(poses[0], start, atol=1e-9)
+    np.testing.assert_allclose(poses[-1], goal, atol=1e-9)
+    assert poses[:, 2, 3].max() == pytest.approx(0.2)  # the obstacle clearance wins over the lift
+    # Horizontal motion happens only at the carry height: lift and lower are vertical.
+    moving = np.linalg.norm(np.diff(poses[:, :2, 3], axis=0), axis=1) > 1e-9
+    assert (poses[1:, 2, 3][moving] > 0.19).all()
+    assert np.allclose([np.linalg.det(p[:3, :3]) for p in poses], 1.0)
+
+
+def test_keyframes_are_passed_in_order_with_even_speed():
+    keys = np.stack([pose_matrix(p, [1, 0, 0, 0]) for p in ([0, 0, 0], [0, 0, 0.1], [0.3, 0, 0.1])])
+    poses = keyframe_path(keys, 41, profile="linear")
+    np.testing.assert_allclose(poses[[0, -1]], keys[[0, -1]], atol=1e-9)
+    # 0.1 m then 0.3 m: a quarter of the time on the first segment.
+    assert np.linalg.norm(poses[10, :3, 3] - keys[1, :3, 3]) < 1e-3
+    with pytest.raises(ValueError, match="keyframes"):
+        keyframe_path(keys[:1], 10)
+
+
+def test_rigid_candidates_natural_reach_goal_and_implausible_do_not():
+    start = pose_matrix([0, 0, 0.04], [1, 0, 0, 0])
+    goal = pose_matrix([0.15, 0.1, 0.04], [1, 0, 0, 0])
+    via = [pose_matrix([0, 0, 0.15], [1, 0, 0, 0]), pose_matrix([0.15, 0.1, 0.15], [1, 0, 0, 0])]
+    cands = rigid_candidates(start, goal, via, 41, count=3, implausible=IMPLAUSIBLE_KINDS, seed=4)
+    assert [c.label for c in cands] == ["natural-0", "natural-1", "natural-2", *IMPLAUSIBLE_KINDS]
+    for c in cands[:3]:
+        np.testing.assert_allclose(c.object_poses[-1][:3, 3], goal[:3, 3], atol=1e-9)
+        assert c.object_poses[:, 2, 3].min() >= 0.04 - 1e-9
+    sunk, jump, wrong = cands[3:]
+    assert sunk.object_poses[:, 2, 3].min() < -0.04
+    assert np.linalg.norm(np.diff(jump.object_poses[:, :3, 3], axis=0), axis=1).max() > 0.05
+    assert np.linalg.norm(wrong.object_poses[-1][:2, 3] - goal[:2, 3]) > 0.3
+    keys = np.stack([start, pose_matrix([0.05, 0, 0.3], [1, 0, 0, 0]), goal])
+    keyed = rigid_candidates(start, goal, via, 41, count=1, keyframes=keys)[0]
+    assert keyed.object_poses[:, 2, 3].max() == pytest.approx(0.3, abs=1e-6)  # keyframes override
+    with pytest.raises(ValueError, match="unknown kinds"):
+        rigid_candidates(start, goal, via, 41, count=1, implausible=("melt",))
+
+
+def test_drawer_candidates():
+    cands = joint_candidates(0.0, 0.15, 41, count=2, implausible=IMPLAUSIBLE_KINDS, seed=1)
+    assert [c.label for c in cands] == ["natural-0", "natural-1", "jump", "wrong_way"]
+    assert cands[0].joint_values[-1] == pytest.approx(0.15)
+    assert abs(cands[1].joint_values[-1] - 0.15) <= 0.01
+    assert cands[3].joint_values.max() <= 0.016 and cands[3].joint_values[-1] == pytest.approx(0.0)
+
+
+def test_pulled_rope_straightens_and_the_squeezed_one_does_not():
+    from physflow.flow.rope_motion import rope_candidates
+
+    n, length = 40, 0.3
+    s = np.linspace(0, 1, n)
+    start = np.c_[0.08 * np.sin(np.pi * s), (s - 0.5) * 0.2, np.full(n, 0.006)]  # a C shape
+    # rest length of this C is ~0.3 m; its straight goal of the same length:
+    arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(start, axis=0), axis=1))]
+    goal = np.c_[np.full(n, 0.03), arc - arc[-1] / 2, np.full(n, 0.006)]
+    natural, _, wrong = rope_candidates(start, goal, 25, count=1, implausible=("jump", "wrong_way"), seed=0)
+    final = natural.particles[-1]
+    end_to_end = np.linalg.norm(final[-1, :2] - final[0, :2])
+    assert end_to_end > 0.9 * arc[-1]
+    assert np.abs(final[:, 0] - 0.03).max() < 0.02  # every particle within 2 cm of the line
+    assert final[:, 2].min() > 0.006 - 1e-3        # nothing sinks below the table
+    assert np.linalg.norm(wrong.particles[-1][-1] - wrong.particles[-1][0]) < 0.5 * arc[-1]
