@@ -101,10 +101,11 @@ def rope_problem(*, count: int = 40, stiffness=2e3, halves_ratio: float = 1.0, f
                  params: SimParams | None = None) -> RopeProblem:
     """A rope whose springs have Y = ``stiffness`` [N], the second half ``halves_ratio`` times that.
 
-    ``params`` holds the hidden globals (default: dashpot 8, drag 1.5, ground friction 0.5 at
-    dt 2.5e-4 and 128 substeps per frame, 31.25 fps).
+    ``params`` holds the hidden globals (default: dashpot 100, drag 1.5, ground friction 0.5 at
+    dt 2.5e-4 and 128 substeps per frame, 31.25 fps). The dashpot damps in proportion to the
+    strain rate, so it shows only if it is large against Y/L: 100 against k ~ 1.6e5 N/m here.
     """
-    params = params or SimParams(dt=2.5e-4, substeps=128, dashpot_damping=8.0, drag_damping=1.5,
+    params = params or SimParams(dt=2.5e-4, substeps=128, dashpot_damping=100.0, drag_damping=1.5,
                                  ground_friction=0.5, ground_elasticity=0.3, controller_Y=1e4, spring_Y_max=1e5)
     keys = np.array(chain_springs(count))
     y = np.full(len(keys), float(stiffness))
@@ -115,3 +116,49 @@ def rope_problem(*, count: int = 40, stiffness=2e3, halves_ratio: float = 1.0, f
     train = observe(builder, params, waypoint_path(TRAIN_WAYPOINTS, start, frames, fdt))
     heldout = observe(builder, params, waypoint_path(HELDOUT_WAYPOINTS, start, frames, fdt))
     return RopeProblem(builder=builder, params=params, true_stiffness=y, train=train, heldout=heldout)
+
+
+RECOVERY_RANGES = (("spring_Y", 1e2, 3e4, True), ("dashpot_damping", 0.0, 500.0, False),
+                   ("drag_damping", 0.05, 20.0, True), ("ground_friction", 0.0, 2.0, False))
+
+
+def recovery_space():
+    """The four hidden globals of ``rope_problem`` and their search ranges."""
+    from .identify_params import ParamRange, ParamSpace
+
+    return ParamSpace([ParamRange(n, lo, hi, log=lg) for n, lo, hi, lg in RECOVERY_RANGES])
+
+
+def true_globals(problem: RopeProblem) -> dict:
+    """The hidden globals; ``spring_Y`` is the geometric mean of the true per-spring Y."""
+    p = problem.params
+    return {"spring_Y": float(np.exp(np.mean(np.log(problem.true_stiffness)))),
+            "dashpot_damping": p.dashpot_damping, "drag_damping": p.drag_damping,
+            "ground_friction": p.ground_friction}
+
+
+def initial_guess(problem: RopeProblem, factor: float = 3.0) -> dict:
+    """Globals off by ``factor``: stiffness and drag too high, dashpot and friction too low."""
+    t = true_globals(problem)
+    return {"spring_Y": t["spring_Y"] * factor, "dashpot_damping": t["dashpot_damping"] / factor,
+            "drag_damping": t["drag_damping"] * factor, "ground_friction": t["ground_friction"] / factor}
+
+
+def recovery_report(problem: RopeProblem, initial: dict, result) -> dict:
+    """Per global {param, true, initial, fitted, rel_error}, and held-out tracking errors [m] before/after."""
+    from .identify import simulate_path
+    from .identify_loss import tracking_error
+
+    truth = true_globals(problem)
+    rows = [{"param": k, "true": truth[k], "initial": initial[k], "fitted": result.fitted[k],
+             "rel_error": abs(result.fitted[k] - truth[k]) / abs(truth[k])} for k in truth]
+    guess_model = problem.guess_builder(initial["spring_Y"]).finalize(
+        "cpu", params=problem.params.replace(**{k: v for k, v in initial.items() if k != "spring_Y"}))
+    fitted_model = result.finalize("cpu", controllers=True)
+    idx = np.arange(problem.builder.particle_count)
+    errors = {}
+    for name, model in (("initial", guess_model), ("fitted", fitted_model)):
+        for split in ("train", "heldout"):
+            obs = getattr(problem, split)
+            errors[f"{split}_{name}"] = tracking_error(simulate_path(model, obs.controller_points), obs, idx)
+    return {"params": rows, "tracking_error_m": errors}

@@ -1,0 +1,103 @@
+"""System identification on simulated rope observations: recovered globals, held-out error, seconds.
+
+    python benchmarks/identify.py --json out.json [--halves 5] [--cma-iterations 30] [--epochs 8]
+
+A 40-particle rope with hidden dashpot, drag, ground friction and stiffness (optionally its far
+half ``--halves`` times stiffer) is observed along a training path. Identification starts from a
+guess off by 3x (stiffness and drag too high, dashpot and friction too low) and runs stage 1
+(CMA-ES) then stage 2 (Adam on per-spring log Y through wp.Tape, one frame per tape). The JSON
+holds one {"param", "true", "initial", "fitted", "rel_error"} row per global, the tracking errors
+[m] on the training and on a held-out path (a different controller path) before and after, and
+the seconds per stage on this machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import sys
+
+
+def cpu_name() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", required=True, help="output file")
+    ap.add_argument("--halves", type=float, default=1.0, help="stiffness ratio of the far half (1: uniform)")
+    ap.add_argument("--frames", type=int, default=36, help="observed frames (31.25 fps)")
+    ap.add_argument("--cma-iterations", type=int, default=30)
+    ap.add_argument("--population", type=int, default=12)
+    ap.add_argument("--epochs", type=int, default=4, help="stage-2 epochs")
+    ap.add_argument("--lr", type=float, default=None, help="stage-2 Adam learning rate of log Y")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--progress", action="store_true", help="tqdm bars")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+
+    from physflow.sim.identify import IdentifyConfig, identify
+    from physflow.sim.identify_synthetic import initial_guess, recovery_report, recovery_space, rope_problem
+
+    problem = rope_problem(frames=args.frames, halves_ratio=args.halves)
+    initial = initial_guess(problem, 3.0)
+    lr = args.lr if args.lr is not None else (2e-3 if args.halves == 1.0 else 1e-2)
+    config = IdentifyConfig(cma_iterations=args.cma_iterations, cma_population=args.population, cma_sigma=0.2,
+                            seed=args.seed, adam_epochs=args.epochs, adam_lr=lr, progress=args.progress)
+    result = identify(problem.guess_builder(initial["spring_Y"]), problem.train, params=problem.params,
+                      space=recovery_space(), initial=initial, config=config)
+    report = recovery_report(problem, initial, result)
+    soft = problem.true_stiffness <= problem.true_stiffness.min()
+    y = result.stiffness
+    out = {
+        "benchmark": "identify",
+        "machine": cpu_name(),
+        "rope": {"particles": problem.builder.particle_count, "springs": problem.builder.spring_count,
+                 "frames": args.frames, "dt": problem.params.dt, "substeps": problem.params.substeps,
+                 "halves_ratio": args.halves},
+        "config": {"cma_iterations": args.cma_iterations, "population": args.population, "epochs": args.epochs,
+                   "adam_lr": lr, "window_frames": config.window_frames},
+        "params": report["params"],
+        "halves_median_Y": {"near_true": float(problem.true_stiffness[soft][0]), "near_fitted": float(_median(y[soft])),
+                            "far_true": float(problem.true_stiffness.max()),
+                            "far_fitted": float(_median(y[~soft]) if (~soft).any() else _median(y[soft]))},
+        "tracking_error_m": report["tracking_error_m"],
+        "seconds": {"stage1": result.info["stage1_seconds"], "stage2": result.info["stage2_seconds"]},
+        "stage1_history": result.info["stage1_history"],
+        "stage2_history": result.info["stage2_history"],
+    }
+    with open(args.json, "w") as fh:
+        json.dump(out, fh, indent=2)
+    print(_table(out))
+    return 0
+
+
+def _median(a):
+    import numpy as np
+
+    return float(np.median(a))
+
+
+def _table(out: dict) -> str:
+    lines = ["| param | true | initial | fitted | rel. error |", "|---|---|---|---|---|"]
+    for r in out["params"]:
+        lines.append(f"| {r['param']} | {r['true']:.4g} | {r['initial']:.4g} | {r['fitted']:.4g} | "
+                     f"{100 * r['rel_error']:.1f} % |")
+    e, s = out["tracking_error_m"], out["seconds"]
+    lines.append(f"held-out tracking error: initial {1e3 * e['heldout_initial']:.2f} mm -> fitted "
+                 f"{1e3 * e['heldout_fitted']:.2f} mm (train {1e3 * e['train_initial']:.2f} -> "
+                 f"{1e3 * e['train_fitted']:.2f} mm); stage 1 {s['stage1']:.1f} s, stage 2 {s['stage2']:.1f} s")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
