@@ -34,9 +34,9 @@ SHIM = kdtree_open3d.install()
 
 import warp as wp  # noqa: E402
 
-# (block_dim, row_width, min_blocks_per_sm); None: the backend's default for the model
+# options of the "tiled" mode (block_dim, row_width, min_blocks_per_sm, split); {}: the defaults
 VARIANTS = {"default": {}, "w6": {"row_width": 6}, "lb3": {"min_blocks_per_sm": 3},
-            "bd224": {"block_dim": 224}, "bd256": {"block_dim": 256}, "bd512": {"block_dim": 512}}
+            "bd224": {"block_dim": 224}, "bd512": {"block_dim": 512}, "split2": {"split": 2}}
 
 
 def _load(name: str):

@@ -41,14 +41,15 @@ def _reference(model, qd0, cqd, control, substeps):
     return reference_run(model, q0, np.tile(qd0, (WORLDS, 1)), cqd, control, substeps)
 
 
-def test_spring_slots_list_every_spring_from_both_ends():
+@pytest.mark.parametrize("multiple", [2, 4])
+def test_spring_slots_list_every_spring_from_both_ends(multiple):
     rng = np.random.default_rng(0)
     n = 30
     pairs = {tuple(sorted(rng.choice(n, 2, replace=False))) for _ in range(80)}
     springs = np.array(sorted(pairs), dtype=np.int32)
-    slot_spring, slot_other, degree = build_spring_slots(springs, n)
+    slot_spring, slot_other, degree = build_spring_slots(springs, n, multiple)
     assert slot_spring.shape == slot_other.shape == (slot_spring.shape[0], n)
-    assert (degree % 2 == 0).all()
+    assert (degree % multiple == 0).all()
     for i in range(n):
         ids = slot_spring[:degree[i], i]
         real = ids[ids >= 0]
@@ -58,7 +59,7 @@ def test_spring_slots_list_every_spring_from_both_ends():
         assert (np.diff(others) > 0).all()  # sorted by the other end
         assert all(i in springs[s] and o in springs[s] and o != i for s, o in zip(real, others))
         assert (slot_other[len(real):, i] == i).all()  # padding: the zero-force spring (i, i)
-        assert len(real) <= degree[i] <= len(real) + 1
+        assert len(real) <= degree[i] < len(real) + multiple
 
 
 @pytest.mark.parametrize("seed", [0, 3])
@@ -84,15 +85,17 @@ def test_tiled_matches_reference_every_effect(seed):
 
 def test_cooperative_blocks_run_the_same_kernel(monkeypatch):
     """Fibers with real barriers: several particles per thread (block 7 for 40 particles), idle
-    lanes (block 64), and the controller atomics where two controllers hold one particle."""
+    lanes (block 64), two threads per particle (split 2, with an idle seventh lane), and the
+    controller atomics where two controllers hold one particle."""
     model, qd0, cqd = _system(3)
     attached = model.control().attach_particle.numpy().reshape(WORLDS, 2, -1)[0]
     assert np.intersect1d(attached[0][attached[0] >= 0], attached[1][attached[1] >= 0]).size >= 1
     one_lane, _ = _run_tiled(model, qd0, cqd, 50, frames=2)
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     assert default_block_dim("cpu", model.particle_count) == 64
-    for block_dim, width in [(7, 6), (64, 7)]:
-        state, control = _run_tiled(model, qd0, cqd, 50, frames=2, block_dim=block_dim, row_width=width)
+    for block_dim, width, split in [(7, 6, 1), (64, 7, 1), (7, 7, 2)]:
+        state, control = _run_tiled(model, qd0, cqd, 50, frames=2, block_dim=block_dim, row_width=width,
+                                    split=split)
         np.testing.assert_allclose(state.particle_q.numpy(), one_lane.particle_q.numpy(), rtol=0, atol=1e-6)
         q_ref, _ = _reference(model, qd0, cqd, control, 100)
         assert _rel_error(state.particle_q.numpy(), q_ref) <= 1e-5
@@ -120,6 +123,8 @@ def test_tiled_rejects_what_it_cannot_run():
         Solver(b.finalize("cpu", params=every_effect_params()), mode="tiled")
     with pytest.raises(ValueError, match="block_dim must lie"):
         Solver(model, mode="tiled", block_dim=2048)
+    with pytest.raises(ValueError, match="split must be 1 or 2"):
+        Solver(model, mode="tiled", split=3)
     with pytest.raises(ValueError, match="row_width"):
         Solver(model, mode="tiled", row_width=5)
     with pytest.raises(ValueError, match="apply to mode='tiled' only"):

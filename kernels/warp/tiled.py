@@ -29,14 +29,15 @@ __all__ = ["TiledFrame", "SpringTable", "frame_kernel", "fill_spring_table", "bu
 
 
 
-def build_spring_slots(spring_indices: np.ndarray, particle_count: int):
+def build_spring_slots(spring_indices: np.ndarray, particle_count: int, multiple: int = 2):
     """Static ELL layout of the springs seen from each particle.
 
     Returns (slot_spring, slot_other, degree): int32 arrays of shape (slots, particle_count),
     (slots, particle_count) and (particle_count,). Column i lists i's springs (by spring id and
-    other end), sorted by the other end; ``degree[i]`` is rounded up to even so the kernel can
-    take two springs per iteration; padding slots hold spring −1 and other end i itself (the
-    spring (i, i) has zero length and so exactly zero force).
+    other end), sorted by the other end; ``degree[i]`` is rounded up to a ``multiple`` (even) so
+    the kernel can take two springs per iteration, and split them over threads; padding slots
+    hold spring −1 and other end i itself (the spring (i, i) has zero length and so exactly
+    zero force).
     """
     springs = np.asarray(spring_indices, dtype=np.int64).reshape(-1, 2)
     n = int(particle_count)
@@ -46,8 +47,10 @@ def build_spring_slots(spring_indices: np.ndarray, particle_count: int):
     order = np.lexsort((others, ends))
     ends, others, ids = ends[order], others[order], ids[order]
     count = np.bincount(ends, minlength=n)
-    degree = count + (count % 2)
-    slots = max(int(degree.max(initial=0)), 2)
+    if multiple < 2 or multiple % 2:
+        raise ValueError(f"multiple must be an even number >= 2, got {multiple}")
+    degree = -(-count // multiple) * multiple
+    slots = max(int(degree.max(initial=0)), multiple)
     slot_spring = np.full((slots, n), -1, dtype=np.int32)
     slot_other = np.tile(np.arange(n, dtype=np.int32), (slots, 1))
     start = np.concatenate([[0], np.cumsum(count)[:-1]])
@@ -79,8 +82,8 @@ def fill_spring_table(slot_spring: wp.array2d(dtype=wp.int32), slot_other: wp.ar
 class SpringTable:
     """Device arrays of the ELL spring table of a model (static layout, per-frame values)."""
 
-    def __init__(self, spring_indices: np.ndarray, particle_count: int, device):
-        slot_spring, slot_other, degree = build_spring_slots(spring_indices, particle_count)
+    def __init__(self, spring_indices: np.ndarray, particle_count: int, device, multiple: int = 2):
+        slot_spring, slot_other, degree = build_spring_slots(spring_indices, particle_count, multiple)
         self.slots = slot_spring.shape[0]
         self.slot_spring = wp.array(slot_spring, dtype=wp.int32, device=device)
         self.slot_other = wp.array(slot_other, dtype=wp.int32, device=device)
@@ -133,28 +136,34 @@ _KERNELS: dict = {}
 
 
 def frame_kernel(particle_slots: int, controller_slots: int, row_width: int = 7,
-                 launch_bounds: tuple[int, int] | None = None):
+                 launch_bounds: tuple[int, int] | None = None, split: int = 1):
     """The frame kernel for tiles of ``particle_slots`` particles and ``controller_slots`` controllers.
 
     Tile shapes are compile-time constants, so one kernel is built (and cached) per size.
     row_width: floats per particle in the state tile: 6 (x, v) or 7 (x, v, pad; an odd stride
         spreads a warp's reads of neighbouring particles over all 32 shared-memory banks).
     launch_bounds: CUDA ``(threads, min blocks per SM)``, to cap registers (None: compiler's choice).
+    split: threads per particle (1 or 2). With 2, the second half of the block sums the second
+        half of each particle's springs and hands its partial force over through shared memory
+        (one more barrier per substep, half the serial spring loop: for few worlds per GPU).
     """
+    if split not in (1, 2):
+        raise ValueError(f"split must be 1 or 2, got {split}")
     if row_width not in ROW_WIDTHS:
         raise ValueError(f"row_width must be one of {ROW_WIDTHS}, got {row_width}")
-    key = (int(particle_slots), int(controller_slots), int(row_width), launch_bounds)
+    key = (int(particle_slots), int(controller_slots), int(row_width), launch_bounds, int(split))
     if key not in _KERNELS:
         _KERNELS[key] = _make_frame_kernel(*key)
     return _KERNELS[key]
 
 
-def _make_frame_kernel(NP: int, NC: int, width: int, launch_bounds):
+def _make_frame_kernel(NP: int, NC: int, width: int, launch_bounds, SPLIT: int):
     row = vec7 if width == 7 else vec6
     pack = pack7 if width == 7 else pack6
     position = position7 if width == 7 else position6
     velocity = velocity7 if width == 7 else velocity6
     extra = {} if launch_bounds is None else {"launch_bounds": tuple(launch_bounds)}
+    NPART = NP if SPLIT > 1 else 1  # partial forces handed over between the threads of a particle
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True}, **extra)
     def simulate_frame_tiled(
@@ -175,7 +184,11 @@ def _make_frame_kernel(NP: int, NC: int, width: int, launch_bounds):
         state = wp.tile_zeros(shape=(2, NP), dtype=row, storage="shared")
         fctrl = wp.tile_zeros(shape=(2, NP), dtype=wp.vec3, storage="shared")
         cpos = wp.tile_zeros(shape=(2, NC), dtype=wp.vec3, storage="shared")
+        fpart = wp.tile_zeros(shape=NPART, dtype=wp.vec3, storage="shared")
         rounds = (particle_count + nb - 1) // nb
+        parts = wp.min(SPLIT, nb)  # one lane per block (CPU default) cannot split a particle
+        half = nb // parts
+        prounds = (particle_count + half - 1) // half
         crounds = (controller_count + nb - 1) // nb
         capacity = int(0)
         if controller_count > 0:
@@ -218,25 +231,40 @@ def _make_frame_kernel(NP: int, NC: int, width: int, launch_bounds):
                                              controller_stiffness / attach_rest[cbase * capacity + slot],
                                              controller_stiffness, dashpot)
                     wp.tile_scatter_add(fctrl, src, wp.max(p, 0), force, p >= 0)
-            # springs (gathered, two per iteration) and the integration of each particle
-            for r in range(rounds):
-                p = lane + r * nb
-                active = p < particle_count
+            # springs (gathered, two per iteration; SPLIT threads per particle) and the integration
+            for r in range(prounds):
+                h = lane // half  # which part of the particle's springs this thread sums
+                p = lane - h * half + r * half
+                active = p < particle_count and h < parts
                 m = row()
+                fsum = wp.vec3(0.0)
+                xi = wp.vec3(0.0)
+                vi = wp.vec3(0.0)
                 if active:
                     me = state[src, p]
                     xi = position(me)
                     vi = velocity(me)
-                    f0 = fctrl[src, p]
+                    f0 = wp.vec3(0.0)
+                    if h == 0:
+                        f0 = fctrl[src, p]
                     f1 = wp.vec3(0.0)
-                    for s in range(0, degree[p], 2):
+                    deg = degree[p]
+                    for s in range((h * deg) // parts, ((h + 1) * deg) // parts, 2):
                         a = state[src, other[s, p]]
                         b = state[src, other[s + 1, p]]
                         ka = ky[s, p]
                         kb = ky[s + 1, p]
                         f0 = f0 + spring_force(xi, position(a), vi, velocity(a), ka[0], ka[1], dashpot)
                         f1 = f1 + spring_force(xi, position(b), vi, velocity(b), kb[0], kb[1], dashpot)
-                    v0 = drag_velocity(vi, f0 + f1, inv_mass[p], gravity, dt, drag_factor)
+                    fsum = f0 + f1
+                if wp.static(SPLIT == 2):
+                    handover = active and h == 1
+                    wp.tile_scatter_masked(fpart, wp.where(handover, p, 0), fsum, handover)
+                    active = active and h == 0
+                    if active:
+                        fsum = fsum + fpart[p]
+                if active:
+                    v0 = drag_velocity(vi, fsum, inv_mass[p], gravity, dt, drag_factor)
                     v1 = ground_velocity(xi, v0, ground_height, elasticity, friction, dt)
                     m = pack(ground_position(xi, v0, v1, ground_height, dt), v1)
                 wp.tile_scatter_masked(state, dst, wp.where(active, p, 0), m, active)
@@ -284,21 +312,26 @@ class TiledFrame:
     """
 
     def __init__(self, model, block_dim: int | None = None, row_width: int = 7,
-                 min_blocks_per_sm: int | None = None):
+                 min_blocks_per_sm: int | None = None, split: int = 1):
         self.model = model
         d = model.device
-        self.block_dim = default_block_dim(d, model.particle_count) if block_dim is None else int(block_dim)
+        if split not in (1, 2):
+            raise ValueError(f"split must be 1 or 2, got {split}")
+        self.block_dim = (min(1024, split * default_block_dim(d, model.particle_count)) if block_dim is None
+                          else int(block_dim))
         if not 1 <= self.block_dim <= 1024:
             raise ValueError(f"block_dim must lie in [1, 1024], got {self.block_dim}")
         self.particle_slots = max(1, model.particle_count)
         self.controller_slots = max(1, model.controller_count)
-        need = 2 * self.particle_slots * (4 * row_width + 12) + 2 * self.controller_slots * 12
+        need = 2 * self.particle_slots * (4 * row_width + 12) + 2 * self.controller_slots * 12 + 12 * self.particle_slots
         if d.is_cuda and need > d.max_shared_memory_per_block:
             raise ValueError(f"mode='tiled' needs {need} bytes of shared memory per world ({model.particle_count} "
                              f"particles); {d.name} allows {d.max_shared_memory_per_block}: use mode='graph'")
-        self.table = SpringTable(model.spring_indices.numpy(), model.particle_count, d)
+        self.table = SpringTable(model.spring_indices.numpy(), model.particle_count, d, multiple=2 * split)
         bounds = None if min_blocks_per_sm is None else (self.block_dim, int(min_blocks_per_sm))
-        self.kernel = frame_kernel(self.particle_slots, self.controller_slots, row_width, bounds)
+        if bounds is None and d.is_cuda and self.block_dim > 512:
+            bounds = (self.block_dim, 1)  # cap registers so that one block of this size can launch
+        self.kernel = frame_kernel(self.particle_slots, self.controller_slots, row_width, bounds, split)
 
     def launch(self, state, control, substeps: int, spring_k: wp.array, stiffness: wp.array) -> None:
         """Advance every world by ``substeps`` substeps in place; k and Y from this frame's stiffness."""

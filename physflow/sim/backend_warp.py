@@ -32,14 +32,15 @@ class WarpBackend:
         "tiled": one launch per frame, a block of ``block_dim`` threads per world with the
             world's particles in shared memory (``kernels/warp/tiled.py``; no particle collision).
         Default: "fused" on CPU without particle collision, "graph" on CUDA, else "eager".
-    block_dim, row_width, min_blocks_per_sm: "tiled" mode only: threads per world (default: the
-        particle count rounded up to a multiple of 32, at most 1024, on CUDA; 1 on CPU unless
-        ``wp.config.enable_cpu_blocks``), floats per particle in the state tile (6 or 7), and a
-        CUDA launch bound capping registers (see ``kernels/warp/tiled.py``).
+    block_dim, row_width, min_blocks_per_sm, split: "tiled" mode only: threads per world
+        (default: split x the particle count rounded up to a multiple of 32, at most 1024, on
+        CUDA; 1 on CPU unless ``wp.config.enable_cpu_blocks``), floats per particle in the state
+        tile (6 or 7), a CUDA launch bound capping registers, and threads per particle (1 or 2;
+        see ``kernels/warp/tiled.py``).
     """
 
     def __init__(self, model: SpringMassModel, *, mode: str | None = None, block_dim: int | None = None,
-                 row_width: int | None = None, min_blocks_per_sm: int | None = None):
+                 row_width: int | None = None, min_blocks_per_sm: int | None = None, split: int | None = None):
         p = model.params
         if mode is None:
             if model.device.is_cuda:
@@ -50,7 +51,8 @@ class WarpBackend:
             raise ValueError(f"unknown warp mode {mode!r}; choose one of {MODES}")
         if mode in ("fused", "tiled") and p.particle_collision:
             raise ValueError(f"mode={mode!r} does not run particle collision; use mode='eager' or 'graph'")
-        tiled_options = {"block_dim": block_dim, "row_width": row_width, "min_blocks_per_sm": min_blocks_per_sm}
+        tiled_options = {"block_dim": block_dim, "row_width": row_width, "min_blocks_per_sm": min_blocks_per_sm,
+                         "split": split}
         tiled_options = {k: v for k, v in tiled_options.items() if v is not None}
         if tiled_options and mode != "tiled":
             raise ValueError(f"{', '.join(tiled_options)} apply to mode='tiled' only, not {mode!r}")
