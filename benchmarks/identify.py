@@ -93,9 +93,10 @@ def _table(out: dict) -> str:
         lines.append(f"| {r['param']} | {r['true']:.4g} | {r['initial']:.4g} | {r['fitted']:.4g} | "
                      f"{100 * r['rel_error']:.1f} % |")
     e, s = out["tracking_error_m"], out["seconds"]
-    lines.append(f"held-out tracking error: initial {1e3 * e['heldout_initial']:.2f} mm -> fitted "
-                 f"{1e3 * e['heldout_fitted']:.2f} mm (train {1e3 * e['train_initial']:.2f} -> "
-                 f"{1e3 * e['train_fitted']:.2f} mm); stage 1 {s['stage1']:.1f} s, stage 2 {s['stage2']:.1f} s")
+    lines.append(f"held-out tracking error: initial {1e3 * e['heldout_initial']:.2f} mm, after stage 1 "
+                 f"{1e3 * e['heldout_stage1']:.2f} mm, fitted {1e3 * e['heldout_fitted']:.2f} mm (train "
+                 f"{1e3 * e['train_initial']:.2f} / {1e3 * e['train_stage1']:.2f} / {1e3 * e['train_fitted']:.2f} mm); "
+                 f"stage 1 {s['stage1']:.1f} s, stage 2 {s['stage2']:.1f} s")
     return "\n".join(lines)
 
 

@@ -145,7 +145,8 @@ def initial_guess(problem: RopeProblem, factor: float = 3.0) -> dict:
 
 
 def recovery_report(problem: RopeProblem, initial: dict, result) -> dict:
-    """Per global {param, true, initial, fitted, rel_error}, and held-out tracking errors [m] before/after."""
+    """Per global {param, true, initial, fitted, rel_error}, and tracking errors [m] of the initial guess,
+    the stage-1 model (one global Y) and the final model, on the training and the held-out path."""
     from .identify import simulate_path
     from .identify_loss import tracking_error
 
@@ -154,10 +155,13 @@ def recovery_report(problem: RopeProblem, initial: dict, result) -> dict:
              "rel_error": abs(result.fitted[k] - truth[k]) / abs(truth[k])} for k in truth]
     guess_model = problem.guess_builder(initial["spring_Y"]).finalize(
         "cpu", params=problem.params.replace(**{k: v for k, v in initial.items() if k != "spring_Y"}))
+    stage1 = result.info["stage1_values"]
+    stage1_model = problem.guess_builder(stage1["spring_Y"]).finalize(
+        "cpu", params=problem.params.replace(**{k: v for k, v in stage1.items() if k != "spring_Y"}))
     fitted_model = result.finalize("cpu", controllers=True)
     idx = np.arange(problem.builder.particle_count)
     errors = {}
-    for name, model in (("initial", guess_model), ("fitted", fitted_model)):
+    for name, model in (("initial", guess_model), ("stage1", stage1_model), ("fitted", fitted_model)):
         for split in ("train", "heldout"):
             obs = getattr(problem, split)
             errors[f"{split}_{name}"] = tracking_error(simulate_path(model, obs.controller_points), obs, idx)
