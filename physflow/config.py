@@ -21,7 +21,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 ROBOTS = ("panda", "spot_arm")
 # The registered ids of physflow.tasks (kept here so loading a config does not import ManiSkill).
 TASK_IDS = ("PhysflowHangMug-v1", "PhysflowInsertBlock-v1", "PhysflowPlaceCup-v1", "PhysflowWaterPlant-v1",
-            "PhysflowOpenDrawer-v1", "PhysflowStraightenRope-v1")
+            "PhysflowOpenDrawer-v1", "PhysflowStraightenRope-v1",
+            "PhysflowCustomRigid-v1")  # the last: a custom object, see physflow.custom_task
 
 
 class ConfigError(ValueError):

@@ -73,8 +73,11 @@ def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecut
         motion = poses_from_flow(points, flow.visible, bridge=True, seed=cfg.seed).poses
     except DegenerateFlowError as err:
         return RigidExecution(None, np.zeros((0, 4, 4)), failure="tracking", message=str(err))
-    if spec.object_kind == "articulated":  # a drawer translates: keep the rotation out of the noise
-        motion[:, :3, :3] = np.eye(3)
+    if spec.object_kind == "articulated":  # a drawer translates: mean displacement of the tracked points
+        both = flow.visible & flow.visible[:1]
+        disp = np.where(both[..., None], points - points[:1], 0.0).sum(1) / np.maximum(both.sum(1), 1)[:, None]
+        motion = np.tile(np.eye(4), (len(points), 1, 1))
+        motion[:, :3, 3] = disp
     try:
         grasp = choose_grasp(env, cfg)
     except NoGraspError as err:

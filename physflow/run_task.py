@@ -36,13 +36,16 @@ def run_folder(cfg) -> Path:
     return Path(cfg.output_dir) / f"{cfg.name}_seed{cfg.seed}"
 
 
-def make_env(cfg):
+def make_env(cfg, **env_kwargs):
+    """The config's ManiSkill env (EE delta-pose control, RGB-D + segmentation, rgb render)."""
     import gymnasium as gym
 
     import physflow.tasks  # noqa: F401  (registers the envs)
 
+    if cfg.task.startswith("PhysflowCustom"):
+        import physflow.custom_task  # noqa: F401
     w, h = cfg.camera.width, cfg.camera.height
-    return gym.make(cfg.task, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
+    return gym.make(cfg.task, **env_kwargs, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
                     control_mode="pd_ee_delta_pose", render_mode="rgb_array",
                     sensor_configs=dict(width=w, height=h),
                     human_render_camera_configs=dict(width=cfg.execution.video_size, height=cfg.execution.video_size))
@@ -78,7 +81,7 @@ def _bar(enabled: bool, total: int, desc: str):
     return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
 
 
-def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool):
+def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
     """(FlowResult or None, selected flow or None, failure class or None, message)."""
     from physflow.flow.depth import NoisyRenderedDepth
     from physflow.flow.generator import FlowGenerator
@@ -91,7 +94,8 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool):
         with timer("flow_load"):
             flow = ObjectFlow.load(cfg.flow.file)
         return None, flow, None, f"flow from {cfg.flow.file}"
-    keyframes = np.load(cfg.goal.keyframes) if cfg.goal.keyframes is not None else None
+    if keyframes is None and cfg.goal.keyframes is not None:
+        keyframes = np.load(cfg.goal.keyframes)
     source = video_source(env, cfg, keyframes)
     total = cfg.flow.candidates + len(cfg.flow.implausible)
     bar = _bar(show, total, "flow candidates")
@@ -170,8 +174,13 @@ def _execute(env, flow, cfg, recorder, timer, show):
     return detail, plots, ex.failure, ex.message or "executed"
 
 
-def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True) -> tuple[dict, Path]:
-    """Run ``cfg`` (a ``TaskConfig``) end to end; returns (results dict, run folder)."""
+def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, env_kwargs: dict | None = None,
+             keyframes=None) -> tuple[dict, Path]:
+    """Run ``cfg`` (a ``TaskConfig``) end to end; returns (results dict, run folder).
+
+    env_kwargs: extra ``gym.make`` arguments (a custom task's object); keyframes: (M,4,4)
+    object poses for the embedded video source, overriding ``goal.keyframes``.
+    """
     from physflow.run_outputs import StepRecorder, plot_series, write_video
     from physflow.tasks.camera import read_camera
 
@@ -185,14 +194,15 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True) ->
     env = None
     try:
         with timer("setup"):
-            env = make_env(cfg)
+            env = make_env(cfg, **(env_kwargs or {}))
             env.reset(seed=cfg.seed)
         u = env.unwrapped
         with timer("observe"):
             spec = u.task_spec()
             frame = read_camera(env, spec.camera_name)
         recorder = StepRecorder(cfg.execution.video, cfg.execution.video_every)
-        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, tmp / "images", timer, show_progress)
+        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, tmp / "images", timer, show_progress,
+                                                               keyframes)
         detail, plots = {}, {}
         if flow is not None and failure in (None, "video"):
             detail, plots, exec_failure, exec_message = _execute(env, flow, cfg, recorder, timer, show_progress)
