@@ -122,7 +122,7 @@ class FlowLayer:
 class SpringMassLayer:
     """Particles, springs and controller points of a recorded spring-mass trajectory."""
 
-    def __init__(self, server, sim, *, name: str = "/sim", point_size: float = 0.008, max_springs: int = 20000):
+    def __init__(self, server, sim, *, name: str = "/sim", point_size: float = 0.01, max_springs: int = 20000):
         self.sim = sim
         self.root = server.scene.add_frame(name, show_axes=False)
         q0 = sim.particle_q[0]

@@ -25,15 +25,14 @@ class ViewerInputError(ValueError):
 
 
 def _scene_bounds(record: RunRecord) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned (lo, hi) corners [m] of everything drawn; a 1 m box at the origin if nothing."""
-    chunks = []
-    if record.scene is not None:
-        chunks.append(record.scene.points)
-    for flow in record.flows:
-        chunks.append(flow.points[flow.visible])
+    """Axis-aligned (lo, hi) corners [m] of what the camera should frame: the manipulated object
+    (flows, particles), else the scene cloud, else the robot's base and waypoints; else a 1 m box."""
+    chunks = [flow.points[flow.visible] for flow in record.flows]
     if record.sim is not None:
         chunks.append(record.sim.particle_q.reshape(-1, 3))
-    if record.robot is not None:
+    if record.scene is not None and not chunks:
+        chunks.append(record.scene.points)
+    if record.robot is not None and not chunks:
         chunks.append(record.robot.base_pose[None, :3, 3])
         chunks.append(record.robot.ee_waypoints[:, :3, 3])
     pts = np.concatenate([c.reshape(-1, 3) for c in chunks]) if chunks else np.zeros((0, 3))
@@ -90,14 +89,15 @@ class RunViewer:
         r = self.record
         scene = self.server.scene
         lo, hi = _scene_bounds(r)
-        centre, size = 0.5 * (lo + hi), float(max(np.max(hi - lo), 0.2))
+        centre, size = 0.5 * (lo + hi), float(max(np.max(hi - lo), 0.3))
         scene.configure_default_lights(True, cast_shadow=self.shadows)
-        extent = float(np.ceil(1.5 * size * 10) / 10)
+        extent = float(np.ceil(3.0 * size * 10) / 10)
         scene.add_grid("/ground", width=extent, height=extent, cell_size=0.1, section_size=0.5,
                        cell_color=(215, 215, 215), section_color=(170, 170, 170),
                        position=(float(centre[0]), float(centre[1]), 0.0))
         self.server.initial_camera.look_at = centre
-        self.server.initial_camera.position = centre + size * np.array([0.35, -0.85, 0.6])
+        # From the front (-y), a little to the right and above: a robot at -x stands on the left.
+        self.server.initial_camera.position = centre + size * np.array([0.45, -1.25, 0.85])
         if r.scene is not None:
             self.layers["Point cloud"] = CloudLayer(self.server, r.scene)
         for i, flow in enumerate(r.flows):
@@ -115,6 +115,8 @@ class RunViewer:
     def _build_gui(self) -> None:
         gui = self.server.gui
         r = self.record
+        gui.configure_theme(control_width="medium", show_share_button=False)
+        gui.main_panel.dock_right()  # a docked panel takes its own strip instead of covering the scene
         gui.add_markdown(self._summary_markdown())
         self.duration = float(r.duration)
         step = 1.0 / r.max_fps
