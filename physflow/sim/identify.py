@@ -3,14 +3,16 @@
     result = identify(builder, observation, params=SimParams(...), space=ParamSpace([...]),
                       initial={"spring_Y": 3e4, ...}, config=IdentifyConfig())
     result.save("rope_twin.npz")              # parameters plus topology (physflow.sim.identify_io)
-    model = result.finalize("cpu", world_count=64)   # or GrippedRope(result.model("cpu"), ...)
+    model = result.finalize("cpu", world_count=64)
+    executor = DeformableExecutor(result.finalize("cpu"), flow, params=result.params)
 
 Stage 1 (``fit_globals``): CMA-ES over normalised global parameters (``ParamSpace``), each
 candidate one forward simulation of the whole observed motion (any registered backend; the Warp
 backend's fused CPU kernel by default); objective = mean tracking distance (+ Chamfer).
-Stage 2 (``fit_springs``): Adam on per-spring log-stiffness and chosen globals (by default the
-ground contact scalars; also dashpot and drag) through ``wp.Tape``, backpropagating through one frame of substeps at a time (``FrameTape``),
-stepping after every frame; loss = tracking + Chamfer + acceleration (``identify_loss``).
+Stage 2 (``fit_springs``): Adam on per-spring log-stiffness (and optionally the dashpot, drag
+and ground contact scalars) through ``wp.Tape``, backpropagating through one frame of substeps
+at a time (``FrameTape``), stepping after every frame; loss = tracking + Chamfer + acceleration
+(``identify_loss``).
 Only the Warp backend has gradients: Taichi or Newton backends are refused for stage 2.
 """
 
@@ -25,7 +27,7 @@ import numpy as np
 
 from .builder import SpringMassBuilder
 from .errors import SimulationDivergedError
-from .identify_loss import LossWeights, MotionObservation, ObservationError, tracking_error, trajectory_loss
+from .identify_loss import LossWeights, MotionObservation, ObservationError, trajectory_loss
 from .identify_params import GLOBAL_STIFFNESS, TOPOLOGY_PARAMS, ParamSpace
 from .params import SimParams
 

@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from physflow.kernels.warp.spring_mass import PRUNED, drag_velocity, ground_position, ground_velocity, spring_force
-
-# indices into the ``globals`` array of ``substep_gather``
-DASHPOT, DRAG, ELASTICITY, FRICTION = 0, 1, 2, 3
+from physflow.kernels.warp.spring_mass import (PRUNED, drag_velocity, ground_position, ground_velocity,
+                                               spring_force)
 
 
 @wp.kernel
@@ -31,7 +29,8 @@ def substep_gather(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3),
 
     Springs of i are adj_spring[adj_offset[i]:adj_offset[i+1]] with the other end adj_other;
     controller springs att_*[att_offset[i]:att_offset[i+1]] to controller_q[controller_offset + k]
-    (the controllers already moved to the end of the substep). globals = [dashpot c, drag [1/s], ground restitution e, friction mu].
+    (the controllers already moved to the end of the substep).
+    globals = [dashpot c, drag [1/s], ground restitution e, ground friction mu].
     """
     i = wp.tid()
     x = q[i]

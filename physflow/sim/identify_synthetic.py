@@ -68,8 +68,10 @@ def chain_springs(count: int) -> list[tuple[int, int]]:
     return pairs
 
 
-def rope_builder(count: int, stiffness, *, length: float = 0.5, height: float = 0.002,
-                 grip_height: float = 0.015) -> SpringMassBuilder:
+GRIP_HEIGHT = 0.015  # [m] controller point above particle 0 (controller springs of rest >= 1.5 cm stay stable)
+
+
+def rope_builder(count: int, stiffness, *, length: float = 0.5, height: float = 0.002) -> SpringMassBuilder:
     """A chain of ``count`` particles along x on the ground, gripped above particle 0 by one controller.
 
     ``stiffness`` is one Y [N] or a per-spring array in the chain's spring order.
@@ -80,7 +82,7 @@ def rope_builder(count: int, stiffness, *, length: float = 0.5, height: float = 
     y = np.broadcast_to(np.asarray(stiffness, dtype=np.float64), (len(pairs),))
     for (i, j), value in zip(pairs, y):
         b.add_spring(ids[i], ids[j], stiffness=float(value))
-    c = b.add_controller((0.0, 0.0, height + grip_height))
+    c = b.add_controller((0.0, 0.0, height + GRIP_HEIGHT))
     b.attach_controller(c, ids[:3])
     return b
 
@@ -111,7 +113,7 @@ def rope_problem(*, count: int = 40, stiffness=2e3, halves_ratio: float = 1.0, f
     y = np.full(len(keys), float(stiffness))
     y[keys.mean(axis=1) >= (count - 1) / 2.0] *= halves_ratio
     builder = rope_builder(count, y)
-    start = builder.positions()[0] + (0.0, 0.0, 0.015)
+    start = builder.positions()[0] + (0.0, 0.0, GRIP_HEIGHT)
     fdt = params.frame_dt
     train = observe(builder, params, waypoint_path(TRAIN_WAYPOINTS, start, frames, fdt))
     heldout = observe(builder, params, waypoint_path(HELDOUT_WAYPOINTS, start, frames, fdt))
