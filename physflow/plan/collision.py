@@ -1,8 +1,8 @@
 """Collision model for planning: the robot as spheres on chain links, the scene as primitives.
 
 Robot spheres are fitted automatically to each link's URDF collision geometry (meshes, boxes,
-cylinders, spheres): the link's points are cut into slabs along their principal axis and each
-slab is covered by one sphere, so the spheres contain every collision vertex (conservative).
+cylinders, spheres): the link's points are clustered (k-means) and each cluster is covered by
+one sphere, so the spheres contain every collision vertex (conservative).
 Scene obstacles are half-spaces (the table: points with n·x ≤ offset are inside), oriented
 boxes and spheres (a point cloud becomes small spheres). Signed distances are in metres,
 negative inside, with analytic gradients (NumPy, vectorised over steps and spheres).
@@ -164,24 +164,22 @@ def _geometry_points(geometry, urdf_dir: Path, rng: np.random.Generator) -> np.n
     return np.vstack([np.asarray(mesh.vertices), samples])
 
 
-def _cover_with_spheres(points: np.ndarray, max_spheres: int) -> list[tuple[np.ndarray, float]]:
-    mean = points.mean(axis=0)
-    centred = points - mean
-    _, sig, vt = np.linalg.svd(centred, full_matrices=False)
-    axis = vt[0]
-    s = centred @ axis
-    length = s.max() - s.min()
-    width = 2 * np.sqrt(max(sig[1] ** 2 / len(points), 1e-12)) * 1.7
-    count = int(np.clip(np.round(length / max(width, 1e-3)), 1, max_spheres))
-    edges = np.linspace(s.min(), s.max(), count + 1)
+def _cover_with_spheres(points: np.ndarray, max_spheres: int, seed: int) -> list[tuple[np.ndarray, float]]:
+    """k-means clusters of the link's points, each covered by one sphere (centre: the cluster's
+    bounding-box centre, radius: its farthest point). Cluster count grows with elongation."""
+    from scipy.cluster.vq import kmeans2
+
+    extent = np.ptp(points, axis=0)
+    spread = np.sort(extent)
+    count = int(np.clip(np.round(spread[2] / max(spread[1], 1e-3)) + max_spheres - 1, 1, 2 * max_spheres))
+    count = min(count, len(points))
+    _, labels = kmeans2(points, count, seed=seed, minit="++")
     spheres = []
     for k in range(count):
-        sel = (s >= edges[k]) & (s <= edges[k + 1])
-        if not np.any(sel):
+        chunk = points[labels == k]
+        if len(chunk) == 0:
             continue
-        chunk = points[sel]
-        lo, hi = chunk.min(axis=0), chunk.max(axis=0)
-        centre = 0.5 * (lo + hi)
+        centre = 0.5 * (chunk.min(axis=0) + chunk.max(axis=0))
         spheres.append((centre, float(np.linalg.norm(chunk - centre, axis=1).max())))
     return spheres
 
@@ -254,7 +252,7 @@ def spheres_from_urdf(
         if not pts:
             continue
         pts = np.vstack(pts) @ offset[:3, :3].T + offset[:3, 3]
-        for centre, radius in _cover_with_spheres(pts, max_per_link):
+        for centre, radius in _cover_with_spheres(pts, max_per_link, seed):
             links.append(name)
             centers.append(centre)
             radii.append(radius)

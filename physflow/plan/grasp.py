@@ -130,7 +130,7 @@ def _perpendicular(d: np.ndarray) -> np.ndarray:
 
 
 def _in_box(local: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    return np.all((local >= lo) & (local <= hi), axis=1)
+    return np.all((local >= lo) & (local <= hi), axis=-1)
 
 
 def sample_grasps(
@@ -176,6 +176,8 @@ def sample_grasps(
     palm_lo = np.array([-g.finger_depth - g.palm_depth, -g.palm_half_width, -g.palm_half_breadth])
     palm_hi = np.array([-g.finger_depth, g.palm_half_width, g.palm_half_breadth])
     reach = float(np.linalg.norm(np.maximum(np.abs(palm_lo), np.abs(finger_hi))))
+    between_lo = np.array([-g.finger_depth, -w_open / 2, -g.finger_breadth / 2])
+    between_hi = np.array([g.finger_tip, w_open / 2, g.finger_breadth / 2])
     rejects = {"no antipodal contact": 0, "too wide": 0, "finger collision": 0, "palm collision": 0,
                "table collision": 0, "too few points between fingers": 0}
     found: list[Grasp] = []
@@ -208,23 +210,26 @@ def sample_grasps(
             b1 = np.cross(axis_d, b0)
             # Only points within the gripper's reach of the centre can collide with it.
             local_pts = pts[tree.query_ball_point(center, r=reach)] - center
-            for ang in np.linspace(0, 2 * np.pi, approach_samples, endpoint=False):
-                a = np.cos(ang) * b0 + np.sin(ang) * b1
-                frame = np.stack([a, axis_d, np.cross(a, axis_d)], axis=1)  # columns: a, d, b
-                local = local_pts @ frame
-                if np.any(_in_box(local, finger_lo, finger_hi)) or np.any(
-                        _in_box(local * [1, -1, 1], finger_lo, finger_hi)):
+            angles = np.linspace(0, 2 * np.pi, approach_samples, endpoint=False)
+            approaches = np.cos(angles)[:, None] * b0 + np.sin(angles)[:, None] * b1  # (A,3)
+            frames = np.stack([approaches, np.broadcast_to(axis_d, approaches.shape),
+                               np.cross(approaches, axis_d)], axis=2)  # (A,3,3), columns a, d, b
+            local = np.einsum("mk,akc->amc", local_pts, frames)  # (A,M,3)
+            mirrored = local * np.array([1.0, -1.0, 1.0])
+            finger_hit = (_in_box(local, finger_lo, finger_hi) | _in_box(mirrored, finger_lo, finger_hi)).any(axis=1)
+            palm_hit = _in_box(local, palm_lo, palm_hi).any(axis=1)
+            between = _in_box(local, between_lo, between_hi).sum(axis=1)
+            for ai, a in enumerate(approaches):
+                if finger_hit[ai]:
                     rejects["finger collision"] += 1
                     continue
-                if np.any(_in_box(local, palm_lo, palm_hi)):
+                if palm_hit[ai]:
                     rejects["palm collision"] += 1
                     continue
-                if table_height is not None and _lowest_point(center, frame, g) < table_height + table_clearance:
+                if table_height is not None and _lowest_point(center, frames[ai], g) < table_height + table_clearance:
                     rejects["table collision"] += 1
                     continue
-                between = _in_box(local, [-g.finger_depth, -w_open / 2, -g.finger_breadth / 2],
-                                  [g.finger_tip, w_open / 2, g.finger_breadth / 2])
-                if between.sum() < min_points_between:
+                if between[ai] < min_points_between:
                     rejects["too few points between fingers"] += 1
                     continue
                 score = (1.0 * float(a @ pref) + 0.5 * antipodal

@@ -88,13 +88,15 @@ class IKSolver:
         reference: np.ndarray | None = None,
         accept=None,
         max_solutions: int = 3,
+        random_bounds: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> IKResult:
         """Joint values reaching ``target`` (4,4) in the chain's base frame.
 
         seeds: (S,n) starting points tried first; then ``random_seeds`` uniform draws inside the
         limits (seeded). Among solutions within tolerance, the one closest to ``reference``
         (default: the first seed) wins. ``accept(q) -> bool`` can reject e.g. colliding ones.
-        fixed_joints: {index: value} held constant. Stops after ``max_solutions`` successes. Raises IKError with the best errors reached.
+        fixed_joints: {index: value} held constant. Stops after ``max_solutions`` successes.
+        random_bounds: (lo, hi) box for the random seeds (default: the joint limits). Raises IKError with the best errors reached.
         """
         target = np.asarray(target, dtype=float)
         if target.shape != (4, 4):
@@ -102,6 +104,8 @@ class IKSolver:
         chain = self.chain
         lo, hi = chain.lower.copy(), chain.upper.copy()
         lo[~np.isfinite(lo)], hi[~np.isfinite(hi)] = -np.pi, np.pi
+        if random_bounds is not None:
+            lo, hi = (np.asarray(b, dtype=float) for b in random_bounds)
         rng = np.random.default_rng(seed)
         tried = [] if seeds is None else [np.asarray(s, dtype=float) for s in np.atleast_2d(seeds)]
         tried += list(rng.uniform(lo, hi, size=(random_seeds, chain.dof)))

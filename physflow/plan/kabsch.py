@@ -139,23 +139,24 @@ def ransac_kabsch(
             f"{label}only {len(valid)} visible points; robust fitting needs >= {max(min_inliers, _MIN_POINTS)}"
         )
     rng = np.random.default_rng(seed)
+    src, tgt = source[valid], target[valid]
     best_count, best_score, best_mask = -1, np.inf, None
-    for _ in range(iterations):
-        pick = rng.choice(valid, size=3, replace=False)
-        tri = source[pick]
-        area = np.linalg.norm(np.cross(tri[1] - tri[0], tri[2] - tri[0]))
-        if area < 1e-8:
-            continue
-        try:
-            fit = kabsch(source[pick], target[pick])
-        except DegenerateFlowError:
-            continue
-        err = np.linalg.norm(source[valid] @ fit.rotation.T + fit.translation - target[valid], axis=1)
-        inl = err < threshold
-        count = int(inl.sum())
-        score = float(np.minimum(err, threshold).sum())  # MSAC tie-break
-        if count > best_count or (count == best_count and score < best_score):
-            best_count, best_score, best_mask = count, score, inl
+    done, batch = 0, 64
+    needed = iterations
+    while done < min(iterations, needed):
+        picks = np.stack([rng.choice(len(valid), size=3, replace=False) for _ in range(batch)])
+        rots, trans, ok = _batched_three_point_fits(src[picks], tgt[picks])
+        err = np.linalg.norm(np.einsum("bij,kj->bki", rots, src) + trans[:, None] - tgt[None], axis=2)
+        err[~ok] = np.inf
+        counts = (err < threshold).sum(axis=1)
+        scores = np.minimum(err, threshold).sum(axis=1)  # MSAC tie-break
+        i = int(np.lexsort((scores, -counts))[0])
+        if counts[i] > best_count or (counts[i] == best_count and scores[i] < best_score):
+            best_count, best_score, best_mask = int(counts[i]), float(scores[i]), err[i] < threshold
+            # Adaptive stop: enough samples to draw one all-inlier triple with 99.9 % probability.
+            p_all = (best_count / len(valid)) ** 3
+            needed = iterations if p_all < 1e-6 else int(np.ceil(np.log(1e-3) / np.log1p(-min(p_all, 1 - 1e-12))))
+        done += batch
     if best_mask is None or best_count < min_inliers:
         raise DegenerateFlowError(
             f"{label}RANSAC found {max(best_count, 0)} inliers (< {min_inliers}) within {threshold} m"
@@ -170,6 +171,22 @@ def ransac_kabsch(
             break
         inliers = refined
     return RigidFit(fit.rotation, fit.translation, fit.scale, inliers, fit.rms)
+
+
+def _batched_three_point_fits(src: np.ndarray, tgt: np.ndarray):
+    """Kabsch on B point triples at once: src, tgt (B,3,3) -> R (B,3,3), t (B,3), ok (B,)."""
+    src_mean, tgt_mean = src.mean(axis=1), tgt.mean(axis=1)
+    a, b = src - src_mean[:, None], tgt - tgt_mean[:, None]
+    cov = np.einsum("bki,bkj->bij", a, b)
+    u, _, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(np.einsum("bji,bkj->bik", vt, u)))
+    d[d == 0] = 1.0
+    diag = np.ones((len(src), 3))
+    diag[:, 2] = d
+    rots = np.einsum("bji,bj,bkj->bik", vt, diag, u)
+    area = np.linalg.norm(np.cross(a[:, 1] - a[:, 0], a[:, 2] - a[:, 0]), axis=1)
+    trans = tgt_mean - np.einsum("bij,bj->bi", rots, src_mean)
+    return rots, trans, area > 1e-8
 
 
 def _interpolate_pose(a: np.ndarray, b: np.ndarray, alpha: float) -> np.ndarray:

@@ -43,7 +43,8 @@ class TrajOptWeights:
 @dataclass(frozen=True)
 class TrajOptResult:
     """q (T,n); position_error (T,) [m] and rotation_error (T,) [rad] per waypoint (NaN where
-    not tracked); min_clearance [m] = min signed distance − ε (≥ 0 when the margin holds);
+    not tracked); min_clearance [m] = min signed distance − ε over steps, spheres and
+    obstacles (≥ 0 when the margin holds);
     max_limit_violation [rad]; max_velocity_ratio = max |Δq|/(v_max·dt) (≤ 1 within limits)."""
 
     q: np.ndarray
@@ -128,11 +129,11 @@ class TrajectoryOptimizer:
         self._band_rows, self._band_cols = a_idx - b_idx, t_idx * n + b_idx
         self._ik = None
 
-    def _collision_terms(self, centers, cjac, obstacles, w_col):
+    def _collision_terms(self, centers, cjac, obstacles, w_col, margins):
         """Hinge cost on (ε − d)/1 cm for every active sphere–obstacle pair, with GN terms."""
         T, n = self.horizon, self.chain.dof
         dist, dgrad = sphere_obstacle_distances(centers, self.spheres.radii, obstacles)
-        viol = (self.margin - dist) * 100.0
+        viol = (margins[None, :, None] - dist) * 100.0
         active = viol > 0
         if not np.any(active):
             return 0.0, np.zeros((T, n)), np.zeros((T, n, n))
@@ -140,13 +141,14 @@ class TrajectoryOptimizer:
         # ∂r/∂q = −100 · ∂d/∂c · ∂c/∂q for each active pair.
         dr = -100.0 * np.einsum("ak,akj->aj", dgrad[t_i, s_i, o_i], cjac[t_i, s_i])
         r = viol[t_i, s_i, o_i]
-        grad = np.zeros((T, n))
-        hess = np.zeros((T, n, n))
-        np.add.at(grad, t_i, w_col * r[:, None] * dr)
-        np.add.at(hess, t_i, w_col * dr[:, :, None] * dr[:, None, :])
+        # Sum the pairs of each step with a one-hot matrix (much faster than np.add.at).
+        onehot = np.zeros((T, len(r)))
+        onehot[t_i, np.arange(len(r))] = w_col
+        grad = onehot @ (r[:, None] * dr)
+        hess = (onehot @ (dr[:, :, None] * dr[:, None, :]).reshape(len(r), n * n)).reshape(T, n, n)
         return 0.5 * w_col * float(r @ r), grad, hess
 
-    def _evaluate(self, Q, targets, track_w, obstacles, w_col, w_vel):
+    def _evaluate(self, Q, targets, track_w, obstacles, w_col, w_vel, margins=None):
         """Cost, gradient (T,n) and banded Gauss–Newton Hessian (2n, T·n) of the whole trajectory."""
         n, T, dt = self.chain.dof, self.horizon, self.dt
         out = self._step(Q.T, targets, track_w, self.q_rest)
@@ -157,7 +159,7 @@ class TrajectoryOptimizer:
             n_s = len(self.spheres)
             centers = np.asarray(out[4]).T.reshape(T, n_s, 3)
             cjac = np.asarray(out[5]).reshape(3 * n_s, T, n).transpose(1, 0, 2).reshape(T, n_s, 3, n)
-            c_cost, c_grad, c_hess = self._collision_terms(centers, cjac, obstacles, w_col)
+            c_cost, c_grad, c_hess = self._collision_terms(centers, cjac, obstacles, w_col, margins)
             cost, grad, blocks = cost + c_cost, grad + c_grad, blocks + c_hess
         # Gauss–Newton Hessian in LAPACK lower-banded form: band[i − j, j] = H[i, j], i ≥ j.
         band = np.zeros((2 * n, T * n))
@@ -194,6 +196,7 @@ class TrajectoryOptimizer:
         q_init: np.ndarray | None = None,
         obstacles: Obstacles | None = None,
         track_mask: np.ndarray | None = None,
+        sphere_margins: np.ndarray | None = None,
         max_iterations: int = 60,
         escalations: int = 3,
         tolerance: float = 1e-7,
@@ -204,6 +207,8 @@ class TrajectoryOptimizer:
         is fixed; q_end (n,), if given, fixes the last waypoint. q_init (T,n): warm start; by
         default the linear interpolation q_start → q_end (NovaFlow), where q_end defaults to
         the IK solution of the last target. track_mask (T,) in [0,1] scales tracking per step.
+        sphere_margins (S,) [m]: per-sphere ε (default: the safety margin for every sphere), e.g.
+        smaller for a sphere that starts closer than ε to an obstacle.
         """
         t0 = time.perf_counter()
         n, T = self.chain.dof, self.horizon
@@ -224,7 +229,8 @@ class TrajectoryOptimizer:
         if q_init is None:
             end = q_end
             if end is None:
-                end = q_start if targets is None else self._ik_solver().solve(targets[-1], seeds=q_start[None]).q
+                end = q_start if targets is None else self._ik_solver().solve(
+                    targets[-1], seeds=q_start[None], max_solutions=1, reference=q_start).q
             q_init = np.linspace(q_start, end, T)
         Q = np.clip(np.array(q_init, dtype=float), self._lo, self._hi)
         if Q.shape != (T, n):
@@ -235,9 +241,15 @@ class TrajectoryOptimizer:
         first, last = 1, T - 1 if q_end is not None else T
         cols = slice(first * n, last * n)
         obs = obstacles if self.spheres is not None else None
+        margins = None
+        if self.spheres is not None:
+            margins = np.full(len(self.spheres), self.margin) if sphere_margins is None else \
+                np.asarray(sphere_margins, dtype=float)
+            if margins.shape != (len(self.spheres),):
+                raise ValueError(f"sphere_margins must be ({len(self.spheres)},); got {margins.shape}")
         w_col, w_vel = self.weights.collision, self.weights.velocity
         lam, iters, status = 1e-3, 0, "max_iterations"
-        cost, grad, band, out = self._evaluate(Q, tgt, track_w, obs, w_col, w_vel)
+        cost, grad, band, out = self._evaluate(Q, tgt, track_w, obs, w_col, w_vel, margins)
         for round_ in range(escalations + 1):
             for _ in range(max_iterations):
                 iters += 1
@@ -247,7 +259,7 @@ class TrajectoryOptimizer:
                 Q_new = Q.copy()
                 Q_new[first:last] += step.reshape(-1, n)
                 Q_new = np.clip(Q_new, self._lo, self._hi)
-                c_new, g_new, b_new, out_new = self._evaluate(Q_new, tgt, track_w, obs, w_col, w_vel)
+                c_new, g_new, b_new, out_new = self._evaluate(Q_new, tgt, track_w, obs, w_col, w_vel, margins)
                 if c_new < cost:
                     done = cost - c_new < tolerance * max(cost, 1e-12) or np.max(np.abs(step)) < 1e-7
                     Q, cost, grad, band, out = Q_new, c_new, g_new, b_new, out_new
@@ -260,13 +272,13 @@ class TrajectoryOptimizer:
                     if lam > 1e8:
                         status = "converged"
                         break
-            clearance, vel_ratio = self._margins(Q, out, obs)
+            clearance, vel_ratio = self._margins(Q, out, obs, margins)
             if clearance >= -1e-4 and vel_ratio <= 1.0 + 1e-3:
                 break
             if round_ < escalations:
                 w_col = w_col * 10 if clearance < -1e-4 else w_col
                 w_vel = w_vel * 10 if vel_ratio > 1.0 + 1e-3 else w_vel
-                cost, grad, band, out = self._evaluate(Q, tgt, track_w, obs, w_col, w_vel)
+                cost, grad, band, out = self._evaluate(Q, tgt, track_w, obs, w_col, w_vel, margins)
                 lam = 1e-3
             else:
                 status = "constraint_violation"
@@ -283,16 +295,17 @@ class TrajectoryOptimizer:
         return TrajOptResult(Q, status, iters, time.perf_counter() - t0, cost, pos_err, rot_err,
                              clearance, limit_violation, vel_ratio)
 
-    def _margins(self, Q: np.ndarray, out, obstacles: Obstacles | None) -> tuple[float, float]:
+    def _margins(self, Q: np.ndarray, out, obstacles: Obstacles | None, margins=None) -> tuple[float, float]:
         vel_ratio = float(np.max(np.abs(np.diff(Q, axis=0)) / (self.chain.velocity * self.dt)))
         if self.spheres is None or obstacles is None:
             return np.inf, vel_ratio
         centers = np.asarray(out[4]).T.reshape(self.horizon, len(self.spheres), 3)
-        return self._clearance_of(centers, obstacles), vel_ratio
+        return self._clearance_of(centers, obstacles, margins), vel_ratio
 
-    def _clearance_of(self, centers: np.ndarray, obstacles: Obstacles) -> float:
+    def _clearance_of(self, centers: np.ndarray, obstacles: Obstacles, margins=None) -> float:
         dist, _ = sphere_obstacle_distances(centers, self.spheres.radii, obstacles)
-        return float(dist.min() - self.margin) if dist.size else np.inf
+        margins = np.full(len(self.spheres), self.margin) if margins is None else margins
+        return float((dist - margins[None, :, None]).min()) if dist.size else np.inf
 
     def clearance(self, Q: np.ndarray, obstacles: Obstacles) -> float:
         """min over steps, spheres and obstacles of (signed distance − ε) [m] for Q (T,n)."""

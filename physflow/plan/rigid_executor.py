@@ -1,0 +1,332 @@
+"""Rigid and articulated executor (NovaFlow's "Rigid Object Manipulation"):
+
+flow → Kabsch poses T_obj(t) → antipodal grasp T_grasp on the first observation → T_ee(t) =
+T_obj(t)·T_grasp → IK → trajectory optimisation, phase by phase:
+approach → pre-grasp → grasp → close → follow the flow → release → retreat.
+Articulated objects (the drawer) are part-wise rigid: the flow of the moving part is used.
+``execute_plan`` runs a Plan in a ManiSkill env made with ``control_mode="pd_joint_pos"``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from physflow.plan.collision import Obstacles, RobotSpheres, signed_distances
+from physflow.plan.grasp import (Grasp, NoGraspError, complete_by_symmetry, estimate_normals,
+                                 object_points_from_depth, sample_grasps)
+from physflow.plan.ik import IKError, IKSolver
+from physflow.plan.kabsch import DegenerateFlowError, _interpolate_pose, poses_from_flow
+from physflow.plan.plan_types import ExecutorObservation, Plan, PlanningError, PlanSegment
+from physflow.plan.robot_models import RobotModel, robot_model
+from physflow.plan.trajopt import TrajectoryOptimizer
+
+
+@dataclass(frozen=True)
+class RigidExecutorSettings:
+    """Phase lengths in control steps of ``control_dt`` [s]; distances [m]; tolerances."""
+
+    control_dt: float = 0.05
+    approach_steps: int = 40
+    grasp_steps: int = 20
+    settle_steps: int = 10
+    close_steps: int = 15
+    follow_steps: int = 120
+    hold_steps: int = 10
+    release_steps: int = 12
+    retreat_steps: int = 20
+    pre_grasp_distance: float = 0.12
+    retreat_distance: float = 0.10
+    safety_margin: float = 0.01
+    position_tolerance: float = 0.01
+    rotation_tolerance_deg: float = 5.0
+    max_grasps_tried: int = 20
+    friction: float = 0.5
+    bridge_missing_frames: bool = True
+    seed: int = 0
+
+
+def resample_poses(poses: np.ndarray, count: int) -> np.ndarray:
+    """(T,4,4) poses resampled to ``count`` poses evenly in time (slerp + linear)."""
+    s = np.linspace(0, len(poses) - 1, count)
+    out = np.empty((count, 4, 4))
+    for i, x in enumerate(s):
+        k = min(int(x), len(poses) - 2)
+        out[i] = _interpolate_pose(poses[k], poses[k + 1], x - k)
+    return out
+
+
+def _line(start: np.ndarray, end: np.ndarray, count: int) -> np.ndarray:
+    return resample_poses(np.stack([start, end]), count)
+
+
+def _shift(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    out = pose.copy()
+    out[:3, 3] += offset
+    return out
+
+
+def _protrusion_cloud(points, normals, direction, depth=0.025):
+    """The part standing out along ``direction`` (a handle), completed by mirroring it through
+    its principal line (a bar's unseen back). Returns (points, normals)."""
+    along = points @ direction
+    sel = along >= along.max() - depth
+    part, nrm = points[sel], normals[sel]
+    centre = part.mean(axis=0)
+    _, _, vt = np.linalg.svd(part - centre, full_matrices=False)
+    axis = vt[0]
+    rel = part - centre
+    foot = centre + np.outer(rel @ axis, axis)
+    mirrored = 2 * foot - part
+    m_nrm = 2 * np.outer(nrm @ axis, axis) - nrm
+    return np.vstack([part, mirrored]), np.vstack([nrm, m_nrm])
+
+
+class RigidExecutor:
+    """Plans and executes rigid / articulated manipulation for one robot ("panda", "spot_arm")."""
+
+    def __init__(self, robot_uid: str = "panda", settings: RigidExecutorSettings = RigidExecutorSettings()):
+        self.settings = settings
+        self.model: RobotModel = robot_model(robot_uid)
+        self.ik = IKSolver(self.model.chain)
+        self._optimizers: dict = {}
+
+    def _optimizer(self, horizon: int, spheres: RobotSpheres) -> TrajectoryOptimizer:
+        key = (horizon, spheres.links, spheres.centers.tobytes())
+        if key not in self._optimizers:
+            self._optimizers[key] = TrajectoryOptimizer(
+                self.model.chain, horizon, dt=self.settings.control_dt, spheres=spheres,
+                safety_margin=self.settings.safety_margin, q_rest=self.model.rest)
+        return self._optimizers[key]
+
+    # --- perception ---------------------------------------------------------------------------
+    def propose_grasps(self, obs: ExecutorObservation, motion: np.ndarray) -> list[Grasp]:
+        """Grasps on the observed object, best first (world frame)."""
+        pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
+        pts, nrm = estimate_normals(pts, obs.cam_to_world[:3, 3])
+        if obs.object_kind == "articulated":
+            shift = motion[-1, :3, 3] - motion[0, :3, 3]
+            if np.linalg.norm(shift) < 0.01:
+                raise PlanningError("the articulated part's flow moves < 1 cm: no direction to pull in")
+            direction = shift / np.linalg.norm(shift)
+            pts, nrm = _protrusion_cloud(pts, nrm, direction)
+            preferred = -direction
+        else:
+            pts, nrm, _ = complete_by_symmetry(pts, nrm)
+            preferred = np.array([0.0, 0.0, -1.0])
+        grasps = sample_grasps(pts, nrm, self.model.gripper, table_height=obs.table_height,
+                               friction=self.settings.friction, preferred_approach=preferred,
+                               seed=self.settings.seed)
+        if not self.model.gripper_symmetric:
+            return grasps
+        flipped = []
+        turn = np.diag([-1.0, -1.0, 1.0, 1.0])  # 180° about the Panda TCP's approach (z) axis
+        for g in grasps:
+            flipped += [g, Grasp(g.pose @ turn, g.pose_in_object @ turn, g.width, g.score, g.contacts)]
+        return flipped
+
+    # --- planning -----------------------------------------------------------------------------
+    def plan(self, observation: ExecutorObservation, flow) -> Plan:
+        """A Plan following ``flow`` (an ObjectFlow) from ``observation``; raises PlanningError."""
+        st, m = self.settings, self.model
+        timings = {}
+        t0 = time.perf_counter()
+        points = np.where(flow.visible[..., None], np.nan_to_num(flow.points), 0.0)
+        try:
+            fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, seed=st.seed)
+        except DegenerateFlowError as err:
+            raise PlanningError(f"object motion cannot be recovered from the flow: {err}") from err
+        motion = fp.poses
+        timings["kabsch"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        try:
+            grasps = self.propose_grasps(observation, motion)
+        except NoGraspError as err:
+            raise PlanningError(f"no grasp on the observed object: {err}") from err
+        timings["grasp"] = time.perf_counter() - t0
+
+        base_inv = np.linalg.inv(observation.robot_base)
+        world_obs = Obstacles()
+        for centre, half in observation.obstacles:
+            world_obs.add_box(centre, half)
+        obstacles = world_obs.transformed(base_inv)
+        q_now = m.chain_q(observation.robot_qpos)
+        transit_obs = Obstacles(obstacles.halfspaces, obstacles.boxes + [self._object_box(observation, base_inv)],
+                                obstacles.spheres)
+        # A sphere that starts closer than ε to an obstacle (the boxes are conservative AABBs) keeps
+        # its start distance as its ε during the approach: it may leave, not go deeper.
+        start_d = signed_distances(m.spheres.world(m.chain, q_now), m.spheres.radii, transit_obs)
+        start_margins = np.minimum(st.safety_margin, start_d - 1e-3)
+        ctx = dict(q_now=q_now, obstacles=obstacles, transit_obs=transit_obs, start_margins=start_margins,
+                   base_inv=base_inv, motion=motion, bounds=m.ik_bounds(q_now))
+        t0 = time.perf_counter()
+        reasons = []
+        for k, grasp in enumerate(grasps[: 2 * st.max_grasps_tried]):
+            segments = self._plan_for_grasp(grasp, ctx)
+            if isinstance(segments, str):
+                reasons.append(f"grasp {k} (score {grasp.score:.2f}): {segments}")
+                continue
+            timings["trajopt"] = time.perf_counter() - t0
+            return Plan(m.uid, m.chain.joint_names, segments, grasp, motion, motion @ grasp.pose, timings)
+        raise PlanningError(
+            f"no feasible plan for the {m.uid} from {len(grasps)} grasp candidates; move the object or the "
+            "robot closer, or relax the flow. Per grasp: " + " | ".join(reasons[:6]))
+
+    def _collision_free(self, spheres: RobotSpheres, obstacles: Obstacles):
+        chain, margin = self.model.chain, self.settings.safety_margin
+        return lambda q: bool(signed_distances(spheres.world(chain, q), spheres.radii, obstacles).min() >= margin)
+
+    def _plan_for_grasp(self, grasp: Grasp, ctx: dict):
+        """The phases for one grasp, or a string saying why it is infeasible."""
+        st, m = self.settings, self.model
+        q_now, obstacles, base_inv = ctx["q_now"], ctx["obstacles"], ctx["base_inv"]
+        lo, hi = ctx["bounds"]
+        approach_dir = grasp.pose[:3, :3] @ np.array(m.gripper.approach_axis, float)
+        grasp_base = base_inv @ grasp.pose
+        pre = _shift(grasp_base, -st.pre_grasp_distance * (base_inv[:3, :3] @ approach_dir))
+        ee = base_inv @ resample_poses(ctx["motion"] @ grasp.pose, st.follow_steps)
+        # A box the flow carries the grasp point into is a goal region (the rack a mug hangs on, the
+        # board a block goes in, the cabinet around a drawer handle): not an obstacle near the object.
+        obstacles = _boxes_not_containing(obstacles, np.vstack([ee[:, :3, 3], pre[None, :3, 3]]))
+        try:
+            q_grasp = self.ik.solve(grasp_base, seeds=np.stack([q_now, m.rest]), random_seeds=6, seed=st.seed,
+                                    reference=q_now, random_bounds=(lo, hi),
+                                    accept=self._collision_free(m.arm_spheres, obstacles)).q
+            q_pre = self.ik.solve(pre, seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
+                                  random_bounds=(lo, hi), accept=self._collision_free(m.spheres, ctx["transit_obs"])).q
+        except IKError as err:
+            return str(err)
+        # Follow the flow; slow down (longer horizon) where the joint velocity limits bind.
+        steps = st.follow_steps
+        for _ in range(3):
+            ee = base_inv @ resample_poses(ctx["motion"] @ grasp.pose, steps)
+            follow = self._optimizer(steps, m.arm_spheres).solve(ee, q_grasp, obstacles=obstacles)
+            if self._tracks(follow) or follow.max_velocity_ratio <= 1.0 + 1e-3:
+                break
+            steps = int(np.ceil(steps * max(1.5, follow.max_velocity_ratio)))
+        if not self._tracks(follow):
+            return (f"the flow's end-effector path is not trackable (max error "
+                    f"{np.nanmax(follow.position_error) * 1000:.0f} mm / "
+                    f"{np.degrees(np.nanmax(follow.rotation_error)):.0f} deg, status {follow.status})")
+        grasp_line = self._optimizer(st.grasp_steps, m.arm_spheres).solve(
+            _line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=obstacles,
+            q_init=np.linspace(q_pre, q_grasp, st.grasp_steps))
+        # Enough transit steps to stay inside the velocity limits with a 2x reserve.
+        need = np.max(np.abs(q_pre - q_now) / (m.chain.velocity * st.control_dt))
+        n_app = max(st.approach_steps, int(np.ceil(2 * need)))
+        approach = self._optimizer(n_app, m.spheres).solve(
+            None, q_now, q_end=q_pre, obstacles=ctx["transit_obs"], sphere_margins=ctx["start_margins"])
+        end = m.chain.fk(follow.q[-1])
+        retreat_dir = end[:3, :3] @ np.array(m.gripper.approach_axis, float)
+        retreat = self._optimizer(st.retreat_steps, m.arm_spheres).solve(
+            _line(end, _shift(end, -st.retreat_distance * retreat_dir), st.retreat_steps), follow.q[-1],
+            obstacles=obstacles, q_init=np.tile(follow.q[-1], (st.retreat_steps, 1)))
+        bad = [name for name, r in (("approach", approach), ("grasp", grasp_line), ("retreat", retreat))
+               if r.max_constraint_violation > 1e-3]
+        if bad:
+            return f"no collision-free, in-limit path for the {', '.join(bad)} phase(s)"
+        closed_hold = np.r_[np.zeros(st.settle_steps, bool), np.ones(st.close_steps, bool)]
+        return [
+            PlanSegment("approach", approach.q, np.zeros(n_app, bool), approach),
+            PlanSegment("grasp", grasp_line.q, np.zeros(st.grasp_steps, bool), grasp_line),
+            PlanSegment("close", np.tile(q_grasp, (len(closed_hold), 1)), closed_hold),
+            PlanSegment("follow", np.vstack([follow.q, np.tile(follow.q[-1], (st.hold_steps, 1))]),
+                        np.ones(steps + st.hold_steps, bool), follow),
+            PlanSegment("release", np.tile(follow.q[-1], (st.release_steps, 1)), np.zeros(st.release_steps, bool)),
+            PlanSegment("retreat", retreat.q, np.zeros(st.retreat_steps, bool), retreat),
+        ]
+
+    def _tracks(self, result) -> bool:
+        st = self.settings
+        return (np.nanmax(result.position_error) <= st.position_tolerance
+                and np.degrees(np.nanmax(result.rotation_error)) <= st.rotation_tolerance_deg
+                and result.max_limit_violation <= 1e-6 and result.max_velocity_ratio <= 1.0 + 1e-3)
+
+    @staticmethod
+    def _object_box(obs: ExecutorObservation, base_inv: np.ndarray):
+        """The observed object's world AABB (symmetry-completed), as a box in the base frame."""
+        pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
+        pts = complete_by_symmetry(pts, np.zeros_like(pts))[0]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre = base_inv[:3, :3] @ (0.5 * (lo + hi)) + base_inv[:3, 3]
+        half = np.maximum(0.5 * (hi - lo), 0.005)
+        return centre, base_inv[:3, :3], half
+
+
+def _boxes_not_containing(obstacles: Obstacles, points: np.ndarray) -> Obstacles:
+    """The obstacles without the boxes that contain any of ``points`` (N,3)."""
+    keep = []
+    for c, rot, half in obstacles.boxes:
+        local = (points - c) @ rot
+        if not np.any(np.all(np.abs(local) <= half, axis=1)):
+            keep.append((c, rot, half))
+    return Obstacles(list(obstacles.halfspaces), keep, list(obstacles.spheres))
+
+
+def _subset(spheres: RobotSpheres, keep: np.ndarray) -> RobotSpheres:
+    idx = np.flatnonzero(keep)
+    return RobotSpheres(tuple(spheres.links[i] for i in idx), spheres.centers[idx], spheres.radii[idx])
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    """success and the env's final evaluate() info; steps run; max_joint_error [rad or m]:
+    the largest gap between commanded and reached joint values at the end of each phase."""
+
+    success: bool
+    info: dict
+    steps: int
+    max_joint_error: float
+
+
+def _controller_action(controller, targets: dict, closed: bool, desc) -> np.ndarray:
+    """One controller's slice of a pd_joint_pos action for the given joint targets."""
+    names = [j.name for j in controller.joints]
+    cfg = controller.config
+    if set(names) <= set(desc.gripper_joint_names):
+        lo, hi = np.atleast_1d(cfg.lower)[0], np.atleast_1d(cfg.upper)[0]
+        # Closed: the end of the range beyond the closed value (squeezes with force).
+        closed_target = lo if desc.gripper_closed < desc.gripper_open else hi
+        value = np.array([closed_target if closed else desc.gripper_open])
+        lower, upper = np.atleast_1d(cfg.lower)[:1], np.atleast_1d(cfg.upper)[:1]
+    else:
+        missing = [n for n in names if n not in targets]
+        if missing:
+            raise KeyError(f"plan has no targets for joints {missing} of controller {type(controller).__name__}")
+        value = np.array([targets[n] for n in names])
+        lower, upper = cfg.lower, cfg.upper
+    if getattr(cfg, "normalize_action", False):
+        lower = np.broadcast_to(np.asarray(lower, float), value.shape)
+        upper = np.broadcast_to(np.asarray(upper, float), value.shape)
+        value = 2 * (value - lower) / (upper - lower) - 1
+    return value
+
+
+def execute_plan(env, plan: Plan, *, settle_steps: int = 20) -> ExecutionResult:
+    """Run ``plan`` in a physflow task env made with ``control_mode="pd_joint_pos"``.
+
+    Each plan step is one control step. Returns the env's success after ``settle_steps``.
+    """
+    import torch
+
+    u = getattr(env, "unwrapped", env)
+    if u.control_mode != "pd_joint_pos":
+        raise ValueError(f"execute_plan needs control_mode='pd_joint_pos'; the env uses {u.control_mode!r}")
+    desc = u.robot_description()
+    controllers = list(u.agent.controller.controllers.values())
+    steps, max_err = 0, 0.0
+    names = list(plan.joint_names)
+    for seg in plan.segments + [PlanSegment("settle", np.tile(plan.segments[-1].q[-1], (settle_steps, 1)),
+                                            np.zeros(settle_steps, bool))]:
+        for q, closed in zip(seg.q, seg.closed):
+            targets = dict(zip(names, q))
+            action = np.concatenate([_controller_action(c, targets, bool(closed), desc) for c in controllers])
+            env.step(torch.as_tensor(action, dtype=torch.float32)[None])
+            steps += 1
+        qpos = u.agent.robot.get_qpos()[0].cpu().numpy()
+        reached = dict(zip(desc.qpos_joint_names, qpos))
+        max_err = max(max_err, float(np.max(np.abs([reached[n] - v for n, v in zip(names, seg.q[-1])]))))
+    info = {k: (v.cpu().numpy()[0] if hasattr(v, "cpu") else v) for k, v in u.evaluate().items()}
+    return ExecutionResult(bool(info["success"]), info, steps, max_err)
