@@ -26,7 +26,7 @@ import numpy as np
 import warp as wp
 
 SUBSTEPS = 666
-PHYSFLOW_MODES = {"warp": ["fused", "graph", "eager"], "warp-gather": ["eager", "graph"], "taichi": ["lanes", "gather"],
+PHYSFLOW_MODES = {"warp": ["fused", "graph", "eager", "tiled"], "warp-gather": ["eager", "graph"], "taichi": ["lanes", "gather"],
                   "physflow-newton": ["semi_implicit"]}
 # Benchmark names that differ from the Solver's backend names ("newton" here is Newton's own baseline).
 PHYSFLOW_BACKENDS = {"physflow-newton": "newton"}
