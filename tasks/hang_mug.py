@@ -28,7 +28,7 @@ PEG_SLOT = 0.06  # goal position of the ring along the peg [m]
 MIN_BASE_HEIGHT = 0.03
 
 
-@register_env("PhysflowHangMug-v1", max_episode_steps=200)
+@register_env("PhysflowHangMug-v1", max_episode_steps=400)
 class HangMugEnv(RigidTaskEnv):
     TASK_ID = "PhysflowHangMug-v1"
     INSTRUCTION = "hang the mug on the rack"

@@ -26,7 +26,7 @@ MAX_BASE_HEIGHT, MAX_TILT = 0.025, np.deg2rad(10.0)
 LIFT = 0.08  # via poses: block base this far above the board top
 
 
-@register_env("PhysflowInsertBlock-v1", max_episode_steps=200)
+@register_env("PhysflowInsertBlock-v1", max_episode_steps=400)
 class InsertBlockEnv(RigidTaskEnv):
     TASK_ID = "PhysflowInsertBlock-v1"
     INSTRUCTION = "insert the block into the hole of the board"

@@ -1,4 +1,4 @@
-"""Open a drawer: a cabinet articulation (fixed base, one prismatic drawer with a bar handle).
+"""Open a drawer: a low cabinet articulation (fixed base, one prismatic drawer with a bar handle).
 
 The cabinet's front faces the robot (-x); the drawer slides out along the cabinet's -x axis,
 joint ``drawer_joint`` with limits [0, 0.22] m. Randomisation (per seed): cabinet xy in
@@ -19,9 +19,10 @@ from .scene_base import PhysflowTaskEnv, _to_np
 from .spec import ArticulatedGoal, Box
 from .textures import speckle_texture, textured_material, wood_texture
 
-CAB = dict(depth=0.30, width=0.36, height=0.24, wall=0.015)
-DRAWER = dict(depth=0.27, width=0.32, z0=0.03, z1=0.12, wall=0.01)
-HANDLE = dict(radius=0.008, length=0.12, standoff=0.035)
+CAB = dict(depth=0.30, width=0.36, height=0.13, wall=0.015)
+DRAWER = dict(depth=0.27, width=0.32, z0=0.025, z1=0.11, wall=0.01)
+# bar near the panel top, so a top-down hand clears the cabinet top
+HANDLE = dict(radius=0.008, length=0.12, standoff=0.06, z=0.07)
 LIMIT, GOAL_OPENING, SUCCESS_OPENING = 0.22, 0.15, 0.12
 CAB_REGION = ((0.16, 0.0), (0.03, 0.06))
 
@@ -33,10 +34,10 @@ def _box(builder, centre, half, mat):
 
 def handle_local() -> np.ndarray:
     """Grasp point of the handle bar in the drawer link frame (3,) m."""
-    return np.array([-HANDLE["standoff"], 0.0, 0.5 * (DRAWER["z1"] - DRAWER["z0"])])
+    return np.array([-HANDLE["standoff"], 0.0, HANDLE["z"]])
 
 
-@register_env("PhysflowOpenDrawer-v1", max_episode_steps=200)
+@register_env("PhysflowOpenDrawer-v1", max_episode_steps=400)
 class OpenDrawerEnv(PhysflowTaskEnv):
     TASK_ID = "PhysflowOpenDrawer-v1"
     INSTRUCTION = "open the drawer"
@@ -56,7 +57,7 @@ class OpenDrawerEnv(PhysflowTaskEnv):
         _box(body, [0, hy - w / 2, h / 2], [hx, w / 2, h / 2], wood)             # sides
         _box(body, [0, -hy + w / 2, h / 2], [hx, w / 2, h / 2], wood)
         _box(body, [hx - w / 2, 0, h / 2], [w / 2, hy, h / 2], wood)             # back
-        _box(body, [-hx + w / 2, 0, (d["z1"] + h) / 2 + 0.01], [w / 2, hy, (h - d["z1"]) / 2 - 0.01], wood)
+        _box(body, [-hx + w / 2, 0, (d["z1"] + 0.005 + h) / 2], [w / 2, hy, (h - d["z1"] - 0.005) / 2], wood)  # rail
         drawer = ab.create_link_builder(body)
         drawer.set_name("drawer")
         drawer.set_joint_name("drawer_joint")

@@ -24,7 +24,7 @@ XY_TOLERANCE, Z_TOLERANCE, MAX_TILT = 0.02, 0.01, np.deg2rad(10.0)
 LIFT = 0.12
 
 
-@register_env("PhysflowPlaceCup-v1", max_episode_steps=200)
+@register_env("PhysflowPlaceCup-v1", max_episode_steps=400)
 class PlaceCupEnv(RigidTaskEnv):
     TASK_ID = "PhysflowPlaceCup-v1"
     INSTRUCTION = "place the cup on the saucer"

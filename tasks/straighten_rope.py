@@ -34,7 +34,7 @@ BAND = 6  # beads per colour band
 _ROPE_KEYS = ("positions", "velocities", "controllers", "attach_particle", "attach_rest")
 
 
-@register_env("PhysflowStraightenRope-v1", max_episode_steps=300)
+@register_env("PhysflowStraightenRope-v1", max_episode_steps=400)
 class StraightenRopeEnv(PhysflowTaskEnv):
     TASK_ID = "PhysflowStraightenRope-v1"
     INSTRUCTION = "straighten the rope"
@@ -139,7 +139,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         return torch.clamp(self.rope_config.length - e2e, min=0) + dev
 
     def _privileged_obs(self) -> dict:
-        return dict(rope_positions=torch.tensor(self.rope.positions(), dtype=torch.float32)[None])
+        return dict(rope_positions=torch.tensor(self.rope.positions(), dtype=torch.float32).reshape(1, -1))
 
     # ---- state ----------------------------------------------------------------------------
     def get_state_dict(self):

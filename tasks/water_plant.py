@@ -26,7 +26,7 @@ GOAL_TILT, POUR_TILT = np.deg2rad(100.0), np.deg2rad(70.0)
 LIP_ABOVE_POT = 0.06
 
 
-@register_env("PhysflowWaterPlant-v1", max_episode_steps=200)
+@register_env("PhysflowWaterPlant-v1", max_episode_steps=400)
 class WaterPlantEnv(RigidTaskEnv):
     TASK_ID = "PhysflowWaterPlant-v1"
     INSTRUCTION = "water the plant with the cup"
