@@ -10,7 +10,7 @@ Newton's position update. So a trajectory equals the Warp backend's up to float 
 solver="xpbd" or "vbd" (planning): Newton's ``SolverXPBD`` / ``SolverVBD``, stable at much larger
 dt (e.g. 1e-3 s instead of 5e-5 s) but not the same physics: springs become compliant
 constraints (XPBD) or implicit springs (VBD). Controller points become kinematic Newton
-particles (mass 0) per world, tied to the particles they hold by springs; drag and the impulse
+particles (mass 0, not ACTIVE) per world, tied to the particles they hold by springs; drag and the impulse
 ground are applied after each step as above. Particle–particle collision is not run.
 """
 
@@ -103,6 +103,22 @@ def attachment_springs(attach_particle: wp.array(dtype=wp.int32), attach_rest: w
         kd[s] = 0.0
 
 
+def spring_graph_colors(spring_indices, particle_count: int) -> list[np.ndarray]:
+    """Greedy colouring of the spring graph: no spring joins two particles of one colour.
+
+    Returns the particle indices of each colour (every particle in exactly one).
+    """
+    neighbours = [[] for _ in range(particle_count)]
+    for i, j in np.asarray(spring_indices).reshape(-1, 2):
+        neighbours[i].append(j)
+        neighbours[j].append(i)
+    color = np.full(particle_count, -1)
+    for i in np.argsort([-len(n) for n in neighbours], kind="stable"):  # most connected first
+        used = {color[j] for j in neighbours[i]}
+        color[i] = next(k for k in range(len(used) + 1) if k not in used)
+    return [np.nonzero(color == k)[0] for k in range(color.max() + 1)]
+
+
 def build_newton_model(model: SpringMassModel, *, with_controllers: bool, device):
     """A ``newton.Model``: per world the N particles and S springs of ``model`` (pruned ones kept,
     with ke = kd = 0 set per frame), and with_controllers: C kinematic particles and C·capacity
@@ -118,18 +134,22 @@ def build_newton_model(model: SpringMassModel, *, with_controllers: bool, device
         start = builder.particle_count
         for x, m in zip(model.rest_positions, mass):
             builder.add_particle(tuple(map(float, x)), (0.0, 0.0, 0.0), float(m), radius=0.001)
-        for c in range(C):
-            builder.add_particle((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, radius=0.001)
+        for c in range(C):  # kinematic: not ACTIVE, so no solver moves it; physflow sets it every substep
+            builder.add_particle((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, radius=0.001, flags=0)
         for i, j in h["spring_indices"]:
             builder.add_spring(start + int(i), start + int(j), 0.0, 0.0, 0.0)
         for c in range(C * model.attach_capacity):
             ctrl = start + model.particle_count + c // model.attach_capacity
             builder.add_spring(ctrl, start, 0.0, 0.0, 0.0)
         builder.end_world()
-    if with_controllers and model.particle_count > 1:
-        builder.color()
+    if with_controllers:  # VBD's Gauss-Seidel needs colours; Newton's colouring ignores springs
+        stride = model.particle_count + C
+        groups = spring_graph_colors(h["spring_indices"], model.particle_count)
+        groups[-1] = np.concatenate([groups[-1], model.particle_count + np.arange(C)])
+        builder.set_coloring([np.concatenate([w * stride + g for w in range(model.world_count)]) for g in groups])
     nm = builder.finalize(device=str(device))
     nm.particle_grid = None
+    nm.particle_max_radius = 0.0  # XPBD skips particle-particle contact only then
     S = model.spring_count
     if S:
         stride = S + C * model.attach_capacity
@@ -147,13 +167,23 @@ class NewtonBackend:
     Args:
         solver: "semi_implicit" (parity with "warp"), "xpbd" or "vbd" (planning at large dt).
         iterations: constraint / Gauss–Seidel iterations of XPBD or VBD per step.
+        mode: "graph" (a frame's launches captured once per (state, control) and replayed: a
+            CUDA graph or Warp's CPU replay; default for semi_implicit) or "eager" (default for
+            XPBD/VBD, whose steps allocate).
     """
 
-    def __init__(self, model: SpringMassModel, *, solver: str = "semi_implicit", iterations: int | None = None):
+    def __init__(self, model: SpringMassModel, *, solver: str = "semi_implicit", iterations: int | None = None,
+                 mode: str | None = None):
         import newton
 
         if solver not in SOLVERS:
             raise ValueError(f"unknown newton solver {solver!r}; choose one of {SOLVERS}")
+        mode = mode or ("graph" if solver == "semi_implicit" else "eager")
+        if mode not in ("graph", "eager") or (mode == "graph" and solver != "semi_implicit"):
+            raise ValueError(f"newton mode {mode!r} is not available for solver {solver!r}: "
+                             "use 'graph' or 'eager' with semi_implicit, 'eager' with xpbd/vbd")
+        self.mode = mode
+        self._graphs: dict = {}
         if model.params.particle_collision:
             raise ValueError("the newton backend does not run particle-particle collision "
                              "(SimParams.particle_collision=True); use backend 'warp' or 'taichi'")
@@ -220,6 +250,23 @@ class NewtonBackend:
         self._store(state_out, 1)
 
     def simulate_frame(self, state: State, control: Control, substeps: int) -> None:
+        if self.mode == "graph":
+            key = (id(state), id(control), substeps)
+            if key not in self._graphs:
+                self._frame(state, control, substeps)  # loads the modules before the capture
+                with wp.ScopedCapture(device=self.model.device) as cap:
+                    self._frame(state, control, substeps)
+                self._graphs[key] = (cap.graph, state, control)  # keep the captured buffers alive
+                return
+            wp.capture_launch(self._graphs[key][0])
+            return
+        self._frame(state, control, substeps)
+
+    def invalidate(self) -> None:
+        """Forget captured graphs (after replacing arrays of the model, state or control)."""
+        self._graphs.clear()
+
+    def _frame(self, state: State, control: Control, substeps: int) -> None:
         self._load(state, control)
         a = 0
         for _ in range(substeps):
@@ -235,9 +282,10 @@ class NewtonBackend:
         if C:
             wp.launch(K.move_controllers, dim=B * C, device=d,
                       inputs=[self._cq[a], control.controller_qd, dt], outputs=[self._cq[b]])
-            if self._C:  # kinematic Newton particles: at x_c with v_c, so the solver moves them to x_c + v_c·dt
-                self._copy_controllers(self._cq[a], s0.particle_q)
-                self._copy_controllers(control.controller_qd, s0.particle_qd)
+            if self._C:  # kinematic Newton particles, placed where the substep ends (as the Warp kernels do)
+                for s in (s0, s1):
+                    self._copy_controllers(self._cq[b], s.particle_q)
+                    self._copy_controllers(control.controller_qd, s.particle_qd)
             else:
                 cy = _controller_stiffness(p.controller_Y, p.spring_Y_min, p.spring_Y_max)
                 wp.launch(K.eval_controller_springs, dim=len(control.attach_particle), device=d,
