@@ -79,7 +79,10 @@ class RigidConfig(_Strict):
 
     trajopt_*: weights of NovaFlow's trajectory optimisation (``physflow.plan.trajopt``).
     approach_height [m]: pre-grasp offset along the approach axis. steps_per_waypoint: env
-    control steps per flow frame. settle_steps: steps held after release.
+    control steps per flow frame. settle_steps: steps held after release. release_at_end:
+    open the gripper at the goal (False: hold the final pose, e.g. while pouring).
+    mirror_cloud: complete the camera's one-sided object cloud by mirroring it through the
+    vertical axis of its top face (exact for upright boxes and cylinders; off for others).
     """
 
     trajopt_track_position: float = Field(2e4, ge=0)
@@ -91,6 +94,8 @@ class RigidConfig(_Strict):
     approach_height: float = Field(0.10, gt=0, le=0.4)
     steps_per_waypoint: int = Field(2, ge=1, le=20)
     settle_steps: int = Field(10, ge=0, le=200)
+    release_at_end: bool = True
+    mirror_cloud: bool = True
 
 
 class DeformableConfig(_Strict):

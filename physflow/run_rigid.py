@@ -54,7 +54,8 @@ def choose_grasp(env, cfg) -> np.ndarray:
     obs = ExecutorObservation.from_env(env)
     points = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
     pts, nrm = estimate_normals(points, obs.cam_to_world[:3, 3])
-    pts, nrm, _ = complete_by_symmetry(pts, nrm)
+    if cfg.rigid.mirror_cloud:
+        pts, nrm, _ = complete_by_symmetry(pts, nrm)
     gripper = PANDA_HAND if u.robot_uids == "panda" else SPOT_GRIPPER
     grasps = sample_grasps(pts, nrm, gripper, table_height=spec.table_height, seed=cfg.seed)
     return np.asarray(grasps[0].pose, float)
@@ -102,8 +103,9 @@ def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecut
         if progress is not None:
             progress(t + 1, len(targets))
     d.move(targets[-1][:3, 3], targets[-1][:3, :3], steps=30, tol=0.004)
-    d.set_gripper(False, steps=10)
-    d.move(d.tcp()[:3, 3] - 0.08 * approach, targets[-1][:3, :3], steps=20)
+    if r.release_at_end:
+        d.set_gripper(False, steps=10)
+        d.move(d.tcp()[:3, 3] - 0.08 * approach, targets[-1][:3, :3], steps=20)
     d.hold(r.settle_steps)
     moved = float(np.linalg.norm(motion[mid, :3, 3]))
     if result.object_lag > max(0.03, 0.5 * moved):

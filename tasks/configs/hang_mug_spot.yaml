@@ -3,13 +3,14 @@ task: PhysflowHangMug-v1
 robot: spot_arm
 seed: 0
 output_dir: out/runs
-camera: {width: 320, height: 240}
+camera: {width: 480, height: 360}
 flow:
   candidates: 3
   implausible: [wrong_way]
   frame_count: 31
   fps: 12.0
-  track_grid: 24
+  track_grid: 32
+  min_visible: 0.3
 rigid:
   approach_height: 0.10
   steps_per_waypoint: 2

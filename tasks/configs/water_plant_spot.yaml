@@ -14,4 +14,5 @@ rigid:
   approach_height: 0.10
   steps_per_waypoint: 2
   settle_steps: 10
+  release_at_end: false
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}
