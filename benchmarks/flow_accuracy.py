@@ -36,7 +36,7 @@ def run_task(task_id: str, seeds: int, natural: int, frames: int, images: Path |
 
     start = time.perf_counter()
     env = gym.make(task_id, robot_uids="panda", obs_mode="rgb+depth+segmentation")
-    seconds, errors, calib, picks, counts = defaultdict(float), [], [], [], []
+    seconds, errors, calib, picks, counts, failures = defaultdict(float), [], [], [], [], []
     candidates_run = 0
     for seed in range(seeds):
         env.reset(seed=seed)
@@ -48,7 +48,7 @@ def run_task(task_id: str, seeds: int, natural: int, frames: int, images: Path |
         results, measured = [], False
         stream = iter(source.candidates())
         while True:
-            with gen._stage("video"):
+            with gen.timed("video"):
                 cand = next(stream, None)
             if cand is None:
                 break
@@ -66,7 +66,13 @@ def run_task(task_id: str, seeds: int, natural: int, frames: int, images: Path |
                 counts.append(res.flow.point_count)
                 measured = True
         usable = [r for r in results if r.flow is not None]
-        with gen._stage("select"):
+        if not usable:  # e.g. the object leaves the camera's view: nothing can be tracked
+            failures.append(f"seed {seed}: " + "; ".join(f"{r.label}: {r.error}" for r in results))
+            picks.append(False)
+            for k, v in gen.seconds.items():
+                seconds[k] += v
+            continue
+        with gen.timed("select"):
             selector = GeometricSelector(request.table_height, request.target, object_points=request.object_points)
             best, scores = selector.select([r.flow for r in usable])
         picks.append(bool(usable[best].plausible))
@@ -90,6 +96,7 @@ def run_task(task_id: str, seeds: int, natural: int, frames: int, images: Path |
         "selection_accuracy": float(np.mean(picks)),
         "seconds_per_candidate": {k: v / max(candidates_run, 1) for k, v in sorted(seconds.items())},
         "wall_seconds": time.perf_counter() - start,
+        "failures": failures,
     }
 
 

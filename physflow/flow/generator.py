@@ -93,7 +93,8 @@ class FlowGenerator:
         self.seconds: dict[str, float] = defaultdict(float)
 
     @contextmanager
-    def _stage(self, name: str):
+    def timed(self, name: str):
+        """Context manager adding the seconds spent inside to ``seconds[name]``."""
         start = time.perf_counter()
         try:
             yield
@@ -106,17 +107,17 @@ class FlowGenerator:
         result = CandidateResult(candidate.label, candidate.plausible, first_frame=video.rgb[0],
                                  intrinsics=video.intrinsics, world_to_camera=video.world_to_camera)
         try:
-            with self._stage("depth"):
+            with self.timed("depth"):
                 estimated = self.depth.estimate(video)
-            with self._stage("calibrate"):
+            with self.timed("calibrate"):
                 result.calibration = self.calibrator.calibrate(estimated[0], request.reference_depth,
                                                                request.reference_valid)
                 depth = self.calibrator.apply(estimated, result.calibration)
-            with self._stage("ground"):
+            with self.timed("ground"):
                 masks = self.grounder.masks(video, request.object_name)
-            with self._stage("track"):
+            with self.timed("track"):
                 result.tracks = self.tracker.track(video, depth, masks[0], support_masks=masks)
-            with self._stage("ground"):
+            with self.timed("ground"):
                 result.flow, result.grounding = ground_tracks(
                     result.tracks, masks, object_name=request.object_name, object_kind=request.object_kind,
                     min_visible=self.min_visible, source=f"embedded:{candidate.label}")
@@ -130,7 +131,7 @@ class FlowGenerator:
         results: list[CandidateResult] = []
         stream = iter(self.video.candidates())
         while True:
-            with self._stage("video"):
+            with self.timed("video"):
                 candidate = next(stream, None)
             if candidate is None:
                 break
@@ -141,7 +142,7 @@ class FlowGenerator:
         if not usable:
             reasons = "; ".join(f"{r.label}: {r.error}" for r in results)
             raise FlowFormatError(f"FlowGenerator: no candidate yielded a flow ({reasons})")
-        with self._stage("select"):
+        with self.timed("select"):
             selector = GeometricSelector(request.table_height, request.target,
                                          object_points=request.object_points)
             best, scores = selector.select([results[i].flow for i in usable])
@@ -149,7 +150,7 @@ class FlowGenerator:
                 results[i].score = s
         images: list[Path] = []
         if self.image_dir is not None:
-            with self._stage("images"):
+            with self.timed("images"):
                 for i in usable:  # numbered by candidate index, as ``selected`` is
                     r = results[i]
                     img = draw_flow_image(r.first_frame, r.flow, r.intrinsics, r.world_to_camera,
