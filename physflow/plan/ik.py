@@ -116,7 +116,7 @@ class IKSolver:
                 s[idx] = value
         ref = tried[0] if reference is None else np.asarray(reference, dtype=float)
         best, best_err = None, (np.inf, np.inf)
-        found = []
+        found, rejected = [], 0
         for k, q0 in enumerate(tried):
             q = self._refine(chain.clip(q0), target, iterations, mask)
             pose = chain.fk(q)
@@ -127,15 +127,19 @@ class IKSolver:
                     found.append(IKResult(q, pos_err, rot_err, k))
                     if len(found) >= max_solutions:
                         break
+                else:
+                    rejected += 1
                 continue
             if pos_err + 0.1 * rot_err < best_err[0] + 0.1 * best_err[1]:
                 best, best_err = q, (pos_err, rot_err)
         if found:
             return min(found, key=lambda r: float(np.linalg.norm(r.q - ref)))
         where = np.round(target[:3, 3], 3).tolist()
+        if rejected:
+            raise IKError(f"IK for the pose at {where} m (base frame): all {rejected} solutions found collide "
+                          "with an obstacle; free the space around the object or choose another grasp")
         raise IKError(
             f"IK failed for the pose at {where} m (base frame) after {len(tried)} seeds: best position "
-            f"error {best_err[0] * 1000:.1f} mm, rotation {np.degrees(best_err[1]):.1f} deg"
-            + (" (solutions within tolerance were rejected as colliding)" if best is not None and accept else "")
-            + "; the pose is likely out of reach or outside the joint limits"
+            f"error {best_err[0] * 1000:.1f} mm, rotation {np.degrees(best_err[1]):.1f} deg; the pose is "
+            "likely out of reach or outside the joint limits"
         )

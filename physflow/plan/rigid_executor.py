@@ -198,11 +198,17 @@ class RigidExecutor:
                                   random_bounds=(lo, hi), accept=self._collision_free(m.spheres, ctx["transit_obs"])).q
         except IKError as err:
             return str(err)
+        try:  # NovaFlow's initialisation: interpolate between the IK solutions at both ends
+            q_last = self.ik.solve(ee[-1], seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
+                                   random_bounds=(lo, hi), max_solutions=1).q
+        except IKError as err:
+            return f"the flow's final end-effector pose is unreachable: {err}"
         # Follow the flow; slow down (longer horizon) where the joint velocity limits bind.
         steps = st.follow_steps
         for _ in range(3):
             ee = base_inv @ resample_poses(ctx["motion"] @ grasp.pose, steps)
-            follow = self._optimizer(steps, m.arm_spheres).solve(ee, q_grasp, obstacles=obstacles)
+            follow = self._optimizer(steps, m.arm_spheres).solve(ee, q_grasp, obstacles=obstacles,
+                                                                  q_init=np.linspace(q_grasp, q_last, steps))
             if self._tracks(follow) or follow.max_velocity_ratio <= 1.0 + 1e-3:
                 break
             steps = int(np.ceil(steps * max(1.5, follow.max_velocity_ratio)))

@@ -42,7 +42,7 @@ class TrajOptWeights:
 
 @dataclass(frozen=True)
 class TrajOptResult:
-    """q (T,n); position_error (T,) [m] and rotation_error (T,) [rad] per waypoint (NaN where
+    """q (T,n); solve_time [s] wall clock and solve_cpu_time [s] of this process; position_error (T,) [m] and rotation_error (T,) [rad] per waypoint (NaN where
     not tracked); min_clearance [m] = min signed distance − ε over steps, spheres and
     obstacles (≥ 0 when the margin holds);
     max_limit_violation [rad]; max_velocity_ratio = max |Δq|/(v_max·dt) (≤ 1 within limits)."""
@@ -57,6 +57,7 @@ class TrajOptResult:
     min_clearance: float
     max_limit_violation: float
     max_velocity_ratio: float
+    solve_cpu_time: float = float("nan")
 
     @property
     def max_constraint_violation(self) -> float:
@@ -118,9 +119,19 @@ class TrajectoryOptimizer:
         jac = ca.jacobian(res, q)
         outputs = [0.5 * ca.sumsqr(res), jac.T @ res, jac.T @ jac, ca.reshape(tip, 16, 1)]
         if spheres is not None:
+            # Sphere Jacobians are assembled in NumPy from the joint axes and origins (6 numbers per
+            # joint instead of 3·S per joint out of CasADi): ∂c/∂q_k = a_k × (c − o_k) or a_k.
             centers = ca.vertcat(*[poses[link][:3, :3] @ c + poses[link][:3, 3]
                                    for link, c in zip(spheres.links, spheres.centers)])
-            outputs += [centers, ca.jacobian(centers, q)]
+            active = chain.active
+            frames = [poses[j.child] for j in active]
+            axes = ca.vertcat(*[f[:3, :3] @ j.axis for f, j in zip(frames, active)])
+            origins = ca.vertcat(*[f[:3, 3] for f in frames])
+            outputs += [centers, axes, origins]
+            order = {link: i for i, link in enumerate(chain.links)}
+            joint_pos = [order[j.child] for j in active]
+            self._moves = np.array([[order[link] >= jp for jp in joint_pos] for link in spheres.links], float)
+            self._prismatic = np.array([j.kind == "prismatic" for j in active])
         step = ca.Function("trajopt_step", [q, target, track_w, q_rest_sym], outputs)
         self._step = step.map(horizon)
         # Where each step's (n,n) Hessian block lands in the banded matrix (lower triangle).
@@ -158,7 +169,12 @@ class TrajectoryOptimizer:
         if self.spheres is not None and obstacles is not None:
             n_s = len(self.spheres)
             centers = np.asarray(out[4]).T.reshape(T, n_s, 3)
-            cjac = np.asarray(out[5]).reshape(3 * n_s, T, n).transpose(1, 0, 2).reshape(T, n_s, 3, n)
+            axes = np.asarray(out[5]).T.reshape(T, n, 3)
+            origins = np.asarray(out[6]).T.reshape(T, n, 3)
+            rel = centers[:, :, None, :] - origins[:, None, :, :]  # (T,S,n,3)
+            lin = np.cross(np.broadcast_to(axes[:, None], rel.shape), rel)
+            lin = np.where(self._prismatic[None, None, :, None], axes[:, None], lin)
+            cjac = (lin * self._moves[None, :, :, None]).transpose(0, 1, 3, 2)  # (T,S,3,n)
             c_cost, c_grad, c_hess = self._collision_terms(centers, cjac, obstacles, w_col, margins)
             cost, grad, blocks = cost + c_cost, grad + c_grad, blocks + c_hess
         # Gauss–Newton Hessian in LAPACK lower-banded form: band[i − j, j] = H[i, j], i ≥ j.
@@ -210,7 +226,7 @@ class TrajectoryOptimizer:
         sphere_margins (S,) [m]: per-sphere ε (default: the safety margin for every sphere), e.g.
         smaller for a sphere that starts closer than ε to an obstacle.
         """
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         n, T = self.chain.dof, self.horizon
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (n,):
@@ -293,7 +309,7 @@ class TrajectoryOptimizer:
             rot_err[tracked] = np.arccos(cos)[tracked]
         limit_violation = float(max(np.max(Q - self.chain.upper), np.max(self.chain.lower - Q), 0.0))
         return TrajOptResult(Q, status, iters, time.perf_counter() - t0, cost, pos_err, rot_err,
-                             clearance, limit_violation, vel_ratio)
+                             clearance, limit_violation, vel_ratio, time.process_time() - c0)
 
     def _margins(self, Q: np.ndarray, out, obstacles: Obstacles | None, margins=None) -> tuple[float, float]:
         vel_ratio = float(np.max(np.abs(np.diff(Q, axis=0)) / (self.chain.velocity * self.dt)))
