@@ -4,9 +4,10 @@ The planning model is a chain through the *observed* particles (rest shape = wha
 sees), coarser in time than the env's rope (``DeformableConfig.model_dt``) with one model frame
 per ManiSkill control step, so one MPC step is ``env_steps_per_mpc_step`` control steps.
 
-``rope_motions`` imagines candidate videos when the flow package has no rope motion source of
-its own: the planning model is pulled by one end (scripted, ``rope_scenario.straightening_flow``)
-until it lies straight, with natural variations (which end, how far, how high).
+``rope_motions`` imagines candidate videos of one hand pulling the rope straight by one end (the
+planning model under a scripted pull, ``rope_scenario.straightening_flow``), with natural
+variations (which end, how far, how high): a motion one gripper can reproduce, unlike the flow
+package's both-ends motion (``flow.rope_motion: both_ends``).
 """
 
 from __future__ import annotations
@@ -61,18 +62,15 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
 
 
 def video_source(env, cfg, keyframes=None):
-    """The embedded video source of ``physflow.flow.task_video`` for this config; for the rope it
-    falls back to :func:`rope_motions` when ``physflow.flow.rope_motion`` is not available."""
+    """The embedded video source of ``physflow.flow.task_video`` for this config; for the rope
+    with ``flow.rope_motion: one_end`` its motions are :func:`rope_motions`."""
     from physflow.flow.task_video import ImaginedTaskVideoSource
 
     source = ImaginedTaskVideoSource(env, frame_count=cfg.flow.frame_count, fps=cfg.flow.fps,
                                      count=cfg.flow.candidates, implausible=tuple(cfg.flow.implausible),
                                      keyframes=keyframes, seed=cfg.seed)
-    if source.spec.object_kind == "deformable":
-        try:
-            import physflow.flow.rope_motion  # noqa: F401
-        except ImportError:
-            source.motions = lambda: rope_motions(source.spec, cfg.flow, cfg.deformable, cfg.seed)
+    if source.spec.object_kind == "deformable" and cfg.flow.rope_motion == "one_end":
+        source.motions = lambda: rope_motions(source.spec, cfg.flow, cfg.deformable, cfg.seed)
     return source
 
 
