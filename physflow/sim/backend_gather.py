@@ -48,11 +48,12 @@ def spring_csr(spring_indices, particle_count: int):
 class WarpGatherBackend(WarpBackend):
     """Warp per-effect kernels with the gather spring kernel.
 
-    mode: "graph" (one frame captured and replayed; default on CUDA) or "eager" (default on CPU).
+    mode: "graph" (one frame captured and replayed: a CUDA graph or Warp's CPU replay; default)
+        or "eager" (launches from Python; differentiable with ``wp.Tape``).
     """
 
     def __init__(self, model: SpringMassModel, *, mode: str | None = None):
-        mode = mode or ("graph" if model.device.is_cuda else "eager")
+        mode = mode or "graph"
         if mode not in GATHER_MODES:
             raise ValueError(f"unknown warp-gather mode {mode!r}; choose one of {GATHER_MODES}")
         super().__init__(model, mode=mode)

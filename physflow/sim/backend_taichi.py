@@ -180,26 +180,29 @@ class TaichiBackend:
             self._G.build_grid(self._q[0], p.collision_dist, m.particle_count, self._cell_start, self._cell_count,
                                self._cell_cursor, self._cell_particles)
 
-    def _frame_lanes(self, substeps: int) -> None:
-        """Pack the loaded state into lanes, run the frame kernel, unpack into slot 0."""
-        m, p, ti = self.model, self.model.params, self._ti
+    def _frame_lanes(self, state: State, control: Control, substeps: int) -> None:
+        """Pack state and control into lanes, run the frame kernel, unpack into ``state``."""
+        m, p = self.model, self.model.params
         B, N, C, L = m.world_count, m.particle_count, m.controller_count, self._lanes
-        q, qd = self._q[0].to_numpy(), self._qd[0].to_numpy()
-        for k, arr in enumerate((q, qd)):
-            packed = to_lanes(arr.reshape(B, N, 3), L)
+        for k, arr in enumerate((state.particle_q, state.particle_qd)):
+            packed = to_lanes(arr.numpy().reshape(B, N, 3), L)
             for d in range(3):
                 self._lane_q[3 * k + d].from_numpy(packed[d])
         if C:
-            cq, cqd = self._cq[0].to_numpy(), self._cqd.to_numpy()
-            for k, arr in enumerate((cq, cqd)):
-                packed = to_lanes(arr.reshape(B, C, 3), L)
+            for k, arr in enumerate((state.controller_q, control.controller_qd)):
+                packed = to_lanes(arr.numpy().reshape(B, C, 3), L)
                 for d in range(3):
                     self._lane_c[3 * k + d].from_numpy(packed[d])
             cap = m.attach_capacity
-            for nd, src, fill in ((self._lane_attach, self._attach_particle, -1), (self._lane_rest, self._attach_rest, 1)):
-                a = src.to_numpy().reshape(B, C * cap)
+            for nd, src, fill in ((self._lane_attach, control.attach_particle, -1),
+                                  (self._lane_rest, control.attach_rest, 1)):
+                a = src.numpy().reshape(B, C * cap)
                 a = np.concatenate([a, np.full((self._chunks * L - B, C * cap), fill, a.dtype)])
                 nd.from_numpy(np.ascontiguousarray(a.reshape(self._chunks, L, C * cap).transpose(0, 2, 1)).ravel())
+        if m.spring_count:
+            self._log_y.from_numpy(m.spring_log_stiffness.numpy())
+        self._K.compute_spring_stiffness(self._log_y, self._rest, p.spring_Y_min, p.spring_Y_max, self._stiffness,
+                                         self._spring_k)
         cy = _controller_stiffness(p.controller_Y, p.spring_Y_min, p.spring_Y_max)
         g = p.gravity
         self._L.simulate_frame_lanes(
@@ -207,10 +210,10 @@ class TaichiBackend:
             self._lane_attach, self._lane_rest, cy, self._inv_mass, p.dashpot_damping, g[0], g[1], g[2],
             math.exp(-p.dt * p.drag_damping), p.ground_height, p.ground_elasticity, p.ground_friction, N, C,
             *self._lane_f)
-        self._q[0].from_numpy(from_lanes([a.to_numpy() for a in self._lane_q[:3]], B, N))
-        self._qd[0].from_numpy(from_lanes([a.to_numpy() for a in self._lane_q[3:]], B, N))
+        state.particle_q.assign(from_lanes([a.to_numpy() for a in self._lane_q[:3]], B, N))
+        state.particle_qd.assign(from_lanes([a.to_numpy() for a in self._lane_q[3:]], B, N))
         if C:
-            self._cq[0].from_numpy(from_lanes([a.to_numpy() for a in self._lane_c[:3]], B, C))
+            state.controller_q.assign(from_lanes([a.to_numpy() for a in self._lane_c[:3]], B, C))
 
     def _store(self, state: State, slot: int) -> None:
         state.particle_q.assign(self._q[slot].to_numpy())
@@ -225,11 +228,10 @@ class TaichiBackend:
         self._store(state_out, 1)
 
     def simulate_frame(self, state: State, control: Control, substeps: int) -> None:
-        self._load(state, control)
         if self.mode == "lanes":
-            self._frame_lanes(substeps)
-            self._store(state, 0)
+            self._frame_lanes(state, control, substeps)
             return
+        self._load(state, control)
         a = 0
         for _ in range(substeps):
             self._substep(a, 1 - a, self.model.params.dt)
