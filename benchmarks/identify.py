@@ -1,6 +1,6 @@
 """System identification on simulated rope observations: recovered globals, held-out error, seconds.
 
-    python benchmarks/identify.py --json out.json [--halves 5] [--cma-iterations 30] [--epochs 8]
+    python benchmarks/identify.py --json out.json [--halves 5] [--cma-iterations 30] [--epochs 4] [--rounds 2]
 
 A 40-particle rope with hidden dashpot, drag, ground friction and stiffness (optionally its far
 half ``--halves`` times stiffer) is observed along a training path. Identification starts from a
@@ -40,6 +40,7 @@ def main(argv=None) -> int:
     ap.add_argument("--population", type=int, default=12)
     ap.add_argument("--epochs", type=int, default=4, help="stage-2 epochs")
     ap.add_argument("--lr", type=float, default=None, help="stage-2 Adam learning rate of log Y")
+    ap.add_argument("--rounds", type=int, default=1, help="stage 1 + 2 rounds (PhysTwin: 1)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--progress", action="store_true", help="tqdm bars")
     args = ap.parse_args(argv)
@@ -52,7 +53,8 @@ def main(argv=None) -> int:
     initial = initial_guess(problem, 3.0)
     lr = args.lr if args.lr is not None else (2e-3 if args.halves == 1.0 else 1e-2)
     config = IdentifyConfig(cma_iterations=args.cma_iterations, cma_population=args.population, cma_sigma=0.2,
-                            seed=args.seed, adam_epochs=args.epochs, adam_lr=lr, progress=args.progress)
+                            seed=args.seed, adam_epochs=args.epochs, adam_lr=lr, rounds=args.rounds,
+                            progress=args.progress)
     result = identify(problem.guess_builder(initial["spring_Y"]), problem.train, params=problem.params,
                       space=recovery_space(), initial=initial, config=config)
     report = recovery_report(problem, initial, result)
@@ -65,7 +67,7 @@ def main(argv=None) -> int:
                  "frames": args.frames, "dt": problem.params.dt, "substeps": problem.params.substeps,
                  "halves_ratio": args.halves},
         "config": {"cma_iterations": args.cma_iterations, "population": args.population, "epochs": args.epochs,
-                   "adam_lr": lr, "window_frames": config.window_frames},
+                   "adam_lr": lr, "window_frames": config.window_frames, "rounds": args.rounds, "seed": args.seed},
         "params": report["params"],
         "halves_median_Y": {"near_true": float(problem.true_stiffness[soft][0]), "near_fitted": float(_median(y[soft])),
                             "far_true": float(problem.true_stiffness.max()),

@@ -53,6 +53,8 @@ class IdentifyConfig:
         seed: CMA-ES seed.
         adam_epochs: stage-2 passes over the observed frames (one Adam step per frame).
         adam_lr: Adam learning rate of log Y (PhysTwin: 1e-3 for long real sequences).
+        rounds: stage 1 + stage 2 repeated; from round 2 on, CMA-ES searches the globals with
+            ``spring_Y`` scaling the per-spring pattern of the previous stage 2 (PhysTwin: 1).
         window_frames: frames per taped window; backpropagation is truncated to it (PhysTwin: 1).
         step_every: "frame" (PhysTwin: an Adam step after every taped window) or "epoch" (one
             step per pass with the windows' truncated gradients summed).
@@ -75,6 +77,7 @@ class IdentifyConfig:
     global_lr: float = 1e-2
     step_every: str = "frame"
     window_frames: int = 1
+    rounds: int = 1
     stage2_globals: tuple = ()
     weights: LossWeights = field(default_factory=LossWeights)
     backend: str = "warp"
@@ -90,6 +93,8 @@ class IdentifyConfig:
             raise ValueError(f"cma_sigma must lie in (0, 1], got {self.cma_sigma}")
         if not (self.adam_lr >= 0 and self.global_lr >= 0):
             raise ValueError(f"learning rates must be >= 0, got {self.adam_lr}, {self.global_lr}")
+        if self.rounds < 1:
+            raise ValueError(f"rounds must be >= 1, got {self.rounds}")
         if self.window_frames < 1:
             raise ValueError(f"window_frames must be >= 1, got {self.window_frames}")
         if self.step_every not in ("frame", "epoch"):
@@ -134,19 +139,28 @@ def _progress(total: int, desc: str, enabled: bool):
 
 
 # -- stage 1 --------------------------------------------------------------------------------------
-def _candidate(builder_for, base: SimParams, space: ParamSpace, values: dict, device: str):
-    """The model of one candidate: topology (rebuilt if searched), params and global stiffness."""
+def _candidate(builder_for, base: SimParams, space: ParamSpace, values: dict, device: str, log_y=None):
+    """The model of one candidate: topology (rebuilt if searched), params and stiffness.
+
+    Without ``log_y`` every spring gets the global ``spring_Y``; with a per-spring ``log_y`` (a
+    later round) ``spring_Y`` scales that pattern (its geometric mean becomes ``spring_Y``).
+    """
     topo = tuple(values.get(n) for n in TOPOLOGY_PARAMS) if space.has_topology else None
     builder = builder_for(topo)
     model = builder.finalize(device, params=ParamSpace.sim_params(base, values))
-    if GLOBAL_STIFFNESS in values:
+    if log_y is not None and len(log_y) == model.spring_count:
+        scale = math.log(values[GLOBAL_STIFFNESS]) - float(np.mean(log_y)) if GLOBAL_STIFFNESS in values else 0.0
+        model.set_spring_stiffness(np.exp(np.asarray(log_y) + scale))
+    elif GLOBAL_STIFFNESS in values:
         model.set_spring_stiffness(values[GLOBAL_STIFFNESS])
     return model
 
 
 def fit_globals(builder_for, observation: MotionObservation, *, params: SimParams, space: ParamSpace,
-                initial: dict, config: IdentifyConfig = IdentifyConfig(), device: str = "cpu"):
+                initial: dict, config: IdentifyConfig = IdentifyConfig(), device: str = "cpu", log_y=None):
     """Stage 1: CMA-ES over ``space`` from ``initial`` values; returns (best values, history).
+
+    ``log_y``: a per-spring stiffness pattern that ``spring_Y`` scales (see ``_candidate``).
 
     ``builder_for(topology)`` returns the builder to simulate (``topology`` is None or the
     (object_radius, object_max_neighbours) candidate). history: per generation, the best
@@ -158,7 +172,7 @@ def fit_globals(builder_for, observation: MotionObservation, *, params: SimParam
 
     def objective(u) -> float:
         values = space.to_values(u)
-        model = _candidate(builder_for, params, space, values, device)
+        model = _candidate(builder_for, params, space, values, device, log_y)
         idx = observation.check_model(model.rest_positions, model.controller_count, model.params.frame_dt)
         try:
             traj = simulate_path(model, observation.controller_points, backend=config.backend)
@@ -351,21 +365,31 @@ def identify(builder: SpringMassBuilder, observation: MotionObservation, *, para
             cache[key] = rebuild(*key)
         return cache[key]
 
-    t0 = time.perf_counter()
-    values, hist1 = fit_globals(builder_for, observation, params=params, space=space, initial=initial,
-                                config=config, device=device)
-    t1 = time.perf_counter()
-    model = _candidate(builder_for, params, space, values, device)
-    log_y, hist2 = model.spring_log_stiffness.numpy().astype(np.float64), []
-    if config.adam_epochs:
-        log_y, learned, hist2 = fit_springs(model, observation, config=config)
-        learned = {k: v for k, v in learned.items() if k in config.stage2_globals}
-        model.params = model.params.replace(**learned)
-        values = {**values, **learned}
-    t2 = time.perf_counter()
+    seconds1 = seconds2 = 0.0
+    hist1, hist2, log_y, start, stage1_values = [], [], None, dict(initial), None
+    for round_index in range(config.rounds):
+        t0 = time.perf_counter()
+        values, h1 = fit_globals(builder_for, observation, params=params, space=space, initial=start,
+                                 config=config, device=device, log_y=log_y)
+        stage1_values = stage1_values or dict(values)
+        t1 = time.perf_counter()
+        model = _candidate(builder_for, params, space, values, device, log_y)
+        log_y, h2 = model.spring_log_stiffness.numpy().astype(np.float64), []
+        if config.adam_epochs:
+            log_y, learned, h2 = fit_springs(model, observation, config=config)
+            learned = {k: v for k, v in learned.items() if k in config.stage2_globals}
+            model.params = model.params.replace(**learned)
+            values = {**values, **learned}
+        seconds1, seconds2 = seconds1 + t1 - t0, seconds2 + time.perf_counter() - t1
+        hist1, hist2 = hist1 + h1, hist2 + h2
+        start = dict(values)
+        if GLOBAL_STIFFNESS in start:
+            r = space.ranges[space.names.index(GLOBAL_STIFFNESS)]
+            start[GLOBAL_STIFFNESS] = float(np.clip(np.exp(np.mean(log_y)), r.low, r.high))
+        log.info("round %d of %d done: %s", round_index + 1, config.rounds, start)
     fitted = dict(values)
     if GLOBAL_STIFFNESS in fitted:
         fitted[GLOBAL_STIFFNESS] = float(np.exp(np.mean(log_y)))  # geometric mean after stage 2
-    info = {"stage1_seconds": t1 - t0, "stage2_seconds": t2 - t1, "stage1_history": hist1,
-            "stage2_history": hist2, "stage1_values": values}
+    info = {"stage1_seconds": seconds1, "stage2_seconds": seconds2, "stage1_history": hist1,
+            "stage2_history": hist2, "stage1_values": stage1_values, "rounds": config.rounds}
     return IdentifiedModel.from_model(model, log_stiffness=log_y, fitted=fitted, info=info)
