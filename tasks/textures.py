@@ -6,7 +6,26 @@ Every function returns an (S,S,4) uint8 RGBA image, deterministic in ``seed``.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
+
+
+def _cached(fn):
+    """Memoise a texture function (textures are rebuilt on every env reconfiguration)."""
+    @functools.lru_cache(maxsize=64)
+    def inner(*args, **kwargs):
+        out = fn(*args, **kwargs)
+        out.setflags(write=False)
+        return out
+
+    def to_key(v):
+        return tuple(float(x) for x in v) if isinstance(v, (list, tuple, np.ndarray)) else v
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        return inner(*[to_key(a) for a in args], **{k: to_key(v) for k, v in kwargs.items()})
+    return wrapper
 
 
 def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
@@ -22,6 +41,7 @@ def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray
     return rows[:, i0] * (1 - f)[None, :] + rows[:, i1] * f[None, :]
 
 
+@_cached
 def speckle_texture(base_rgb, seed: int, size: int = 256, contrast: float = 0.45,
                     dots: int = 160) -> np.ndarray:
     """Base colour modulated by two octaves of noise plus random dark/light dots."""
@@ -29,17 +49,22 @@ def speckle_texture(base_rgb, seed: int, size: int = 256, contrast: float = 0.45
     n = 0.6 * _smooth_noise(rng, size, 8) + 0.4 * _smooth_noise(rng, size, 32)
     shade = 1.0 + contrast * (n - 0.5) * 2
     img = np.clip(np.asarray(base_rgb, float)[None, None, :] * shade[..., None], 0, 1)
-    yy, xx = np.mgrid[0:size, 0:size]
     for _ in range(dots):
         cx, cy = rng.integers(0, size, 2)
         r = rng.uniform(1.5, 5.0)
-        mask = (np.minimum(abs(xx - cx), size - abs(xx - cx)) ** 2
-                + np.minimum(abs(yy - cy), size - abs(yy - cy)) ** 2) <= r * r
-        img[mask] = img[mask] * rng.uniform(0.25, 0.6) if rng.random() < 0.6 else \
-            np.clip(img[mask] + rng.uniform(0.3, 0.6), 0, 1)
+        k = np.arange(-int(r) - 1, int(r) + 2)
+        ys, xs = (cy + k) % size, (cx + k) % size  # a local, wrapping patch: the texture tiles
+        mask = (k[:, None] ** 2 + k[None, :] ** 2) <= r * r
+        patch = img[ys[:, None], xs[None, :]]
+        if rng.random() < 0.6:
+            patch[mask] = patch[mask] * rng.uniform(0.25, 0.6)
+        else:
+            patch[mask] = np.clip(patch[mask] + rng.uniform(0.3, 0.6), 0, 1)
+        img[ys[:, None], xs[None, :]] = patch
     return _rgba(img)
 
 
+@_cached
 def checker_texture(rgb_a, rgb_b, seed: int, size: int = 256, squares: int = 8) -> np.ndarray:
     """Checkerboard of two colours with noise, for boards and the table."""
     rng = np.random.default_rng(seed)
@@ -50,6 +75,7 @@ def checker_texture(rgb_a, rgb_b, seed: int, size: int = 256, squares: int = 8) 
     return _rgba(np.clip(img, 0, 1))
 
 
+@_cached
 def wood_texture(seed: int, size: int = 256, rings: int = 14) -> np.ndarray:
     """Wood-like rings with grain noise and knots, for the table and the cabinet."""
     rng = np.random.default_rng(seed)
@@ -66,6 +92,7 @@ def wood_texture(seed: int, size: int = 256, rings: int = 14) -> np.ndarray:
     return _rgba(np.clip(img, 0, 1))
 
 
+@_cached
 def stripe_texture(rgb_a, rgb_b, seed: int, size: int = 256, stripes: int = 10) -> np.ndarray:
     """Diagonal stripes plus speckle, for the rope (motion along it stays trackable)."""
     rng = np.random.default_rng(seed)
