@@ -15,11 +15,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+
+def task_slug(task_id: str) -> str:
+    """"PhysflowOpenDrawer-v1" -> "open_drawer"."""
+    name = task_id.removeprefix("Physflow").split("-")[0]
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
 
 
 def run_task(task_id: str, seeds: int, natural: int, frames: int, images: Path | None) -> dict:
@@ -78,7 +85,7 @@ def run_task(task_id: str, seeds: int, natural: int, frames: int, images: Path |
         picks.append(bool(usable[best].plausible))
         if images is not None and seed == 0:
             r = usable[best]
-            write_png_atomic(images / f"flow_{task_id.removeprefix('Physflow').removesuffix('-v1').lower()}.png",
+            write_png_atomic(images / f"flow_{task_slug(task_id)}.png",
                              draw_flow_image(r.first_frame, r.flow, r.intrinsics, r.world_to_camera,
                                              label=f"{request.instruction} (#{results.index(r)})"))
         for k, v in gen.seconds.items():

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from physflow.flow.geometry import project
-from physflow.flow.types import ObjectFlow
+from physflow.flow.types import ObjectFlow, _chmod_like_open
 
 
 def draw_flow_image(first_frame: np.ndarray, flow: ObjectFlow, intrinsics: np.ndarray,
@@ -69,6 +69,7 @@ def write_png_atomic(path: str | os.PathLike, rgb: np.ndarray) -> Path:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(buf.tobytes())
+        _chmod_like_open(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

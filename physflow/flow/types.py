@@ -148,6 +148,13 @@ class ObjectFlow:
                 raise FlowFormatError(f"{path}: {err}") from None
 
 
+def _chmod_like_open(path: str) -> None:
+    """Give a mkstemp file (mode 0600) the mode a plain ``open`` would: 0666 minus the umask."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
 def write_npz_atomic(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> Path:
     """Save ``arrays`` as an uncompressed .npz at ``path`` via a temp file and ``os.replace``.
 
@@ -161,6 +168,7 @@ def write_npz_atomic(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> 
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
+        _chmod_like_open(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
