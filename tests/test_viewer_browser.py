@@ -51,7 +51,7 @@ def test_viewer_draws_rope_run_in_headless_chromium(tmp_path):
     from physflow.viz.run_files import load_run
     from physflow.viz.viewer import TIMELINE_LABEL, RunViewer
 
-    run = load_run(write_demo_rope_run(tmp_path / "run", small=True, frames=30))
+    run = load_run(write_demo_rope_run(tmp_path / "run", small=True))
     port = _free_port()
     viewer = RunViewer(run, port=port, robot_meshes="collision", shadows=False)
     try:
@@ -60,11 +60,12 @@ def test_viewer_draws_rope_run_in_headless_chromium(tmp_path):
             start = inspect_viewer(viewer.url, timeline_label=TIMELINE_LABEL, browser=browser, timeout=60)
             assert start.content_fraction > 0.02, "3D canvas is (nearly) blank"
             assert start.slider == {"min": 0, "max": pytest.approx(run.duration), "now": 0}
-            assert browser.evaluate("[...document.querySelectorAll('button')].some(b => b.textContent.trim() === 'Play')")
+            play_js = "[...document.querySelectorAll('button')].some(b => b.textContent.trim() === 'Play')"
+            assert browser.evaluate(play_js), "no Play button on the page"
             rope_start = orange_mask(start.image)
             assert rope_start.sum() > 200, "the rope's particles are not on screen"
 
-            # The timeline drives the scene: at the end of the run the rope has been dragged away.
+            # The timeline drives the scene: at the end of the run the rope has been pulled straight.
             viewer.time_slider.value = run.duration
             slider_now = "+document.querySelector('[role=slider]').getAttribute('aria-valuenow')"
             assert browser.wait_for(f"{slider_now} > 0.9 * {run.duration}", timeout=20)

@@ -17,7 +17,7 @@ from physflow.viz.robot_trajectory import RobotTrajectory, RobotTrajectoryFormat
 from physflow.viz.run_files import (
     RunFormatError, ScenePointCloud, candidate_file_name, load_run, load_view_input, write_run,
 )
-from physflow.viz.scene_layers import FlowLayer, frame_at, time_colors
+from physflow.viz.scene_layers import FlowLayer, frame_at, line_colors, time_colors
 
 
 def _sim(frames=4, n=5):
@@ -63,7 +63,8 @@ def test_recorder_follows_free_fall_and_round_trips(tmp_path):
     # Semi-implicit Euler after n substeps of dt: z = z0 - g dt^2 n (n + 1) / 2 ...
     np.testing.assert_allclose(z, np.broadcast_to((1.0 - 9.8 * 1e-6 * n * (n + 1) / 2)[:, None], z.shape), atol=2e-6)
     # ... which is the closed form z0 - g t^2 / 2 within g t dt / 2.
-    np.testing.assert_allclose(z, np.broadcast_to((1.0 - 0.5 * 9.8 * t**2)[:, None], z.shape), atol=0.5 * 9.8 * t[-1] * 1e-3)
+    closed_form = np.broadcast_to((1.0 - 0.5 * 9.8 * t**2)[:, None], z.shape)
+    np.testing.assert_allclose(z, closed_form, atol=0.5 * 9.8 * t[-1] * 1e-3)
     loaded = SpringMassTrajectory.load(traj.save(tmp_path / "sim.npz"))
     np.testing.assert_array_equal(loaded.particle_q, traj.particle_q)
     np.testing.assert_array_equal(loaded.spring_indices, [[0, 1]])
@@ -180,6 +181,8 @@ def test_time_colours_and_frames():
     np.testing.assert_array_equal(time_colors([0.125]), [[64, 42, 112]])  # halfway between the first two anchors
     np.testing.assert_array_equal(time_colors([-1.0, 2.0]), time_colors([0.0, 1.0]))
     assert [frame_at(t, 10.0, 5) for t in (-1.0, 0.0, 0.14, 0.16, 0.4, 9.0)] == [0, 0, 1, 2, 4, 4]
+    # sRGB -> linear (IEC 61966-2-1): 0 and 255 fixed, mid-grey 128 -> 0.2159 -> 55, the linear toe below 10.
+    np.testing.assert_array_equal(line_colors([0, 8, 128, 255]), [0, 1, 55, 255])
 
 
 def test_track_segments_skip_invisible_frames():

@@ -57,12 +57,14 @@ class SpringMassTrajectory:
         bad = ~np.isfinite(q).all(axis=2)
         if bad.any():
             t, i = np.argwhere(bad)[0]
-            raise TrajectoryFormatError(f"particle_q: {int(bad.sum())} non-finite positions (first frame {t}, particle {i})")
+            raise TrajectoryFormatError(
+                f"particle_q: {int(bad.sum())} non-finite positions (first frame {t}, particle {i})")
         springs = np.asarray(self.spring_indices)
         if springs.size == 0:
             springs = springs.reshape(0, 2)
         if springs.ndim != 2 or springs.shape[1] != 2 or not np.issubdtype(springs.dtype, np.integer):
-            raise TrajectoryFormatError(f"spring_indices: expected an integer (S, 2) array, got {springs.dtype} {springs.shape}")
+            raise TrajectoryFormatError(
+                f"spring_indices: expected an integer (S, 2) array, got {springs.dtype} {springs.shape}")
         n = q.shape[1]
         out = (springs < 0) | (springs >= n)
         if out.any():
@@ -79,7 +81,8 @@ class SpringMassTrajectory:
         if cq.size == 0:
             cq = np.zeros((q.shape[0], 0, 3), np.float32)
         if cq.ndim != 3 or cq.shape[0] != q.shape[0] or cq.shape[2] != 3:
-            raise TrajectoryFormatError(f"controller_q: expected shape ({q.shape[0]}, C, 3) to match particle_q, got {cq.shape}")
+            raise TrajectoryFormatError(
+                f"controller_q: expected shape ({q.shape[0]}, C, 3) to match particle_q, got {cq.shape}")
         if not np.isfinite(cq).all():
             raise TrajectoryFormatError("controller_q: contains non-finite positions")
         object.__setattr__(self, "particle_q", _readonly(q.astype(np.float32, copy=True)))

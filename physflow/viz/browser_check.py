@@ -8,14 +8,17 @@ and ``physflow view --screenshot`` both use it.
 from __future__ import annotations
 
 import io
+import os
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from .headless_browser import BrowserError, HeadlessChromium
 
-__all__ = ["PageCheck", "inspect_viewer", "content_fraction", "decode_png", "orange_mask"]
+__all__ = ["PageCheck", "inspect_viewer", "content_fraction", "decode_png", "orange_mask", "save_png_atomic"]
 
 # The page is ready when a canvas has a size and the timeline slider is in the DOM.
 _CANVAS_JS = """(() => { const c = [...document.querySelectorAll('canvas')]
@@ -26,7 +29,8 @@ _SLIDER_JS = """(() => { const label = %s;
      && e.textContent.trim() === label);
   if (!hit) return null;
   let box = hit; let thumb = null;
-  for (let i = 0; i < 6 && box && !thumb; i++) { box = box.parentElement; thumb = box && box.querySelector('[role=slider]'); }
+  for (let i = 0; i < 6 && box && !thumb; i++) {
+    box = box.parentElement; thumb = box && box.querySelector('[role=slider]'); }
   return thumb ? {min: +thumb.getAttribute('aria-valuemin'), max: +thumb.getAttribute('aria-valuemax'),
                   now: +thumb.getAttribute('aria-valuenow')} : null; })()"""
 # viser warns once about software WebGL; close that toast so it does not cover the scene.
@@ -53,6 +57,25 @@ def decode_png(png: bytes) -> np.ndarray:
     return np.asarray(img)[..., :3]
 
 
+def save_png_atomic(path: str | os.PathLike, png: bytes) -> Path:
+    """Write PNG bytes to ``path`` through a temporary file renamed into place (mode 0644)."""
+    path = Path(path)
+    if not png.startswith(b"\x89PNG"):
+        raise ValueError(f"{path}: the bytes to save are not a PNG image")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.png", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(png)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
 def content_fraction(image: np.ndarray, canvas: dict, *, threshold: int = 40) -> float:
     """Share of the canvas's pixels farther than ``threshold`` (max channel difference) from the
     canvas's most common colour, the background. A blank canvas gives ~0."""
@@ -76,7 +99,8 @@ def inspect_viewer(url: str, *, timeline_label: str, width: int = 1280, height: 
     """Load ``url``, wait (at most ``timeout`` s) for canvas, slider and drawn scene; screenshot it.
 
     The scene counts as drawn once two screenshots ``settle`` s apart both show a
-    ``content_fraction`` above ``min_content`` that differs by less than 0.002 (meshes arrive last). Pass ``browser`` to reuse an open one (its page is navigated).
+    ``content_fraction`` above ``min_content`` that differs by less than 0.002 (meshes arrive
+    last). Pass ``browser`` to reuse an open one (its page is navigated).
     """
     import json
 
@@ -88,7 +112,8 @@ def inspect_viewer(url: str, *, timeline_label: str, width: int = 1280, height: 
         deadline = time.monotonic() + timeout
         browser.navigate(url)
         canvas = browser.wait_for(_CANVAS_JS, timeout=max(deadline - time.monotonic(), 1.0))
-        slider = browser.wait_for(_SLIDER_JS % json.dumps(timeline_label), timeout=max(deadline - time.monotonic(), 1.0))
+        slider_js = _SLIDER_JS % json.dumps(timeline_label)
+        browser.wait_for(slider_js, timeout=max(deadline - time.monotonic(), 1.0))
         fraction, image, png = 0.0, None, b""
         previous = 0.0
         while time.monotonic() < deadline:
@@ -103,7 +128,7 @@ def inspect_viewer(url: str, *, timeline_label: str, width: int = 1280, height: 
         else:
             raise BrowserError(f"the 3D canvas at {url} stayed blank for {timeout} s "
                                f"(non-background share {fraction:.4f} < {min_content})")
-        slider = browser.evaluate(_SLIDER_JS % json.dumps(timeline_label))
+        slider = browser.evaluate(slider_js)
         return PageCheck(png=png, canvas=canvas, slider=slider, image=image, content_fraction=fraction)
     finally:
         if own:

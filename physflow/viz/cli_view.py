@@ -67,13 +67,14 @@ def run_view(args: argparse.Namespace) -> int:
         return _fail(f"could not serve on {args.host}:{args.port}: {err}")
     print(f"physflow view: {record.title} at {viewer.url}  (Ctrl-C to stop)", flush=True)
     viewer.run_forever()
+    print("physflow view: stopped", flush=True)
     return 0
 
 
 def _screenshot(record, args) -> int:
     import socket
 
-    from .browser_check import inspect_viewer
+    from .browser_check import inspect_viewer, save_png_atomic
     from .headless_browser import BrowserError
     from .viewer import TIMELINE_LABEL, RunViewer, ViewerInputError
 
@@ -93,14 +94,12 @@ def _screenshot(record, args) -> int:
         return _fail(str(err))
     try:
         viewer.time_slider.value = record.duration if args.time is None else min(max(args.time, 0.0), record.duration)
-        check = inspect_viewer(viewer.url, timeline_label=TIMELINE_LABEL, width=width, height=height)
+        check = inspect_viewer(viewer.url, timeline_label=TIMELINE_LABEL, width=width, height=height, timeout=300)
     except BrowserError as err:
         return _fail(f"screenshot failed: {err}")
     finally:
         viewer.stop()
-    from physflow.flow.images import write_png_atomic
-
-    write_png_atomic(args.screenshot, check.image)
+    save_png_atomic(args.screenshot, check.png)
     print(f"physflow view: wrote {args.screenshot} ({width}x{height}, scene covers "
           f"{100 * check.content_fraction:.1f} % of the canvas)")
     return 0

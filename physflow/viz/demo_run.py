@@ -1,10 +1,11 @@
 """A recorded rope run for the viewer's test and screenshot, made without the task runner.
 
-A spring-mass rope on the table is dragged by one controller point (the gripper); a Panda
-standing at ManiSkill's table-scene base pose follows the controller with its TCP (IK per
-frame). The run folder then holds: the initial point cloud (table + rope), three flow
-candidates (the rope's own simulated particle tracks, selected, and two perturbed copies), the
-simulated trajectory, and the Panda's joint trajectory with its planned TCP waypoints.
+The rope-straightening scenario (a curved spring-mass chain on the table, one end pulled until
+taut, ``physflow.plan.rope_scenario``) with a Panda at ManiSkill's table-scene base pose whose
+top-down TCP follows the pulling gripper (IK per frame). The run folder holds: the initial point
+cloud (table + rope), three flow candidates (the rope's own simulated particle tracks, selected,
+and two perturbed copies), the simulated trajectory, and the Panda's joint trajectory with its
+planned TCP waypoints. It is a recording for looking at, not a planner's result.
 """
 
 from __future__ import annotations
@@ -18,41 +19,37 @@ from physflow.flow.types import ObjectFlow
 from .robot_trajectory import RobotTrajectory
 from .run_files import ScenePointCloud, write_run
 
-__all__ = ["PANDA_BASE_POSITION", "record_rope_drag", "panda_follow", "write_demo_rope_run"]
+__all__ = ["PANDA_BASE_POSITION", "record_rope_straightening", "panda_follow", "write_demo_rope_run"]
 
 PANDA_BASE_POSITION = np.array([-0.615, 0.0, 0.0])  # [m] ManiSkill's TableSceneBuilder puts the Panda here
+PULL_CENTRE = (-0.12, 0.0)  # [m] world xy of the middle of the gripper's path
 _TOP_DOWN = np.diag([1.0, -1.0, -1.0])  # TCP z axis pointing down, x along world x
 _GRIPPER_CLOSED_ON_ROPE = 0.004  # [m] per finger: closed on an 8 mm rope
 
 
-def record_rope_drag(*, ring_count: int, ring_size: int, frames: int, dt: float, substeps: int,
-                     length: float = 0.5, device: str = "cpu"):
-    """Simulate a rope (along x, centred at the origin) dragged by its first ring; returns the trajectory.
+def record_rope_straightening(*, seed: int, count: int, duration: float = 1.5):
+    """The rope-straightening scenario of ``physflow.plan.rope_scenario``, as a trajectory.
 
-    The controller moves with ``physflow.demo_rope.drag_path`` (lift, sweep an arc, lower).
-    Returns a ``SpringMassTrajectory`` of frames + 1 frames at 1 / (dt · substeps) fps.
+    A chain of ``count`` particles lies on the table in a seeded curve; one end is pulled until
+    the rope is taut. Returns (``SpringMassTrajectory`` whose controller is the gripper TCP,
+    TCP path (T, 3) [m]).
     """
-    from physflow.demo_rope import drag_path
-    from physflow.sim import SimParams, Solver, SpringMassBuilder
-    from physflow.sim.recording import TrajectoryRecorder
+    from physflow.plan.rope_scenario import make_scenario
+    from physflow.sim.recording import SpringMassTrajectory
 
-    params = SimParams(dt=dt, substeps=substeps)
-    b = SpringMassBuilder()
-    half = 0.5 * length
-    spacing = length / (ring_count - 1)
-    b.add_rope((-half, 0.0, 0.005), (half, 0.0, 0.005), tube_radius=0.004, ring_size=ring_size,
-               ring_count=ring_count, spring_radius=max(0.02, 2.5 * spacing), max_neighbours=30)
-    c = b.add_controller(b.positions()[:ring_size].mean(axis=0))
-    b.attach_controller(c, radius=max(0.015, 1.2 * spacing))
-    model = b.finalize(device, params=params)
-    state, control, solver = model.state(), model.control(), Solver(model)
-    recorder = TrajectoryRecorder(model, label="rope")
-    recorder.record(state)
-    for v in drag_path(frames, recorder.fps):
-        control.set_controller_velocity(v[None])
-        solver.simulate(state, control, frames=1)
-        recorder.record(state)
-    return recorder.trajectory()
+    scenario = make_scenario(seed, count=count, duration=duration)
+    springs = scenario.builder.finalize("cpu", params=scenario.params).spring_indices.numpy()
+    tcp = np.asarray(scenario.tcp, dtype=np.float64)
+    # Turn about z (the physics is the same) so the pull runs along +y, across the robot's front,
+    # and shift the path's middle to PULL_CENTRE, well inside the Panda's reach.
+    pull = tcp[-1, :2] - tcp[0, :2]
+    angle = np.pi / 2 - np.arctan2(pull[1], pull[0])
+    rot = np.array([[np.cos(angle), -np.sin(angle), 0.0], [np.sin(angle), np.cos(angle), 0.0], [0.0, 0.0, 1.0]])
+    shift = np.array([*PULL_CENTRE, 0.0]) - np.append((tcp @ rot.T)[:, :2].mean(axis=0), 0.0)
+    points = scenario.flow_points.astype(np.float64) @ rot.T + shift
+    tcp = tcp @ rot.T + shift
+    sim = SpringMassTrajectory(points, springs, scenario.flow_fps, controller_q=tcp[:, None], label="rope")
+    return sim, tcp
 
 
 def panda_follow(tcp_positions: np.ndarray, *, base_position=PANDA_BASE_POSITION) -> tuple[np.ndarray, np.ndarray]:
@@ -68,11 +65,13 @@ def panda_follow(tcp_positions: np.ndarray, *, base_position=PANDA_BASE_POSITION
     solver = IKSolver(chain)
     q = PANDA_HOME.copy()
     joints, poses = [], []
-    for p in np.asarray(tcp_positions, dtype=np.float64):
+    for i, p in enumerate(np.asarray(tcp_positions, dtype=np.float64)):
         target = np.eye(4)
         target[:3, :3] = _TOP_DOWN
         target[:3, 3] = p - base_position
-        q = solver.solve(target, seeds=q[None], random_seeds=4, position_tol=2e-3).q
+        # Random restarts only for the first frame; later frames stay near the previous solution.
+        q = solver.solve(target, seeds=q[None], random_seeds=4 if i == 0 else 0, position_tol=2e-3,
+                         max_solutions=1).q
         joints.append(np.concatenate([q, [_GRIPPER_CLOSED_ON_ROPE] * 2]))
         world = chain.fk(q)
         world[:3, 3] += base_position
@@ -111,29 +110,27 @@ def _flow_candidates(rng: np.random.Generator, q: np.ndarray, fps: float, *, key
     return flows
 
 
-def write_demo_rope_run(folder, *, small: bool = True, seed: int = 0, frames: int | None = None) -> Path:
+def write_demo_rope_run(folder, *, small: bool = True, seed: int = 0) -> Path:
     """Simulate and write the demo rope run into ``folder`` (must not hold a run yet).
 
-    small=True: a 20-ring × 4 rope, 30 frames of 160 substeps of 0.25 ms (a few seconds on one CPU core, for
-    tests); small=False: the PhysTwin-sized reference rope (432 particles), 60 frames of PhysTwin's
-    667 substeps of 50 µs. Seeded: the same seed writes the same files.
+    small=True: a 20-particle chain and 16 flow keypoints (a few seconds on one CPU core, for
+    tests); small=False: a 40-particle chain (the MPC scenario's default) and 40 keypoints.
+    Seeded: the same seed writes the same files.
     """
     from physflow.robots.panda import PANDA_ARM_JOINTS, PANDA_GRIPPER_JOINTS, panda_urdf_path
 
     rng = np.random.default_rng(seed)
-    if small:
-        sim = record_rope_drag(ring_count=20, ring_size=4, frames=frames or 30, dt=2.5e-4, substeps=160)
-    else:
-        sim = record_rope_drag(ring_count=72, ring_size=6, frames=frames or 60, dt=5e-5, substeps=667)
-    joints, tcp = panda_follow(sim.controller_q[:, 0])
+    count = 20 if small else 40
+    sim, tcp_path = record_rope_straightening(seed=seed, count=count)
+    joints, tcp = panda_follow(tcp_path)
     waypoint_rows = np.unique(np.linspace(0, len(tcp) - 1, 7).round().astype(int))
     robot = RobotTrajectory(
         robot_name="panda", urdf_path=panda_urdf_path(), joint_names=PANDA_ARM_JOINTS + PANDA_GRIPPER_JOINTS,
         joint_positions=joints, fps=sim.fps, base_pose=_translation(PANDA_BASE_POSITION),
         ee_waypoints=tcp[waypoint_rows],
     )
-    flows = _flow_candidates(rng, sim.particle_q, sim.fps, keypoints=24 if small else 48, count=3)
-    results = {"task": "straighten_rope (demo recording)", "seed": seed, "particles": sim.particle_count,
+    flows = _flow_candidates(rng, sim.particle_q, sim.fps, keypoints=16 if small else count, count=3)
+    results = {"task": "straighten rope (demo recording)", "seed": seed, "particles": sim.particle_count,
                "springs": sim.spring_count, "frames": sim.frame_count}
     return write_run(folder, results=results, scene=_table_cloud(rng, sim.particle_q[0]), flows=flows,
                      selected_flow=0, sim=sim, robot=robot)

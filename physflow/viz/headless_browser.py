@@ -190,7 +190,7 @@ class HeadlessChromium:
             time.sleep(interval)
         raise BrowserError(f"timed out after {timeout} s waiting for {expression!r} (last value {value!r})")
 
-    def screenshot_png(self) -> bytes:
-        """PNG bytes of the viewport."""
-        data = self.send("Page.captureScreenshot", format="png")["data"]
+    def screenshot_png(self, timeout: float = 120.0) -> bytes:
+        """PNG bytes of the viewport (software WebGL can take long for a heavy scene)."""
+        data = self.send("Page.captureScreenshot", timeout=timeout, format="png")["data"]
         return base64.b64decode(data)

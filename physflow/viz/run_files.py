@@ -76,7 +76,8 @@ class ScenePointCloud:
         if not np.isfinite(pts).all():
             raise RunFormatError(f"scene points: {int((~np.isfinite(pts).all(1)).sum())} rows are not finite")
         if cols.shape != pts.shape or cols.dtype != np.uint8:
-            raise RunFormatError(f"scene colors: expected uint8 {pts.shape} to match points, got {cols.dtype} {cols.shape}")
+            raise RunFormatError(f"scene colors: expected uint8 {pts.shape} to match points, "
+                                 f"got {cols.dtype} {cols.shape}")
         for name, arr in (("points", pts.astype(np.float32, copy=True)), ("colors", cols.copy())):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)

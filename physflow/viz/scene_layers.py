@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["time_colors", "frame_at", "CloudLayer", "FlowLayer", "SpringMassLayer", "RobotLayer",
+__all__ = ["time_colors", "line_colors", "frame_at", "CloudLayer", "FlowLayer", "SpringMassLayer", "RobotLayer",
            "ROBOT_MESHES", "load_robot_urdf", "joint_column_map"]
 
 # Viridis at 0, 0.25, 0.5, 0.75, 1 (RGB 0..255): dark purple (start) to yellow (end).
@@ -30,6 +30,14 @@ def time_colors(values) -> np.ndarray:
     return np.round(_VIRIDIS[lo] * (1 - w) + _VIRIDIS[lo + 1] * w).astype(np.uint8)
 
 
+def line_colors(srgb) -> np.ndarray:
+    """uint8 colours to give viser line segments so they show as ``srgb``: its line material
+    takes vertex colours as linear and encodes them to sRGB on output, which would wash them out."""
+    c = np.asarray(srgb, dtype=np.float64) / 255.0
+    linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.round(255.0 * linear).astype(np.uint8)
+
+
 def frame_at(t: float, fps: float, frame_count: int) -> int:
     """Index of the frame shown at time ``t`` [s]: nearest frame, clamped to [0, frame_count-1]."""
     return int(min(max(round(t * fps), 0), frame_count - 1))
@@ -38,9 +46,9 @@ def frame_at(t: float, fps: float, frame_count: int) -> int:
 class CloudLayer:
     """The scene's static coloured point cloud."""
 
-    def __init__(self, server, cloud, *, name: str = "/scene_cloud", point_size: float = 0.0025):
+    def __init__(self, server, cloud, *, name: str = "/scene_cloud", point_size: float = 0.002):
         self.node = server.scene.add_point_cloud(name, cloud.points, cloud.colors, point_size=point_size,
-                                                 point_shape="circle", point_shading="flat")
+                                                 point_shape="circle", point_shading="flat", precision="float32")
 
     @property
     def visible(self) -> bool:
@@ -69,13 +77,14 @@ class FlowLayer:
         vis = flow.visible[:, self.keypoints]
         self.root = server.scene.add_frame(name, show_axes=False)
         segments, colors = self.track_segments(pts, vis, selected)
-        thickness = 0.004 if selected else 0.0015
         self.tracks = None
-        if len(segments):
-            self.tracks = server.scene.add_line_segments(f"{name}/tracks", segments, colors, thickness=thickness)
+        if len(segments):  # screen-space widths [px] stay crisp at any zoom
+            self.tracks = server.scene.add_line_segments(f"{name}/tracks", segments, line_colors(colors),
+                                                         thickness=3.0 if selected else 1.5, thickness_units="screen")
         self._now_color = np.array((255, 40, 200) if selected else (120, 120, 120), dtype=np.uint8)
-        self.now = server.scene.add_point_cloud(f"{name}/now", *self._now_points(0), point_size=0.008 if selected else 0.005,
-                                                point_shape="circle", point_shading="flat")
+        self.now = server.scene.add_point_cloud(f"{name}/now", *self._now_points(0),
+                                                point_size=0.008 if selected else 0.005, point_shape="circle",
+                                                point_shading="flat", precision="float32")
 
     @staticmethod
     def track_segments(points: np.ndarray, visible: np.ndarray, selected: bool):
@@ -127,18 +136,19 @@ class SpringMassLayer:
         self.root = server.scene.add_frame(name, show_axes=False)
         q0 = sim.particle_q[0]
         self.particles = server.scene.add_point_cloud(f"{name}/particles", q0, PARTICLE_COLOR, point_size=point_size,
-                                                      point_shape="circle", point_shading="gradient")
+                                                      point_shape="circle", point_shading="gradient",
+                                                      precision="float32")
         stride = max(1, int(np.ceil(sim.spring_count / max_springs)))
         self.spring_rows = np.arange(0, sim.spring_count, stride)
         self.springs = None
         if len(self.spring_rows):
             self.springs = server.scene.add_line_segments(
-                f"{name}/springs", self._segments(0), SPRING_COLOR, thickness=0.0008)
+                f"{name}/springs", self._segments(0), line_colors(SPRING_COLOR), thickness=0.0008)
         self.controllers = None
         if sim.controller_q.shape[1]:
             self.controllers = server.scene.add_point_cloud(
                 f"{name}/controllers", sim.controller_q[0], CONTROLLER_COLOR, point_size=2.5 * point_size,
-                point_shape="circle", point_shading="flat")
+                point_shape="circle", point_shading="flat", precision="float32")
         self.frame = 0
 
     def _segments(self, frame: int) -> np.ndarray:
@@ -233,7 +243,8 @@ class RobotLayer:
                 pos = wp_poses[:, :3, 3]
                 seg = np.stack([pos[:-1], pos[1:]], axis=1).astype(np.float32)
                 ends = np.stack([np.arange(len(seg)), np.arange(1, len(seg) + 1)], axis=1) / (len(seg))
-                self.waypoint_path = server.scene.add_line_segments("/ee_waypoints/path", seg, time_colors(ends),
+                self.waypoint_path = server.scene.add_line_segments("/ee_waypoints/path", seg,
+                                                                    line_colors(time_colors(ends)),
                                                                     thickness=0.002)
         self.frame = -1
         self.set_time(0.0)

@@ -26,13 +26,17 @@ class ViewerInputError(ValueError):
 
 def _scene_bounds(record: RunRecord) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned (lo, hi) corners [m] of what the camera should frame: the manipulated object
-    (flows, particles), else the scene cloud, else the robot's base and waypoints; else a 1 m box."""
+    (flows, particles; else the scene cloud) and the robot's base, or the robot's base and
+    waypoints alone; a 1 m box at the origin if nothing."""
     chunks = [flow.points[flow.visible] for flow in record.flows]
     if record.sim is not None:
         chunks.append(record.sim.particle_q.reshape(-1, 3))
     if record.scene is not None and not chunks:
         chunks.append(record.scene.points)
-    if record.robot is not None and not chunks:
+    if record.robot is not None and chunks:  # frame the robot's base too, with the arm's height
+        base = record.robot.base_pose[:3, 3]
+        chunks.append(np.stack([base, base + [0.0, 0.0, 0.6]]))
+    elif record.robot is not None:
         chunks.append(record.robot.base_pose[None, :3, 3])
         chunks.append(record.robot.ee_waypoints[:, :3, 3])
     pts = np.concatenate([c.reshape(-1, 3) for c in chunks]) if chunks else np.zeros((0, 3))
@@ -73,6 +77,7 @@ class RunViewer:
         self.server = viser.ViserServer(host=host, port=port, label=f"physflow: {record.title}", verbose=verbose)
         self._lock = threading.RLock()
         self._stop = threading.Event()
+        self._stopped = False
         self.layers: dict[str, object] = {}
         try:
             self._build_scene(urdf)
@@ -89,15 +94,16 @@ class RunViewer:
         r = self.record
         scene = self.server.scene
         lo, hi = _scene_bounds(r)
-        centre, size = 0.5 * (lo + hi), float(max(np.max(hi - lo), 0.3))
+        centre, size = 0.5 * (lo + hi), float(max(np.max(hi - lo), 0.5))
         scene.configure_default_lights(True, cast_shadow=self.shadows)
         extent = float(np.ceil(3.0 * size * 10) / 10)
         scene.add_grid("/ground", width=extent, height=extent, cell_size=0.1, section_size=0.5,
                        cell_color=(215, 215, 215), section_color=(170, 170, 170),
                        position=(float(centre[0]), float(centre[1]), 0.0))
+        centre[2] = lo[2] + 0.3 * (hi[2] - lo[2])  # aim low: the object lies on the table
         self.server.initial_camera.look_at = centre
         # From the front (-y), a little to the right and above: a robot at -x stands on the left.
-        self.server.initial_camera.position = centre + size * np.array([0.45, -1.25, 0.85])
+        self.server.initial_camera.position = centre + size * np.array([0.35, -1.05, 0.55])
         if r.scene is not None:
             self.layers["Point cloud"] = CloudLayer(self.server, r.scene)
         for i, flow in enumerate(r.flows):
@@ -217,13 +223,21 @@ class RunViewer:
 
     # -- lifecycle ---------------------------------------------------------------------------
     def stop(self) -> None:
-        """Stop playback and the server (frees the port)."""
+        """Stop playback and the server (frees the port); calling it again does nothing."""
         self._stop.set()
-        self._player.join(timeout=2.0)
-        self.server.stop()
+        if self._player.is_alive():
+            self._player.join(timeout=2.0)
+        if not self._stopped:
+            self._stopped = True
+            self.server.stop()
 
     def run_forever(self) -> None:
-        """Block until Ctrl-C, then stop."""
+        """Block until Ctrl-C or SIGTERM (or ``stop()`` from another thread), then stop."""
+        import signal
+
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGTERM, lambda *_: self._stop.set())
         try:
             while not self._stop.wait(0.5):
                 pass
@@ -231,3 +245,5 @@ class RunViewer:
             pass
         finally:
             self.stop()
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
