@@ -54,7 +54,7 @@ class RigidTaskEnv(PhysflowTaskEnv):
         return self.obj.pose.p
 
     def _goal_distance(self) -> torch.Tensor:
-        goal = torch.as_tensor(self._goal_pose().position, dtype=torch.float32, device=self.device)
+        goal = torch.tensor(np.array(self._goal_pose().position), dtype=torch.float32, device=self.device)
         return torch.linalg.norm(self.obj.pose.p - goal, dim=-1)
 
     def _at_rest(self) -> torch.Tensor:
