@@ -98,19 +98,25 @@ class TcpDriver:
         dp = dp * min(1.0, self.max_step / max(np.linalg.norm(dp), 1e-9))
         target = Rotation.from_matrix(rotation)
         err = (target * Rotation.from_matrix(cur[:3, :3]).inv()).as_rotvec()
-        if np.linalg.norm(err) > np.pi / 2:  # a parallel gripper is symmetric under a half turn about its axis
+        if self.uid == "panda" and np.linalg.norm(err) > np.pi / 2:  # the Panda hand is symmetric under a half turn
             target = target * Rotation.from_rotvec([0, 0, np.pi])
             err = (target * Rotation.from_matrix(cur[:3, :3]).inv()).as_rotvec()
         rot = np.clip(self.rot_sign * err / POS_SCALE, -1, 1)
         self._raw_step(np.r_[np.clip(dp / POS_SCALE, -1, 1), rot])
 
-    def move(self, position, rotation, *, steps: int = 60, tol: float = 0.004) -> float:
-        """Step until within ``tol`` m of ``position`` (or ``steps`` run out); returns the error [m]."""
+    def rotation_error(self, rotation) -> float:
+        """Angle [rad] from the TCP's rotation to ``rotation`` (modulo the Panda hand's half turn)."""
+        rel = Rotation.from_matrix(np.asarray(rotation) @ self.tcp()[:3, :3].T).magnitude()
+        return min(rel, abs(np.pi - rel)) if self.uid == "panda" else rel
+
+    def move(self, position, rotation, *, steps: int = 60, tol: float = 0.004, rot_tol: float = 0.05) -> float:
+        """Step until within ``tol`` m of ``position`` and ``rot_tol`` rad of ``rotation`` (or
+        ``steps`` run out); returns the position error [m]."""
         err = np.inf
         for _ in range(int(steps)):
             self.step_toward(position, rotation)
             err = float(np.linalg.norm(self.tcp()[:3, 3] - np.asarray(position)))
-            if err < tol:
+            if err < tol and self.rotation_error(rotation) < rot_tol:
                 break
         return err
 

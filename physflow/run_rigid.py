@@ -102,7 +102,7 @@ def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecut
             result.object_lag = float(np.linalg.norm(_object_reference(u.task_spec()) - expected))
         if progress is not None:
             progress(t + 1, len(targets))
-    d.move(targets[-1][:3, 3], targets[-1][:3, :3], steps=30, tol=0.004)
+    d.move(targets[-1][:3, 3], targets[-1][:3, :3], steps=40, tol=0.004)
     if r.release_at_end:
         d.set_gripper(False, steps=10)
         d.move(d.tcp()[:3, 3] - 0.08 * approach, targets[-1][:3, :3], steps=20)

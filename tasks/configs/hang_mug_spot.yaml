@@ -3,13 +3,13 @@ task: PhysflowHangMug-v1
 robot: spot_arm
 seed: 0
 output_dir: out/runs
-camera: {width: 480, height: 360}
+camera: {width: 640, height: 480}
 flow:
   candidates: 3
   implausible: [wrong_way]
-  frame_count: 31
-  fps: 12.0
-  track_grid: 32
+  frame_count: 41
+  fps: 16.0
+  track_grid: 48
   min_visible: 0.3
 rigid:
   approach_height: 0.10

@@ -3,12 +3,12 @@ task: PhysflowStraightenRope-v1
 robot: panda
 seed: 0
 output_dir: out/runs
-camera: {width: 320, height: 240}
+camera: {width: 640, height: 480}
 flow:
   candidates: 2
-  frame_count: 31
-  fps: 12.0
-  track_grid: 24
+  frame_count: 41
+  fps: 16.0
+  track_grid: 48
 deformable:
   planner: mppi
   cost: correspondence
