@@ -128,8 +128,15 @@ def sweep(device: str, batches: list[int], st, rounds: int, min_seconds: float) 
         model = st.rope_model(device, batch)
         runners = {}
         for name, opts in VARIANTS.items():
-            solver = Solver(model, mode="tiled", check_every=0, **opts)
-            state, control = model.state(), model.control()
+            try:  # a variant that cannot build or launch here is reported, not fatal
+                solver = Solver(model, mode="tiled", check_every=0, **opts)
+                state, control = model.state(), model.control()
+                solver.simulate(state, control, frames=1)
+                wp.synchronize_device(device)
+            except Exception as exc:  # noqa: BLE001
+                print(f"sweep batch {batch} {name}: FAILED {exc!r}", flush=True)
+                rows.append({"variant": name, "options": opts, "batch": batch, "error": repr(exc)})
+                continue
             runners[name] = (lambda s=solver, x=state, c=control: s.simulate(x, c, frames=1))
         seconds = st.time_interleaved(runners, rounds, min_seconds)
         for name, sec in seconds.items():
