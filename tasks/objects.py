@@ -66,7 +66,11 @@ def build_mug(scene, name: str, seed: int):
                         segments=24, angle=arc)
     add_arc_collision(b, m["handle_major"], m["handle_minor"], arc, 8, ring_pose, physx_material=pm, density=600)
     b.initial_pose = sapien.Pose([0, 0, 0.2])
-    return b.build(name=name)
+    mug = b.build(name=name)
+    for obj in mug._objs:  # a hung mug should settle in seconds, as a real one rubbing on the peg does
+        body = obj.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.angular_damping = 5.0
+    return mug
 
 
 def mug_handle_centre() -> np.ndarray:
