@@ -7,7 +7,8 @@ contact pairs: a surface point p, a closing direction d inside the friction cone
 opposite contact q on the line p + s·d whose normal lies in the cone of +d → approach
 directions sampled around d → finger-volume, palm, closing-region and table checks → scored.
 
-Grasp frame (world): TCP at the midpoint of the contacts, ``approach`` a (unit, the direction
+Grasp frame (world): TCP at the midpoint of the contacts (on a contact for a fixed-jaw
+gripper), ``approach`` a (unit, the direction
 the gripper moves in), ``closing`` d (unit, finger motion), mapped onto each gripper's own TCP
 axes by ``GripperModel``. Poses are (4,4) TCP → world; ``pose_in_object`` is relative to the
 object frame (the cloud centroid, world-aligned) so that T_ee(t) = T_obj(t) · T_grasp.
@@ -45,6 +46,13 @@ class GripperModel:
     palm_depth: float
     palm_half_width: float
     palm_half_breadth: float
+    fixed_jaw: bool = False
+
+    @property
+    def opening_centre(self) -> float:
+        """Where the open jaws' midpoint lies along the closing axis from the TCP [m]: 0 for
+        symmetric fingers; for a fixed jaw at the TCP (Spot) half the opening."""
+        return self.max_width / 2 if self.fixed_jaw else 0.0
 
     def tcp_pose(self, center: np.ndarray, approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
         """(4,4) TCP pose whose approach/closing axes point along the given world directions."""
@@ -62,10 +70,11 @@ PANDA_HAND = GripperModel("panda_hand", 0.08, (0, 0, 1), (0, 1, 0), finger_depth
                           finger_thickness=0.02, finger_breadth=0.022, palm_depth=0.06,
                           palm_half_width=0.105, palm_half_breadth=0.035)
 # Spot's jaws (robots/spot_urdf.py): 0.09 m long ahead of the wrist, TCP at mid-length, closing
-# about the wrist's y axis; ~0.07 m usable opening at the TCP.
+# about the wrist's y axis onto the fixed lower jaw (at TCP z ≈ 0, the moving one opens to +z);
+# ~0.07 m usable opening at the TCP.
 SPOT_GRIPPER = GripperModel("spot_gripper", 0.07, (1, 0, 0), (0, 0, 1), finger_depth=0.05, finger_tip=0.04,
                             finger_thickness=0.02, finger_breadth=0.04, palm_depth=0.06,
-                            palm_half_width=0.035, palm_half_breadth=0.035)
+                            palm_half_width=0.035, palm_half_breadth=0.035, fixed_jaw=True)
 
 
 @dataclass(frozen=True)
@@ -171,13 +180,16 @@ def sample_grasps(
     extent = np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))
     g = gripper
     w_open = g.max_width
-    finger_lo = np.array([-g.finger_depth, w_open / 2, -g.finger_breadth / 2])
-    finger_hi = np.array([g.finger_tip, w_open / 2 + g.finger_thickness, g.finger_breadth / 2])
+    mid = g.opening_centre  # all boxes in TCP coordinates (approach, closing, breadth)
+    finger_lo = np.array([-g.finger_depth, mid + w_open / 2, -g.finger_breadth / 2])
+    finger_hi = np.array([g.finger_tip, mid + w_open / 2 + g.finger_thickness, g.finger_breadth / 2])
+    finger2_lo = np.array([-g.finger_depth, mid - w_open / 2 - g.finger_thickness, -g.finger_breadth / 2])
+    finger2_hi = np.array([g.finger_tip, mid - w_open / 2, g.finger_breadth / 2])
     palm_lo = np.array([-g.finger_depth - g.palm_depth, -g.palm_half_width, -g.palm_half_breadth])
     palm_hi = np.array([-g.finger_depth, g.palm_half_width, g.palm_half_breadth])
-    reach = float(np.linalg.norm(np.maximum(np.abs(palm_lo), np.abs(finger_hi))))
-    between_lo = np.array([-g.finger_depth, -w_open / 2, -g.finger_breadth / 2])
-    between_hi = np.array([g.finger_tip, w_open / 2, g.finger_breadth / 2])
+    reach = float(np.linalg.norm(np.maximum(np.maximum(np.abs(palm_lo), np.abs(finger_hi)), np.abs(finger2_lo))))
+    between_lo = np.array([-g.finger_depth, mid - w_open / 2, -g.finger_breadth / 2])
+    between_hi = np.array([g.finger_tip, mid + w_open / 2, g.finger_breadth / 2])
     rejects = {"no antipodal contact": 0, "too wide": 0, "finger collision": 0, "palm collision": 0,
                "table collision": 0, "too few points between fingers": 0}
     found: list[Grasp] = []
@@ -204,7 +216,8 @@ def sample_grasps(
                 rejects["too wide"] += 1
                 continue
             axis_d = (q - p) / np.linalg.norm(q - p)
-            center = 0.5 * (p + q)
+            # The TCP; a fixed jaw's face sits 4 mm off its contact so it does not scrape the surface.
+            center = p - 0.004 * axis_d if g.fixed_jaw else 0.5 * (p + q)
             antipodal = min(-(n @ axis_d), nrm[near][j] @ axis_d)
             b0 = _perpendicular(axis_d)
             b1 = np.cross(axis_d, b0)
@@ -215,8 +228,7 @@ def sample_grasps(
             frames = np.stack([approaches, np.broadcast_to(axis_d, approaches.shape),
                                np.cross(approaches, axis_d)], axis=2)  # (A,3,3), columns a, d, b
             local = np.einsum("mk,akc->amc", local_pts, frames)  # (A,M,3)
-            mirrored = local * np.array([1.0, -1.0, 1.0])
-            finger_hit = (_in_box(local, finger_lo, finger_hi) | _in_box(mirrored, finger_lo, finger_hi)).any(axis=1)
+            finger_hit = (_in_box(local, finger_lo, finger_hi) | _in_box(local, finger2_lo, finger2_hi)).any(axis=1)
             palm_hit = _in_box(local, palm_lo, palm_hi).any(axis=1)
             between = _in_box(local, between_lo, between_hi).sum(axis=1)
             for ai, a in enumerate(approaches):
@@ -233,7 +245,7 @@ def sample_grasps(
                     rejects["too few points between fingers"] += 1
                     continue
                 score = (1.0 * float(a @ pref) + 0.5 * antipodal
-                         - 2.0 * np.linalg.norm(center - centroid) / max(extent, 1e-6)
+                         - 2.0 * np.linalg.norm(0.5 * (p + q) - centroid) / max(extent, 1e-6)
                          + 0.2 * (1 - width / w_open))
                 pose = g.tcp_pose(center, a, axis_d)
                 obj = np.eye(4)
@@ -248,11 +260,12 @@ def sample_grasps(
 
 
 def _lowest_point(center: np.ndarray, frame: np.ndarray, g: GripperModel) -> float:
+    # center: the TCP
     """Lowest world z of the open fingers' and palm's boxes."""
-    w = g.max_width
+    w, mid = g.max_width, g.opening_centre
     corners = []
-    for lo, hi in [((-g.finger_depth, -w / 2 - g.finger_thickness, -g.finger_breadth / 2),
-                    (g.finger_tip, w / 2 + g.finger_thickness, g.finger_breadth / 2)),
+    for lo, hi in [((-g.finger_depth, mid - w / 2 - g.finger_thickness, -g.finger_breadth / 2),
+                    (g.finger_tip, mid + w / 2 + g.finger_thickness, g.finger_breadth / 2)),
                    ((-g.finger_depth - g.palm_depth, -g.palm_half_width, -g.palm_half_breadth),
                     (-g.finger_depth, g.palm_half_width, g.palm_half_breadth))]:
         for x in (lo[0], hi[0]):
