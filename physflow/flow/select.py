@@ -110,11 +110,15 @@ class GeometricSelector:
 
             last = np.nonzero(vis.any(axis=1))[0][-1]
             final = pts[last, vis[last]]
-            # Both ways: the flow must end on the target, and cover it (a rope bunched up in
-            # the middle of its goal line ends "on" the line but does not cover it).
             to_target, _ = cKDTree(self.target.points).query(final)
-            to_flow, _ = cKDTree(final).query(self.target.points)
-            target = max(0.0, max(float(np.median(to_target)), float(np.median(to_flow))) - self.target.radius)
+            miss = float(np.median(to_target))
+            if flow.object_kind == "deformable":
+                # A shape goal must also be covered: a rope bunched up in the middle of its
+                # goal line ends "on" the line without covering it. (A rigid flow's tracks are
+                # a subset of the object's points and need not cover its whole target.)
+                to_flow, _ = cKDTree(final).query(self.target.points)
+                miss = max(miss, float(np.median(to_flow)))
+            target = max(0.0, miss - self.target.radius)
         values = {"acceleration": acc, "rigidity": rigidity, "penetration": penetration, "target": target}
         reasons = tuple(f"{k} {v:.4g} > {self.limits[k]:.4g}" for k, v in values.items() if v > self.limits[k])
         cost = float(sum(v / self.limits[k] for k, v in values.items()))
