@@ -68,3 +68,18 @@ def test_playback_advances_and_stops_at_the_end(viewer):
     assert 0.0 < t < 1.0
     time.sleep(0.2)
     assert viewer.time_slider.value == t  # paused: time stands still
+
+
+def test_single_saved_state_is_static(tmp_path):
+    from physflow.viz.viewer import RunViewer
+
+    q = np.array([[[0.0, 0.0, 0.1], [0.05, 0.0, 0.1]]], np.float32)  # one frame: a saved state
+    record = RunRecord(source=tmp_path, title="state", sim=SpringMassTrajectory(q, [[0, 1]], fps=30.0))
+    app = RunViewer(record, port=0)
+    try:
+        assert record.duration == 0.0 and app.time_slider.max == 0.0 and app.play_button.disabled
+        app.play()
+        assert not app.playing
+        np.testing.assert_allclose(app.layers["Spring-mass"].particles.points, q[0], atol=1e-6)
+    finally:
+        app.stop()

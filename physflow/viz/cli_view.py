@@ -14,6 +14,8 @@ from pathlib import Path
 __all__ = ["add_view_parser", "run_view", "main"]
 
 EXIT_BAD_INPUT = 2
+DESCRIPTION = ("Serve the interactive 3D viewer (viser) of a run folder or of one .npz file, with a timeline, "
+               "play/pause and layer toggles; or, with --screenshot, save a PNG of it from headless Chromium.")
 
 
 def _configure(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -36,7 +38,7 @@ def _configure(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 def add_view_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``view`` sub-command to an ``argparse`` sub-parsers object."""
     parser = subparsers.add_parser("view", help="interactive 3D viewer of a run (viser, in the browser)",
-                                   description=__doc__.splitlines()[0])
+                                   description=DESCRIPTION)
     return _configure(parser)
 
 
@@ -107,7 +109,7 @@ def _screenshot(record, args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = _configure(argparse.ArgumentParser(prog="python -m physflow.viz.cli_view",
-                                                description=__doc__.splitlines()[0]))
+                                                description=DESCRIPTION))
     args = parser.parse_args(argv)
     return args.func(args)
 
