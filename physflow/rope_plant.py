@@ -178,7 +178,9 @@ class ManiSkillRopePlant:
 
     def apply(self, action) -> None:
         action = np.asarray(action, dtype=np.float64)
-        start = self.target.copy()
+        # from the actual TCP, as the MPC planned it: a commanded path the arm cannot follow
+        # (reach, contact) must not run away from the robot
+        start = self.driver.tcp()[:3, 3]
         self.target = start + action[:3]
         for k in range(1, self.env_steps + 1):
             self.driver.step_toward(start + (k / self.env_steps) * action[:3], self.rotation)

@@ -89,11 +89,11 @@ def execute_rope(env, flow, cfg, *, on_step=None, progress=None):
     plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step)
     obs = plant.observe()
     builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()))
-    table = spec.table_height
+    table = spec.table_height  # the TCP box below is within both arms' reach over the table
     mpc = DeformableMPCConfig(
         planner=d.planner, cost=d.cost, num_samples=d.num_samples, iterations=d.iterations, horizon=d.horizon,
         frames_per_step=d.env_steps_per_mpc_step, max_step=d.max_step, noise_scale=d.noise_scale,
-        temperature=d.temperature, workspace_low=(-0.7, -0.7, table + 0.012), workspace_high=(0.7, 0.7, table + 0.4),
+        temperature=d.temperature, workspace_low=(-0.45, -0.45, table + 0.012), workspace_high=(0.35, 0.45, table + 0.4),
         gripper=GripperSpec(half_size=0.01, grasp_radius=u.rope_config.grasp_radius), extra_steps=d.extra_steps,
         release_at_end=False, seed=cfg.seed)
     executor = DeformableExecutor(builder, flow, config=mpc, params=params)
