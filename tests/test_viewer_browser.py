@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from physflow.viz.headless_browser import HeadlessChromium, find_chromium
+from physflow.viz.headless_browser import BrowserError, HeadlessChromium, find_chromium
 
 pytestmark = pytest.mark.skipif(
     find_chromium() is None,
@@ -57,6 +57,8 @@ def test_viewer_draws_rope_run_in_headless_chromium(tmp_path):
     try:
         assert viewer.url == f"http://127.0.0.1:{port}"
         with HeadlessChromium(width=960, height=600, offline=True) as browser:
+            with pytest.raises(BrowserError, match="ERR_NAME_NOT_RESOLVED"):  # no network but localhost
+                browser.navigate("http://example.com/")
             start = inspect_viewer(viewer.url, timeline_label=TIMELINE_LABEL, browser=browser, timeout=60)
             assert start.content_fraction > 0.02, "3D canvas is (nearly) blank"
             assert start.slider == {"min": 0, "max": pytest.approx(run.duration), "now": 0}
