@@ -186,7 +186,7 @@ def main(argv=None) -> int:
     steps = [
         ("ceilings", lambda: ceilings(args.device) if dev.is_cuda else None),
         ("parity", lambda: parity(args.device)),
-        ("sweep", lambda: sweep(args.device, batches, st, 2 if args.quick else 3, 0.0 if args.quick else 1.0)),
+        ("sweep", lambda: sweep(args.device, batches, st, 2 if args.quick else 3, 0.0 if args.quick else 0.5)),
     ]
     for key, fn in steps:
         result[key] = _guarded(key, fn)
@@ -197,7 +197,7 @@ def main(argv=None) -> int:
     st_json = os.path.join(args.out, f"sim_throughput_{tag}.json")
     _guarded("sim_throughput", lambda: st.main(
         ["--device", args.device, "--backends", "warp,newton", "--batch", "1,4" if args.quick else "1,100,1024",
-         "--frames", "2" if args.quick else "3", "--min-seconds", "0" if args.quick else "1.5", "--json", st_json]))
+         "--frames", "2" if args.quick else "3", "--min-seconds", "0" if args.quick else "1.0", "--json", st_json]))
 
     from physflow.sim import backend_warp
 
