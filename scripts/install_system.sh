@@ -17,7 +17,7 @@ if ! have_gpu_vulkan; then
   if [ -z "$v" ] || [ "$v" -lt 24 ]; then backports=1; fi
 fi
 browser=0
-if [ "${PHYSFLOW_WITH_BROWSER:-0}" = "1" ] && ! command -v chromium >/dev/null 2>&1; then browser=1; fi
+if [ "${PHYSFLOW_WITH_BROWSER:-0}" = "1" ] && { ! command -v chromium >/dev/null 2>&1 || ! dpkg -s fonts-liberation >/dev/null 2>&1; }; then browser=1; fi
 
 if [ ${#need[@]} -eq 0 ] && [ $backports -eq 0 ] && [ $browser -eq 0 ]; then
   echo "system packages: all present"; exit 0
@@ -41,5 +41,5 @@ if [ $backports -eq 1 ]; then
     $SUDO apt-get install -y -qq --no-install-recommends mesa-vulkan-drivers libvulkan1
   fi
 fi
-[ $browser -eq 0 ] || $SUDO apt-get install -y -qq --no-install-recommends chromium
+[ $browser -eq 0 ] || $SUDO apt-get install -y -qq --no-install-recommends chromium fonts-liberation
 echo "system packages: installed"
