@@ -47,6 +47,8 @@ class GripperModel:
     palm_half_width: float
     palm_half_breadth: float
     fixed_jaw: bool = False
+    open_jaw_segment: tuple | None = None  # ((a0, d0), (a1, d1)) TCP coords of a swinging open jaw
+    open_jaw_radius: float = 0.0
 
     @property
     def opening_centre(self) -> float:
@@ -74,7 +76,9 @@ PANDA_HAND = GripperModel("panda_hand", 0.08, (0, 0, 1), (0, 1, 0), finger_depth
 # ~0.07 m usable opening at the TCP.
 SPOT_GRIPPER = GripperModel("spot_gripper", 0.07, (1, 0, 0), (0, 0, 1), finger_depth=0.05, finger_tip=0.04,
                             finger_thickness=0.02, finger_breadth=0.04, palm_depth=0.06,
-                            palm_half_width=0.035, palm_half_breadth=0.035, fixed_jaw=True)
+                            palm_half_width=0.035, palm_half_breadth=0.035, fixed_jaw=True,
+                            # pivot (0.11745, 0.01482) in the wrist, 0.09 m jaw opened by 1.2 rad
+                            open_jaw_segment=((-0.0476, 0.0148), (-0.0150, 0.0987)), open_jaw_radius=0.015)
 
 
 @dataclass(frozen=True)
@@ -228,7 +232,11 @@ def sample_grasps(
             frames = np.stack([approaches, np.broadcast_to(axis_d, approaches.shape),
                                np.cross(approaches, axis_d)], axis=2)  # (A,3,3), columns a, d, b
             local = np.einsum("mk,akc->amc", local_pts, frames)  # (A,M,3)
-            finger_hit = (_in_box(local, finger_lo, finger_hi) | _in_box(local, finger2_lo, finger2_hi)).any(axis=1)
+            if g.open_jaw_segment is None:
+                moving_hit = _in_box(local, finger_lo, finger_hi)
+            else:
+                moving_hit = _near_segment(local, g.open_jaw_segment, g.open_jaw_radius, g.finger_breadth / 2)
+            finger_hit = (moving_hit | _in_box(local, finger2_lo, finger2_hi)).any(axis=1)
             palm_hit = _in_box(local, palm_lo, palm_hi).any(axis=1)
             between = _in_box(local, between_lo, between_hi).sum(axis=1)
             for ai, a in enumerate(approaches):
@@ -257,6 +265,16 @@ def sample_grasps(
                            f"most candidates failed '{worst}' ({rejects})")
     found.sort(key=lambda gr: -gr.score)
     return _non_duplicate(found, max_grasps)
+
+
+def _near_segment(local: np.ndarray, segment, radius: float, half_breadth: float) -> np.ndarray:
+    """(…,M) bool: points within ``radius`` of a segment in the (approach, closing) plane."""
+    (a0, d0), (a1, d1) = segment
+    start, span = np.array([a0, d0]), np.array([a1 - a0, d1 - d0])
+    rel = local[..., :2] - start
+    t = np.clip(rel @ span / (span @ span), 0.0, 1.0)
+    dist = np.linalg.norm(rel - t[..., None] * span, axis=-1)
+    return (dist <= radius) & (np.abs(local[..., 2]) <= half_breadth)
 
 
 def _lowest_point(center: np.ndarray, frame: np.ndarray, g: GripperModel) -> float:
