@@ -167,13 +167,16 @@ class NewtonBackend:
     Args:
         solver: "semi_implicit" (parity with "warp"), "xpbd" or "vbd" (planning at large dt).
         iterations: constraint / Gauss–Seidel iterations of XPBD or VBD per step.
+        planning_elasticity: ground restitution e of XPBD/VBD (default 0). At a large dt a resting
+            particle re-bounces every step and an implicit step turns that into energy, so the
+            planning solvers default to an inelastic ground; friction is the model's.
         mode: "graph" (a frame's launches captured once per (state, control) and replayed: a
             CUDA graph or Warp's CPU replay; default for semi_implicit) or "eager" (default for
             XPBD/VBD, whose steps allocate).
     """
 
     def __init__(self, model: SpringMassModel, *, solver: str = "semi_implicit", iterations: int | None = None,
-                 mode: str | None = None):
+                 mode: str | None = None, planning_elasticity: float = 0.0):
         import newton
 
         if solver not in SOLVERS:
@@ -182,6 +185,8 @@ class NewtonBackend:
         if mode not in ("graph", "eager") or (mode == "graph" and solver != "semi_implicit"):
             raise ValueError(f"newton mode {mode!r} is not available for solver {solver!r}: "
                              "use 'graph' or 'eager' with semi_implicit, 'eager' with xpbd/vbd")
+        if not 0.0 <= planning_elasticity <= 1.0:
+            raise ValueError(f"planning_elasticity must lie in [0, 1], got {planning_elasticity!r}")
         self.mode = mode
         self._graphs: dict = {}
         if model.params.particle_collision:
@@ -191,6 +196,7 @@ class NewtonBackend:
             raise ValueError("iterations applies to solver='xpbd' or 'vbd' only")
         self.model, self.solver_name = model, solver
         planning = solver != "semi_implicit"
+        self._ground_elasticity = planning_elasticity if planning else model.params.ground_elasticity
         self._C = model.controller_count if planning else 0
         self._stride = model.particle_count + self._C
         self._spring_stride = model.spring_count + self._C * model.attach_capacity
@@ -203,6 +209,7 @@ class NewtonBackend:
             self.solver = newton.solvers.SolverVBD(self.newton_model, iterations=iterations or 10)
         d = model.device
         self._s = [self.newton_model.state(), self.newton_model.state()]
+        self._x0 = wp.zeros_like(self._s[0].particle_q)  # positions at the start of a planning step
         n = max(model.world_count * model.controller_count, 1)
         self._cq = [wp.zeros(n, dtype=wp.vec3, device=d) for _ in range(2)]
         self._stiffness = wp.zeros(max(model.spring_count, 1), dtype=float, device=d)
@@ -292,10 +299,14 @@ class NewtonBackend:
                           inputs=[s0.particle_q, s0.particle_qd, self._cq[b], control.controller_qd,
                                   control.attach_particle, control.attach_rest, cy, p.dashpot_damping, N, C],
                           outputs=[s0.particle_f])
+        x0 = s0.particle_q
+        if self.solver_name != "semi_implicit":  # XPBD and VBD overwrite state_in's positions
+            wp.copy(self._x0, s0.particle_q)
+            x0 = self._x0
         self.solver.step(s0, s1, None, None, dt)
         wp.launch(drag_and_ground, dim=B * N, device=d,
-                  inputs=[s0.particle_q, self._stride, 0, N, math.exp(-dt * p.drag_damping), p.ground_height,
-                          p.ground_elasticity, p.ground_friction, dt], outputs=[s1.particle_q, s1.particle_qd])
+                  inputs=[x0, self._stride, 0, N, math.exp(-dt * p.drag_damping), p.ground_height,
+                          self._ground_elasticity, p.ground_friction, dt], outputs=[s1.particle_q, s1.particle_qd])
 
     def _copy_controllers(self, src: wp.array, dst: wp.array) -> None:
         wp.launch(copy_strided, dim=self.model.world_count * self._C, device=self.model.device,
