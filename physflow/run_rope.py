@@ -31,6 +31,10 @@ def planning_model(points: np.ndarray, cfg, ground_height: float):
 def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     """``CandidateMotion`` list: the planning rope pulled straight, ``cfg_flow.candidates`` variations.
 
+    The end is drawn 1.4-1.6 rope lengths beyond the far end, so the whole rope is dragged and
+    lies straight behind it (measured on the task's curves: deviation <= 2 cm; at 1.0 lengths
+    the middle keeps its bend, 6-7 cm).
+
     Implausible kinds are made from the first natural motion: ``through_table`` sinks it by 3 cm,
     ``jump`` skips ahead mid-way, ``wrong_way`` plays it backwards (rope curling up).
     """
@@ -46,7 +50,7 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     for i in range(cfg_flow.candidates):
         end = 0 if i % 2 == 0 else len(start) - 1
         positions, _ = straightening_flow(builder, params, grasp_particle=end, duration=duration,
-                                          lift=float(rng.uniform(0.02, 0.05)), reach=float(rng.uniform(0.9, 1.1)))
+                                          lift=float(rng.uniform(0.02, 0.05)), reach=float(rng.uniform(1.4, 1.6)))
         idx = np.round(np.linspace(0, len(positions) - 1, cfg_flow.frame_count)).astype(int)
         motions.append(CandidateMotion(f"natural-{i}", True, particles=positions[idx].astype(np.float64)))
     base = motions[0].particles
