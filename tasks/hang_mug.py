@@ -61,20 +61,28 @@ class HangMugEnv(RigidTaskEnv):
         return self._mug_pose_for_ring(start + PEG_SLOT * direction - np.array([0, 0, drop]))
 
     def _via_poses(self):
+        """Lift; over the peg's tip; ring centred on the peg axis 3 cm beyond the tip (the knob,
+        r = 13 mm, clears the ring's 20 mm inner radius only when centred); slid past the knob."""
         start = self.actor_pose(self.obj)
         peg0, direction = peg_frame(self._rack_sapien_pose())
-        horizontal = np.array([direction[0], direction[1], 0.0]) / np.linalg.norm(direction[:2])
-        goal = self._goal_pose()
-        before_tip = goal.position + (RACK["peg_length"] + 0.03 - PEG_SLOT) * horizontal \
-            + np.array([0, 0, (RACK["peg_length"] + 0.03 - PEG_SLOT) * direction[2]])
-        return [Pose(start.position + [0, 0, 0.30], start.quaternion_wxyz),
-                Pose(before_tip, goal.quaternion_wxyz)]
+        lift_z = start.position[2] + 0.30
+        before_tip = self._mug_pose_for_ring(peg0 + (RACK["peg_length"] + 0.03) * direction)
+        above_tip = Pose(np.r_[before_tip.position[:2], max(lift_z, before_tip.position[2] + 0.05)],
+                         before_tip.quaternion_wxyz)
+        past_knob = self._mug_pose_for_ring(peg0 + (RACK["peg_length"] - 0.03) * direction)
+        return [Pose(start.position + [0, 0, 0.30], start.quaternion_wxyz), above_tip, before_tip, past_knob]
 
     def _task_obstacles(self):
+        """Base plate, post and peg (with its knob) as separate world AABBs."""
         p = self.actor_pose(self.rack).position
-        reach = RACK["peg_length"] + 0.02
-        return [Box("rack_base", [p[0], p[1], 0.01], [0.1, 0.1, 0.01]),
-                Box("rack_post_and_peg", [p[0], p[1], 0.17], [reach, reach, 0.15])]
+        peg0, direction = peg_frame(self._rack_sapien_pose())
+        tip = peg0 + RACK["peg_length"] * direction
+        knob = 0.013
+        lo, hi = np.minimum(peg0, tip) - knob, np.maximum(peg0, tip) + knob
+        post_half = RACK["post_height"] / 2
+        return [Box("rack_base", [p[0], p[1], 0.01], [0.07, 0.07, 0.01]),
+                Box("rack_post", [p[0], p[1], 0.02 + post_half], [RACK["post_radius"], RACK["post_radius"], post_half]),
+                Box("rack_peg", 0.5 * (lo + hi), 0.5 * (hi - lo))]
 
     def _ring_state(self):
         """(ring centre (B,3) world, distance to the peg axis (B,), position along the peg (B,))."""
