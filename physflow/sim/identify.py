@@ -28,7 +28,7 @@ import numpy as np
 from .builder import SpringMassBuilder
 from .errors import SimulationDivergedError
 from .identify_loss import LossWeights, MotionObservation, ObservationError, trajectory_loss
-from .identify_params import GLOBAL_STIFFNESS, TOPOLOGY_PARAMS, ParamSpace
+from .identify_params import GLOBAL_STIFFNESS, TOPOLOGY_PARAMS, ParamSpace, StiffnessRegions
 from .params import SimParams
 
 __all__ = ["IdentifyConfig", "identify", "fit_globals", "fit_springs", "simulate_path", "GRADIENT_BACKENDS",
@@ -53,11 +53,18 @@ class IdentifyConfig:
         seed: CMA-ES seed.
         adam_epochs: stage-2 passes over the observed frames (one Adam step per frame).
         adam_lr: Adam learning rate of log Y (PhysTwin: 1e-3 for long real sequences).
+        stiffness_regions: stage 1 also searches this many region log-stiffness offsets
+            (``StiffnessRegions``; 0: one global Y, as PhysTwin), from round 2 on when ``rounds``
+            > 1 (round 1 then finds the globals in few dimensions). Needs ``spring_Y`` searched
+            and a fixed topology.
         rounds: stage 1 + stage 2 repeated; from round 2 on, CMA-ES searches the globals with
             ``spring_Y`` scaling the per-spring pattern of the previous stage 2 (PhysTwin: 1).
-        window_frames: frames per taped window; backpropagation is truncated to it (PhysTwin: 1).
+        window_frames: frames per taped window; backpropagation is truncated to it (PhysTwin: 1;
+            0: the whole observation, the exact gradient of the summed loss).
         step_every: "frame" (PhysTwin: an Adam step after every taped window) or "epoch" (one
             step per pass with the windows' truncated gradients summed).
+        smoothing_length: [m] Gaussian width over spring midpoints by which the per-spring
+            gradient is averaged before Adam (``spring_smoother``; 0: off).
         global_lr: Adam learning rate of the stage-2 globals (log dashpot, log drag, e, mu).
         stage2_globals: the globals stage 2 also fits (of ``STAGE2_GLOBALS``, e.g. PhysTwin's
             contact scalars). Off by default: through stick-slip ground contact the one-frame
@@ -78,7 +85,9 @@ class IdentifyConfig:
     step_every: str = "frame"
     window_frames: int = 1
     rounds: int = 1
+    stiffness_regions: int = 0
     stage2_globals: tuple = ()
+    smoothing_length: float = 0.0
     weights: LossWeights = field(default_factory=LossWeights)
     backend: str = "warp"
     progress: bool = False
@@ -95,8 +104,12 @@ class IdentifyConfig:
             raise ValueError(f"learning rates must be >= 0, got {self.adam_lr}, {self.global_lr}")
         if self.rounds < 1:
             raise ValueError(f"rounds must be >= 1, got {self.rounds}")
-        if self.window_frames < 1:
-            raise ValueError(f"window_frames must be >= 1, got {self.window_frames}")
+        if not (math.isfinite(self.smoothing_length) and self.smoothing_length >= 0):
+            raise ValueError(f"smoothing_length must be finite and >= 0 [m], got {self.smoothing_length!r}")
+        if self.window_frames < 0:
+            raise ValueError(f"window_frames must be >= 0 (0: whole observation), got {self.window_frames}")
+        if self.stiffness_regions < 0 or self.stiffness_regions == 1:
+            raise ValueError(f"stiffness_regions must be 0 (off) or >= 2, got {self.stiffness_regions}")
         if self.step_every not in ("frame", "epoch"):
             raise ValueError(f"step_every must be 'frame' or 'epoch', got {self.step_every!r}")
         unknown = [n for n in self.stage2_globals if n not in STAGE2_GLOBALS]
@@ -157,10 +170,13 @@ def _candidate(builder_for, base: SimParams, space: ParamSpace, values: dict, de
 
 
 def fit_globals(builder_for, observation: MotionObservation, *, params: SimParams, space: ParamSpace,
-                initial: dict, config: IdentifyConfig = IdentifyConfig(), device: str = "cpu", log_y=None):
-    """Stage 1: CMA-ES over ``space`` from ``initial`` values; returns (best values, history).
+                initial: dict, config: IdentifyConfig = IdentifyConfig(), device: str = "cpu", log_y=None,
+                regions: StiffnessRegions | None = None):
+    """Stage 1: CMA-ES over ``space`` from ``initial`` values; returns (best values, history, pattern).
 
     ``log_y``: a per-spring stiffness pattern that ``spring_Y`` scales (see ``_candidate``).
+    ``regions``: also search region log-offsets on top of that pattern (or of a uniform one);
+    pattern is then the best (S,) log-stiffness pattern for ``_candidate``, else ``log_y``.
 
     ``builder_for(topology)`` returns the builder to simulate (``topology`` is None or the
     (object_radius, object_max_neighbours) candidate). history: per generation, the best
@@ -168,11 +184,20 @@ def fit_globals(builder_for, observation: MotionObservation, *, params: SimParam
     """
     import cma
 
+    D = len(space)
     x0 = space.to_unit(initial)
+    if regions is not None:
+        x0 = np.concatenate([x0, np.full(regions.count, 0.5)])
+
+    def pattern(u):
+        if regions is None:
+            return log_y
+        base = np.zeros(len(regions.label)) if log_y is None else np.asarray(log_y, dtype=np.float64)
+        return base + regions.offsets(u[D:])
 
     def objective(u) -> float:
-        values = space.to_values(u)
-        model = _candidate(builder_for, params, space, values, device, log_y)
+        values = space.to_values(u[:D])
+        model = _candidate(builder_for, params, space, values, device, pattern(u))
         idx = observation.check_model(model.rest_positions, model.controller_count, model.params.frame_dt)
         try:
             traj = simulate_path(model, observation.controller_points, backend=config.backend)
@@ -185,7 +210,7 @@ def fit_globals(builder_for, observation: MotionObservation, *, params: SimParam
     history = [best_f]
     log.info("stage 1: initial objective %.6g m", best_f)
     if config.cma_iterations == 0:
-        return space.to_values(best_u), history
+        return space.to_values(best_u[:D]), history, pattern(best_u)
     opts = {"bounds": [0.0, 1.0], "seed": int(config.seed) + 1, "verbose": -9, "maxiter": config.cma_iterations}
     if config.cma_population:
         opts["popsize"] = int(config.cma_population)
@@ -205,7 +230,7 @@ def fit_globals(builder_for, observation: MotionObservation, *, params: SimParam
             bar.update(1)
     if bar is not None:
         bar.close()
-    return space.to_values(best_u), history
+    return space.to_values(best_u[:D]), history, pattern(best_u)
 
 
 # -- stage 2 --------------------------------------------------------------------------------------
@@ -247,6 +272,28 @@ def frame_targets(observation: MotionObservation, particle_index: np.ndarray, t:
                         chamfer_weight=weights.chamfer if cloud is not None else 0.0)
 
 
+def spring_smoother(model, length: float):
+    """Row-normalised Gaussian averaging (S, S) sparse over spring rest midpoints, width ``length`` [m].
+
+    Applied to the per-spring gradient before Adam: one spring's stiffness is weakly determined by
+    the motion, a region's is not, so averaging over neighbours removes the per-spring noise while
+    keeping the pattern free. None when ``length`` is 0.
+    """
+    if length <= 0:
+        return None
+    from scipy.sparse import coo_matrix
+    from scipy.spatial import cKDTree
+
+    ij = model.spring_indices.numpy().astype(np.int64)
+    mid = 0.5 * (model.rest_positions[ij[:, 0]] + model.rest_positions[ij[:, 1]])
+    pairs = cKDTree(mid).query_pairs(3.0 * length, output_type="ndarray")
+    rows = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(len(mid))])
+    cols = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(len(mid))])
+    w = np.exp(-0.5 * (np.linalg.norm(mid[rows] - mid[cols], axis=1) / length) ** 2)
+    G = coo_matrix((w, (rows, cols)), shape=(len(mid), len(mid))).tocsr()
+    return G.multiply(1.0 / np.asarray(G.sum(axis=1))).tocsr()
+
+
 def check_gradient_backend(backend: str) -> None:
     """Raise ``NotImplementedError`` for a backend without gradients (stage 2 needs Warp's tape)."""
     if backend not in GRADIENT_BACKENDS:
@@ -278,10 +325,11 @@ def fit_springs(model, observation: MotionObservation, *, config: IdentifyConfig
     is_log = np.array(_STAGE2_LOG) & (values > 0)
     learn &= ~(np.array(_STAGE2_LOG) & (values <= 0))  # a zero dashpot/drag stays zero
     control = model.control()
-    W = config.window_frames
+    W = config.window_frames or observation.frame_count - 1
     tape = FrameTape(model, control, log_y, values, frames=W)
     targets = [frame_targets(observation, idx, t, config.weights, model.device)
                for t in range(observation.frame_count - 1)]
+    smooth = spring_smoother(model, config.smoothing_length)
     adam_y = _Adam(len(log_y), config.adam_lr)
     adam_g = _Adam(len(values), config.global_lr)
     hi = math.log(p.spring_Y_max)
@@ -307,7 +355,8 @@ def fit_springs(model, observation: MotionObservation, *, config: IdentifyConfig
             grad_y, grad_g = tape.backward()
             acc_y, acc_g = acc_y + np.nan_to_num(grad_y), acc_g + np.nan_to_num(grad_g)
             if config.step_every == "frame" or t == starts[-1]:
-                log_y = np.clip(adam_y.step(log_y, acc_y), lo, hi)
+                g_y = acc_y if smooth is None else smooth @ acc_y
+                log_y = np.clip(adam_y.step(log_y, g_y), lo, hi)
                 tape.log_stiffness.assign(log_y.astype(np.float32))
                 if learn.any() and config.global_lr > 0:
                     u = np.where(is_log, np.log(np.maximum(values, 1e-30)), values)
@@ -349,6 +398,14 @@ def identify(builder: SpringMassBuilder, observation: MotionObservation, *, para
     if space.has_topology and rebuild is None:
         raise ValueError(f"space searches {[n for n in space.names if n in TOPOLOGY_PARAMS]}: pass rebuild="
                          "callable(object_radius, object_max_neighbours) -> SpringMassBuilder")
+    regions = None
+    if config.stiffness_regions:
+        if GLOBAL_STIFFNESS not in space.names or space.has_topology:
+            raise ValueError(f"stiffness_regions={config.stiffness_regions} needs {GLOBAL_STIFFNESS!r} in the searched "
+                             f"space and a fixed topology (no {TOPOLOGY_PARAMS}); space: {space.names}")
+        topo = builder.finalize(device, params=params)
+        regions = StiffnessRegions(topo.rest_positions, topo.spring_indices.numpy(), config.stiffness_regions,
+                                   seed=config.seed)
     if GLOBAL_STIFFNESS in space.names:
         r = space.ranges[space.names.index(GLOBAL_STIFFNESS)]
         if r.high > params.spring_Y_max or r.low <= params.spring_Y_min:
@@ -369,11 +426,12 @@ def identify(builder: SpringMassBuilder, observation: MotionObservation, *, para
     hist1, hist2, log_y, start, stage1_values = [], [], None, dict(initial), None
     for round_index in range(config.rounds):
         t0 = time.perf_counter()
-        values, h1 = fit_globals(builder_for, observation, params=params, space=space, initial=start,
-                                 config=config, device=device, log_y=log_y)
+        values, h1, pattern = fit_globals(builder_for, observation, params=params, space=space, initial=start,
+                                          config=config, device=device, log_y=log_y,
+                                          regions=regions if round_index or config.rounds == 1 else None)
         stage1_values = stage1_values or dict(values)
         t1 = time.perf_counter()
-        model = _candidate(builder_for, params, space, values, device, log_y)
+        model = _candidate(builder_for, params, space, values, device, pattern)
         log_y, h2 = model.spring_log_stiffness.numpy().astype(np.float64), []
         if config.adam_epochs:
             log_y, learned, h2 = fit_springs(model, observation, config=config)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .params import SimParams
 
-__all__ = ["ParamRange", "ParamSpace", "DEFAULT_RANGES", "TOPOLOGY_PARAMS", "GLOBAL_STIFFNESS"]
+__all__ = ["ParamRange", "ParamSpace", "StiffnessRegions", "DEFAULT_RANGES", "TOPOLOGY_PARAMS", "GLOBAL_STIFFNESS"]
 
 GLOBAL_STIFFNESS = "spring_Y"
 TOPOLOGY_PARAMS = ("object_radius", "object_max_neighbours")
@@ -125,3 +125,44 @@ class ParamSpace:
         """``base`` with the ``SimParams`` fields among ``values`` replaced."""
         fields = {f.name for f in dataclasses.fields(SimParams)}
         return base.replace(**{k: float(v) for k, v in values.items() if k in fields})
+
+
+class StiffnessRegions:
+    """A coarse stiffness field that stage 1 searches with the globals: one log-offset per region.
+
+    The springs are grouped into ``count`` regions by k-means on their rest midpoints; CMA-ES gets
+    one extra unit coordinate per region, mapped to a log-stiffness offset in ±ln(``span``). The
+    offsets are centred (spring-count weighted), so ``spring_Y`` stays the geometric mean. One
+    global Y cannot represent an object whose parts differ in stiffness, and stage 1 then trades
+    stiffness against the dashpot; a few regions remove that bias before stage 2 refines per spring.
+
+    Args:
+        rest_positions: (N, 3) [m]; spring_indices: (S, 2) particle pairs.
+        count: regions (>= 2, at most S); seed: k-means seed; span: largest factor per region.
+    """
+
+    def __init__(self, rest_positions, spring_indices, count: int, *, seed: int = 0, span: float = 8.0):
+        from scipy.cluster.vq import kmeans2
+
+        ij = np.asarray(spring_indices, dtype=np.int64).reshape(-1, 2)
+        if not (2 <= int(count) <= len(ij)):
+            raise ValueError(f"stiffness regions: need 2 <= count <= spring count {len(ij)}, got {count}")
+        if not (math.isfinite(span) and span > 1.0):
+            raise ValueError(f"stiffness regions: span must be a finite factor > 1, got {span!r}")
+        pos = np.asarray(rest_positions, dtype=np.float64)
+        mid = 0.5 * (pos[ij[:, 0]] + pos[ij[:, 1]])
+        _, label = kmeans2(mid, int(count), seed=int(seed), minit="++")
+        used = np.unique(label)  # k-means may leave a cluster empty: renumber the used ones
+        self.label = np.searchsorted(used, label)
+        self.count = len(used)
+        self.sizes = np.bincount(self.label, minlength=self.count).astype(np.float64)
+        self.log_span = math.log(span)
+
+    def offsets(self, unit) -> np.ndarray:
+        """Per-spring log-stiffness offsets (S,) of region unit coordinates (count,) in [0, 1]."""
+        u = np.clip(np.asarray(unit, dtype=np.float64).ravel(), 0.0, 1.0)
+        if u.shape != (self.count,):
+            raise ValueError(f"expected {self.count} region coordinates, got shape {u.shape}")
+        rho = (2.0 * u - 1.0) * self.log_span
+        rho -= float(self.sizes @ rho) / float(self.sizes.sum())
+        return rho[self.label]

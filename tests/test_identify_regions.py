@@ -1,0 +1,86 @@
+"""Stage-1 stiffness regions, stage-2 gradient smoothing and the whole-observation gradient window."""
+
+import numpy as np
+import pytest
+
+from physflow.sim import SimParams
+from physflow.sim.identify import IdentifyConfig, fit_springs, frame_targets, spring_smoother
+from physflow.sim.identify_loss import LossWeights
+from physflow.sim.identify_params import StiffnessRegions
+from physflow.sim.identify_synthetic import rope_problem
+from physflow.sim.identify_tape import FrameTape
+
+PARAMS = SimParams(dt=2.5e-4, substeps=32, dashpot_damping=100.0, drag_damping=1.5, ground_friction=0.5,
+                   ground_elasticity=0.3, controller_Y=1e4, ground_height=-1.0)
+
+
+@pytest.fixture(scope="module")
+def rope():
+    problem = rope_problem(count=12, frames=10, params=PARAMS, halves_ratio=5.0)
+    return problem, problem.guess_builder(3e3).finalize("cpu", params=PARAMS)
+
+
+def test_regions_are_contiguous_and_offsets_keep_the_geometric_mean(rope):
+    _, model = rope
+    ij = model.spring_indices.numpy()
+    regions = StiffnessRegions(model.rest_positions, ij, 3, seed=0, span=4.0)
+    assert regions.count == 3 and regions.sizes.sum() == model.spring_count
+    mid_x = model.rest_positions[ij].mean(axis=1)[:, 0]
+    for k in range(3):  # k-means along a straight rope: each region is one interval of x
+        inside = np.sort(mid_x[regions.label == k])
+        outside = mid_x[regions.label != k]
+        assert not ((outside > inside[0]) & (outside < inside[-1])).any()
+    rho = regions.offsets([0.0, 1.0, 0.25])
+    assert abs(rho.mean()) < 1e-12  # spring-count weighted centring: spring_Y stays the geometric mean
+    assert np.ptp(rho) == pytest.approx(2 * np.log(4.0))  # unit 0 and 1 are the extremes ±ln(span)
+    np.testing.assert_allclose(regions.offsets([0.5, 0.5, 0.5]), 0.0)
+    with pytest.raises(ValueError, match="count"):
+        StiffnessRegions(model.rest_positions, ij, 1)
+    with pytest.raises(ValueError, match="span"):
+        StiffnessRegions(model.rest_positions, ij, 2, span=1.0)
+    with pytest.raises(ValueError, match="region coordinates"):
+        regions.offsets([0.5])
+
+
+def test_smoother_averages_and_keeps_constants(rope):
+    _, model = rope
+    G = spring_smoother(model, 0.05)
+    np.testing.assert_allclose(np.asarray(G.sum(axis=1)).ravel(), 1.0)
+    np.testing.assert_allclose(G @ np.full(model.spring_count, 3.0), 3.0)
+    spike = np.zeros(model.spring_count)
+    spike[5] = 1.0
+    out = G @ spike
+    assert 0 < out[5] < 1 and out.sum() > out[5]  # spread to the neighbours
+    assert spring_smoother(model, 0.0) is None
+    with pytest.raises(ValueError, match="smoothing_length"):
+        IdentifyConfig(smoothing_length=-1.0)
+    with pytest.raises(ValueError, match="stiffness_regions"):
+        IdentifyConfig(stiffness_regions=1)
+
+
+def test_whole_window_gradient_matches_central_differences(rope):
+    """window_frames=0 tapes every frame: d(summed loss)/d log Y along one direction matches FD."""
+    problem, model = rope
+    obs = problem.train
+    idx = np.arange(model.particle_count)
+    W = obs.frame_count - 1
+    targets = [frame_targets(obs, idx, t, LossWeights(acceleration=0.0), model.device) for t in range(W)]
+    log_y = np.full(model.spring_count, np.log(3e3))
+    tape = FrameTape(model, model.control(), log_y, frames=W)
+    q0, qd0 = model.rest_positions.copy(), np.zeros((model.particle_count, 3))
+
+    def loss(values, record=False):
+        tape.log_stiffness.assign(values.astype(np.float32))
+        tape.set_history(q0)
+        return tape.run(q0, qd0, obs.controller_points, targets, record=record)
+
+    loss(log_y, record=True)
+    grad, _ = tape.backward()
+    direction = np.where(problem.true_stiffness > problem.true_stiffness.min(), 1.0, -0.5)
+    eps = 0.02
+    fd = (loss(log_y + eps * direction) - loss(log_y - eps * direction)) / (2 * eps)
+    assert fd < 0  # towards the true pattern the loss falls
+    assert grad @ direction == pytest.approx(fd, rel=0.05)
+    cfg = IdentifyConfig(adam_epochs=2, adam_lr=5e-2, window_frames=0, smoothing_length=0.05)
+    _, _, history = fit_springs(model, obs, config=cfg)
+    assert len(history) == 2 and history[1] < history[0]
