@@ -51,6 +51,9 @@ def draw_flow_image(first_frame: np.ndarray, flow: ObjectFlow, intrinsics: np.nd
     if label:
         scale = h / 400
         (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
+        if tw > w - 16:  # shrink a long label to fit the width
+            scale *= (w - 16) / tw
+            (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
         cv2.rectangle(img, (4, 4), (12 + tw, 12 + th + base), (255, 255, 255), -1)
         cv2.putText(img, label, (8, 8 + th), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 2, cv2.LINE_AA)
     return img[..., ::-1].copy()
