@@ -182,7 +182,7 @@ def main(argv=None) -> int:
         result["sm_count"] = dev.sm_count
         result["max_shared_memory_per_block"] = dev.max_shared_memory_per_block
     print(f"card: {result['card']}", flush=True)
-    batches = [1, 4] if args.quick else [1, 100, 1024, 4096]
+    batches = [1, 4] if args.quick else [1, 100, 1024]
     steps = [
         ("ceilings", lambda: ceilings(args.device) if dev.is_cuda else None),
         ("parity", lambda: parity(args.device)),
