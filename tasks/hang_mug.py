@@ -61,16 +61,17 @@ class HangMugEnv(RigidTaskEnv):
         return self._mug_pose_for_ring(start + PEG_SLOT * direction - np.array([0, 0, drop]))
 
     def _via_poses(self):
-        """Lift; over the peg's tip; ring centred on the peg axis 3 cm beyond the tip (the knob,
-        r = 13 mm, clears the ring's 20 mm inner radius only when centred); slid past the knob."""
+        """Lifted (30 cm, and 4 cm over the post); over the peg's tip; the ring 3 cm beyond the tip, 6 mm above the peg axis.
+        The straight slide from there to the goal keeps the ring (inner radius 20 mm) within 4 mm
+        of centred on the axis where it passes the knob (r = 13 mm); no segment crosses the rack."""
         start = self.actor_pose(self.obj)
         peg0, direction = peg_frame(self._rack_sapien_pose())
-        lift_z = start.position[2] + 0.30
-        before_tip = self._mug_pose_for_ring(peg0 + (RACK["peg_length"] + 0.03) * direction)
-        above_tip = Pose(np.r_[before_tip.position[:2], max(lift_z, before_tip.position[2] + 0.05)],
+        clear = 0.02 + RACK["post_height"] + 0.04  # the mug's base 4 cm over the post's top
+        lift = Pose(np.r_[start.position[:2], max(start.position[2] + 0.30, clear)], start.quaternion_wxyz)
+        before_tip = self._mug_pose_for_ring(peg0 + (RACK["peg_length"] + 0.03) * direction + [0, 0, 0.006])
+        above_tip = Pose(np.r_[before_tip.position[:2], max(lift.position[2], before_tip.position[2] + 0.06)],
                          before_tip.quaternion_wxyz)
-        past_knob = self._mug_pose_for_ring(peg0 + (RACK["peg_length"] - 0.03) * direction)
-        return [Pose(start.position + [0, 0, 0.30], start.quaternion_wxyz), above_tip, before_tip, past_knob]
+        return [lift, above_tip, before_tip]
 
     def _task_obstacles(self):
         """Base plate, post and peg (with its knob) as separate world AABBs."""
