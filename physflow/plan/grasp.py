@@ -219,7 +219,7 @@ def sample_grasps(
             if width > w_open - 0.01:
                 rejects["too wide"] += 1
                 continue
-            axis_d = (q - p) / np.linalg.norm(q - p)
+            axis_d = _refined_axis((q - p) / np.linalg.norm(q - p), p, q, pts, nrm, tree, cos_cone)
             # The TCP; a fixed jaw's face sits 4 mm off its contact so it does not scrape the surface.
             center = p - 0.004 * axis_d if g.fixed_jaw else 0.5 * (p + q)
             antipodal = min(-(n @ axis_d), nrm[near][j] @ axis_d)
@@ -265,6 +265,22 @@ def sample_grasps(
                            f"most candidates failed '{worst}' ({rejects})")
     found.sort(key=lambda gr: -gr.score)
     return _non_duplicate(found, max_grasps)
+
+
+def _refined_axis(axis_d, p, q, pts, nrm, tree, cos_cone, radius: float = 0.008):
+    """The closing axis along the mean normals of the two contact patches (within ``radius`` m).
+
+    Parallel jaws turn the object until its faces lie flat on the pads, so a closing axis off the
+    surface normal yaws the object in the hand by that angle; on a thin wall (a mug's rim) the
+    chord p→q between two noisy points is a poor estimate of that normal.
+    """
+    n_p = nrm[tree.query_ball_point(p, r=radius)].sum(axis=0)
+    n_q = nrm[tree.query_ball_point(q, r=radius)].sum(axis=0)
+    patch = n_q / max(np.linalg.norm(n_q), 1e-9) - n_p / max(np.linalg.norm(n_p), 1e-9)
+    if np.linalg.norm(patch) < 1e-6:
+        return axis_d
+    patch /= np.linalg.norm(patch)
+    return patch if patch @ axis_d > cos_cone else axis_d
 
 
 def _near_segment(local: np.ndarray, segment, radius: float, half_breadth: float) -> np.ndarray:

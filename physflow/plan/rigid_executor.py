@@ -310,10 +310,11 @@ def _controller_action(controller, targets: dict, closed: bool, desc) -> np.ndar
     return value
 
 
-def execute_plan(env, plan: Plan, *, settle_steps: int = 20) -> ExecutionResult:
+def execute_plan(env, plan: Plan, *, settle_steps: int = 60) -> ExecutionResult:
     """Run ``plan`` in a physflow task env made with ``control_mode="pd_joint_pos"``.
 
-    Each plan step is one control step. Returns the env's success after ``settle_steps``.
+    Each plan step is one control step. Returns the env's success after ``settle_steps`` (a hung
+    mug nudged by the retreating fingers needs ~2 s to come to rest).
     """
     import torch
 
