@@ -165,9 +165,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--quick", action="store_true", help="small sizes (a CPU smoke run)")
     ap.add_argument("--profile", type=int, default=0, help="only run one tiled frame of this many ropes")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="tiled variants to sweep (names of VARIANTS)")
     args = ap.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
+    for name in [v for v in list(VARIANTS) if v not in args.variants.split(",")]:
+        del VARIANTS[name]
     if args.profile:
         profile(args.device, args.profile)
         return 0
