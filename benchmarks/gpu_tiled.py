@@ -186,16 +186,14 @@ def main(argv=None) -> int:
         result["max_shared_memory_per_block"] = dev.max_shared_memory_per_block
     print(f"card: {result['card']}", flush=True)
     batches = [1, 4] if args.quick else [1, 100, 1024]
-    steps = [
-        ("ceilings", lambda: ceilings(args.device) if dev.is_cuda else None),
-        ("parity", lambda: parity(args.device)),
-        ("sweep", lambda: sweep(args.device, batches, st, 2 if args.quick else 3, 0.0 if args.quick else 0.5)),
-    ]
-    for key, fn in steps:
+    out_json = os.path.join(args.out, "gpu_tiled.json")
+    for key, fn in [("ceilings", lambda: ceilings(args.device) if dev.is_cuda else None),
+                    ("parity", lambda: parity(args.device))]:
         result[key] = _guarded(key, fn)
-        _write(os.path.join(args.out, "gpu_tiled.json"), result)
+        _write(out_json, result)
     print(f"ceilings: {result['ceilings']}", flush=True)
 
+    # the official comparison first (Newton in the same process), then the planning budget
     st.PHYSFLOW_MODES["warp"] = ["graph", "tiled"]
     st_json = os.path.join(args.out, f"sim_throughput_{tag}.json")
     _guarded("sim_throughput", lambda: st.main(
@@ -209,6 +207,10 @@ def main(argv=None) -> int:
     if args.quick:
         mpc_args += ["--samples", "4", "--iterations", "1", "--frames", "4"]
     _guarded("mpc_rope", lambda: _load("mpc_rope").main(mpc_args))
+
+    result["sweep"] = _guarded("sweep", lambda: sweep(args.device, batches, st, 2 if args.quick else 3,
+                                                      0.0 if args.quick else 0.5))
+    _write(out_json, result)
     return 0
 
 
