@@ -267,16 +267,22 @@ def sample_grasps(
     return _non_duplicate(found, max_grasps)
 
 
-def _refined_axis(axis_d, p, q, pts, nrm, tree, cos_cone, radius: float = 0.008):
+def _refined_axis(axis_d, p, q, pts, nrm, tree, cos_cone, radius: float = 0.006, coherence: float = 0.95):
     """The closing axis along the mean normals of the two contact patches (within ``radius`` m).
 
     Parallel jaws turn the object until its faces lie flat on the pads, so a closing axis off the
     surface normal yaws the object in the hand by that angle; on a thin wall (a mug's rim) the
-    chord p→q between two noisy points is a poor estimate of that normal.
+    chord p→q between two noisy points is a poor estimate of that normal. A patch whose normals
+    disagree (mean resultant length < ``coherence``: an edge or corner) keeps the chord.
     """
-    n_p = nrm[tree.query_ball_point(p, r=radius)].sum(axis=0)
-    n_q = nrm[tree.query_ball_point(q, r=radius)].sum(axis=0)
-    patch = n_q / max(np.linalg.norm(n_q), 1e-9) - n_p / max(np.linalg.norm(n_p), 1e-9)
+    means = []
+    for c in (p, q):
+        n = nrm[tree.query_ball_point(c, r=radius)]
+        mean = n.sum(axis=0) / max(len(n), 1)
+        if np.linalg.norm(mean) < coherence:
+            return axis_d
+        means.append(mean / np.linalg.norm(mean))
+    patch = means[1] - means[0]
     if np.linalg.norm(patch) < 1e-6:
         return axis_d
     patch /= np.linalg.norm(patch)
