@@ -136,18 +136,19 @@ class ManiSkillRopePlant:
     Args:
         env: a ``PhysflowStraightenRope-v1`` env in ``pd_ee_delta_pose`` mode, reset.
         env_steps: control steps per MPC step (the MPC's step time = env_steps / control_freq).
-        grasp_height: TCP height above the table when closing [m].
+        grasp_height: TCP height above the table when closing [m]. end_overhang: how far beyond
+            an end particle the TCP closes when asked to grasp the rope's end [m].
         on_step: callback after every control step.
     """
 
     def __init__(self, env, *, env_steps: int = 2, grasp_height: float = 0.012, approach: float = 0.08,
-                 on_step=None) -> None:
+                 end_overhang: float = 0.015, on_step=None) -> None:
         self.u = env.unwrapped
         if not hasattr(self.u, "rope_positions"):
             raise ValueError(f"ManiSkillRopePlant needs the rope task env, got {type(self.u).__name__}")
         self.driver = TcpDriver(env, on_step=on_step)
         self.env_steps = int(env_steps)
-        self.grasp_height, self.approach = float(grasp_height), float(approach)
+        self.grasp_height, self.approach, self.end_overhang = float(grasp_height), float(approach), float(end_overhang)
         self.rotation = None
         self.target = None
         self.tcp_error: list[float] = []  # |commanded - actual| TCP after each MPC step [m]
@@ -167,7 +168,12 @@ class ManiSkillRopePlant:
         # fingers close across the rope
         closing = np.array([-tangent[1], tangent[0]]) if np.linalg.norm(tangent[:2]) > 1e-6 else np.array([1.0, 0])
         self.rotation = top_down_rotation(closing, self.u.robot_uids)
-        low = np.r_[tcp[:2], self.u.task_spec().table_height + self.grasp_height]
+        xy = tcp[:2].copy()
+        if i in (0, len(pts) - 1) and np.linalg.norm(tangent[:2]) > 1e-6:
+            # overhang the end: the held particles keep their curved shape, so hold as few as possible
+            out = tangent[:2] / np.linalg.norm(tangent[:2]) * (1.0 if i == len(pts) - 1 else -1.0)
+            xy = pts[i, :2] + self.end_overhang * out
+        low = np.r_[xy, self.u.task_spec().table_height + self.grasp_height]
         d = self.driver
         d.closed = False
         d.move(low + [0, 0, self.approach], self.rotation, steps=80, tol=0.006)

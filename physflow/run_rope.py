@@ -12,6 +12,8 @@ package's both-ends motion (``flow.rope_motion: both_ends``).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 CONTROL_DT = 0.05  # s per ManiSkill control step of the physflow tasks (20 Hz)
@@ -101,6 +103,12 @@ def execute_rope(env, flow, cfg, *, on_step=None, progress=None):
         gripper=GripperSpec(half_size=0.01, grasp_radius=u.rope_config.grasp_radius), extra_steps=d.extra_steps,
         release_at_end=False, seed=cfg.seed)
     executor = DeformableExecutor(builder, flow, config=mpc, params=params)
+    executor.start(obs)
+    # hold the rope by its end nearest the most-moving keypoint: every held particle keeps its
+    # initial shape in the gripper, so a grasp inside the rope leaves a bent tail
+    n = len(obs.positions)
+    end = 0 if executor.targets.grasp_particle < n / 2 else n - 1
+    executor.config = dataclasses.replace(mpc, grasp_particle=end)
     grasp_tcp = executor.start(obs)
     held = plant.grasp_at(grasp_tcp)
     from physflow.plan.deformable_executor import ExecutionLog
