@@ -71,6 +71,13 @@ class SapienVideoCamera:
         self.width, self.height, self.far = int(width), int(height), float(far)
         self.entity = sapien.Entity()
         self.entity.name = name
+        # Picture formats and the shader pack are global in SAPIEN and ManiSkill changes them
+        # (its "minimal" pack has no Position picture): ask for the default pack's explicitly.
+        previous = sapien.render.get_camera_shader_dir()
+        sapien.render.set_camera_shader_dir("default")
+        sapien.render.set_picture_format("Color", "r32g32b32a32sfloat")
+        sapien.render.set_picture_format("ColorRaw", "r32g32b32a32sfloat")
+        sapien.render.set_picture_format("PositionSegmentation", "r32g32b32a32sfloat")
         self.component = sapien.render.RenderCameraComponent(self.width, self.height)
         self.component.set_focal_lengths(float(self.intrinsics[0, 0]), float(self.intrinsics[1, 1]))
         self.component.set_principal_point(float(self.intrinsics[0, 2]), float(self.intrinsics[1, 2]))
@@ -78,6 +85,7 @@ class SapienVideoCamera:
         self.entity.add_component(self.component)
         self.entity.set_pose(sapien_camera_pose(self.world_to_camera))
         scene.add_entity(self.entity)
+        sapien.render.set_camera_shader_dir(previous)
 
     def capture(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Render now: rgb (H, W, 3) uint8, depth (H, W) float32 [m] (0 = nothing), seg (H, W) int32."""
@@ -86,7 +94,10 @@ class SapienVideoCamera:
         color = self.component.get_picture("Color")
         position = self.component.get_picture("Position")
         seg = self.component.get_picture("Segmentation")
-        rgb = (np.clip(color[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        if color.dtype == np.uint8:
+            rgb = np.ascontiguousarray(color[..., :3])
+        else:
+            rgb = (np.clip(color[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
         depth = -position[..., 2]  # SAPIEN camera space looks down -z
         depth = np.where((depth > 0) & (depth < self.far), depth, 0.0).astype(np.float32)
         return rgb, depth, seg[..., 1].astype(np.int32)
