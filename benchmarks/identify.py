@@ -41,6 +41,12 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=4, help="stage-2 epochs")
     ap.add_argument("--lr", type=float, default=None, help="stage-2 Adam learning rate of log Y")
     ap.add_argument("--rounds", type=int, default=1, help="stage 1 + 2 rounds (PhysTwin: 1)")
+    ap.add_argument("--window", type=int, default=1, help="frames per taped window (PhysTwin: 1; 0: whole motion)")
+    ap.add_argument("--smoothing", type=float, default=0.0, help="per-spring gradient smoothing length [m]")
+    ap.add_argument("--lr-decay", type=float, default=1.0, help="learning-rate factor per stage-2 epoch")
+    ap.add_argument("--regions", type=int, default=0, help="stage-1 stiffness regions (0: one global Y)")
+    ap.add_argument("--stage2-globals", default="", help="comma-separated globals stage 2 also fits, "
+                    "e.g. dashpot_damping,drag_damping")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--progress", action="store_true", help="tqdm bars")
     args = ap.parse_args(argv)
@@ -53,7 +59,10 @@ def main(argv=None) -> int:
     initial = initial_guess(problem, 3.0)
     lr = args.lr if args.lr is not None else (2e-3 if args.halves == 1.0 else 1e-2)
     config = IdentifyConfig(cma_iterations=args.cma_iterations, cma_population=args.population, cma_sigma=0.2,
-                            seed=args.seed, adam_epochs=args.epochs, adam_lr=lr, rounds=args.rounds,
+                            seed=args.seed, adam_epochs=args.epochs, adam_lr=lr, global_lr=lr, rounds=args.rounds,
+                            window_frames=args.window, smoothing_length=args.smoothing, lr_decay=args.lr_decay,
+                            stiffness_regions=args.regions,
+                            stage2_globals=tuple(n for n in args.stage2_globals.split(",") if n),
                             progress=args.progress)
     result = identify(problem.guess_builder(initial["spring_Y"]), problem.train, params=problem.params,
                       space=recovery_space(), initial=initial, config=config)
@@ -67,7 +76,9 @@ def main(argv=None) -> int:
                  "frames": args.frames, "dt": problem.params.dt, "substeps": problem.params.substeps,
                  "halves_ratio": args.halves},
         "config": {"cma_iterations": args.cma_iterations, "population": args.population, "epochs": args.epochs,
-                   "adam_lr": lr, "window_frames": config.window_frames, "rounds": args.rounds, "seed": args.seed},
+                   "adam_lr": lr, "window_frames": config.window_frames, "rounds": args.rounds, "seed": args.seed,
+                   "smoothing_length": args.smoothing, "lr_decay": args.lr_decay, "stiffness_regions": args.regions,
+                   "stage2_globals": list(config.stage2_globals)},
         "params": report["params"],
         "halves_median_Y": {"near_true": float(problem.true_stiffness[soft][0]), "near_fitted": float(_median(y[soft])),
                             "far_true": float(problem.true_stiffness.max()),

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from physflow.sim import SimParams
-from physflow.sim.identify import IdentifyConfig, fit_springs, frame_targets, spring_smoother
+from physflow.sim.identify import IdentifyConfig, fit_springs, frame_targets, identify, spring_smoother
 from physflow.sim.identify_loss import LossWeights
-from physflow.sim.identify_params import StiffnessRegions
+from physflow.sim.identify_params import ParamRange, ParamSpace, StiffnessRegions
 from physflow.sim.identify_synthetic import rope_problem
 from physflow.sim.identify_tape import FrameTape
 
@@ -56,6 +56,32 @@ def test_smoother_averages_and_keeps_constants(rope):
         IdentifyConfig(smoothing_length=-1.0)
     with pytest.raises(ValueError, match="stiffness_regions"):
         IdentifyConfig(stiffness_regions=1)
+    with pytest.raises(ValueError, match="lr_decay"):
+        IdentifyConfig(lr_decay=0.0)
+
+
+def test_regions_need_a_searched_global_stiffness(rope):
+    problem, _ = rope
+    with pytest.raises(ValueError, match="stiffness_regions=3 needs 'spring_Y'"):
+        identify(problem.builder, problem.train, params=PARAMS, space=ParamSpace(["drag_damping"]),
+                 initial={"drag_damping": 2.0}, config=IdentifyConfig(cma_iterations=0, adam_epochs=0,
+                                                                      stiffness_regions=3))
+
+
+def test_stage1_with_regions_returns_a_region_pattern(rope):
+    """With regions, the fitted model's stiffness is piecewise constant over the k-means regions."""
+    problem, _ = rope
+    space = ParamSpace([ParamRange("spring_Y", 1e2, 3e4, log=True)])
+    config = IdentifyConfig(cma_iterations=3, cma_population=6, adam_epochs=0, stiffness_regions=3)
+    result = identify(problem.guess_builder(3e3), problem.train, params=PARAMS, space=space,
+                      initial={"spring_Y": 3e3}, config=config)
+    model = problem.builder.finalize("cpu", params=PARAMS)
+    label = StiffnessRegions(model.rest_positions, model.spring_indices.numpy(), 3, seed=0).label
+    y = result.stiffness
+    for k in range(3):
+        np.testing.assert_allclose(y[label == k], y[label == k][0], rtol=1e-5)
+    assert result.fitted["spring_Y"] == pytest.approx(np.exp(np.mean(np.log(y))), rel=1e-5)
+    assert result.info["stage1_history"][-1] <= result.info["stage1_history"][0]
 
 
 def test_whole_window_gradient_matches_central_differences(rope):

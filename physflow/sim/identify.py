@@ -9,9 +9,12 @@
 Stage 1 (``fit_globals``): CMA-ES over normalised global parameters (``ParamSpace``), each
 candidate one forward simulation of the whole observed motion (any registered backend; the Warp
 backend's fused CPU kernel by default); objective = mean tracking distance (+ Chamfer).
-Stage 2 (``fit_springs``): Adam on per-spring log-stiffness (and optionally the dashpot, drag
-and ground contact scalars) through ``wp.Tape``, backpropagating through one frame of substeps
-at a time (``FrameTape``), stepping after every frame; loss = tracking + Chamfer + acceleration
+Optionally (``IdentifyConfig.stiffness_regions``) stage 1 also searches a coarse stiffness field,
+one log-offset per k-means region of springs.
+Stage 2 (``fit_springs`` in ``identify_stage2``): Adam on per-spring log-stiffness (and
+optionally the dashpot, drag and ground contact scalars) through ``wp.Tape``, backpropagating
+through one frame of substeps at a time as PhysTwin does (``FrameTape``), or through the whole
+motion (``window_frames=0``: the exact gradient); loss = tracking + Chamfer + acceleration
 (``identify_loss``).
 Only the Warp backend has gradients: Taichi or Newton backends are refused for stage 2.
 """
@@ -29,17 +32,15 @@ from .builder import SpringMassBuilder
 from .errors import SimulationDivergedError
 from .identify_loss import LossWeights, MotionObservation, ObservationError, trajectory_loss
 from .identify_params import GLOBAL_STIFFNESS, TOPOLOGY_PARAMS, ParamSpace, StiffnessRegions
+from .identify_stage2 import (GRADIENT_BACKENDS, STAGE2_GLOBALS, _progress, check_gradient_backend, fit_springs,
+                              frame_targets, spring_smoother)
 from .params import SimParams
 
 __all__ = ["IdentifyConfig", "identify", "fit_globals", "fit_springs", "simulate_path", "GRADIENT_BACKENDS",
-           "DIVERGED_LOSS", "STAGE2_GLOBALS"]
+           "DIVERGED_LOSS", "STAGE2_GLOBALS", "frame_targets", "spring_smoother", "check_gradient_backend"]
 
 log = logging.getLogger("physflow.identify")
-GRADIENT_BACKENDS = ("warp",)
 DIVERGED_LOSS = 10.0  # [m] stage-1 objective of a candidate whose simulation diverged
-STAGE2_GLOBALS = ("dashpot_damping", "drag_damping", "ground_elasticity", "ground_friction")
-_STAGE2_LOG = (True, True, False, False)  # dashpot and drag are stepped in log space (kept > 0)
-_STAGE2_BOUNDS = ((-np.inf, np.inf), (-np.inf, np.inf), (0.0, 1.0), (0.0, 2.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,6 +66,7 @@ class IdentifyConfig:
             step per pass with the windows' truncated gradients summed).
         smoothing_length: [m] Gaussian width over spring midpoints by which the per-spring
             gradient is averaged before Adam (``spring_smoother``; 0: off).
+        lr_decay: both learning rates are multiplied by this after every epoch (1: constant).
         global_lr: Adam learning rate of the stage-2 globals (log dashpot, log drag, e, mu).
         stage2_globals: the globals stage 2 also fits (of ``STAGE2_GLOBALS``, e.g. PhysTwin's
             contact scalars). Off by default: through stick-slip ground contact the one-frame
@@ -88,6 +90,7 @@ class IdentifyConfig:
     stiffness_regions: int = 0
     stage2_globals: tuple = ()
     smoothing_length: float = 0.0
+    lr_decay: float = 1.0
     weights: LossWeights = field(default_factory=LossWeights)
     backend: str = "warp"
     progress: bool = False
@@ -106,6 +109,8 @@ class IdentifyConfig:
             raise ValueError(f"rounds must be >= 1, got {self.rounds}")
         if not (math.isfinite(self.smoothing_length) and self.smoothing_length >= 0):
             raise ValueError(f"smoothing_length must be finite and >= 0 [m], got {self.smoothing_length!r}")
+        if not (0 < self.lr_decay <= 1):
+            raise ValueError(f"lr_decay must lie in (0, 1], got {self.lr_decay!r}")
         if self.window_frames < 0:
             raise ValueError(f"window_frames must be >= 0 (0: whole observation), got {self.window_frames}")
         if self.stiffness_regions < 0 or self.stiffness_regions == 1:
@@ -141,14 +146,6 @@ def simulate_path(model, controller_path: np.ndarray, *, backend: str = "warp", 
         solver.simulate(state, control, frames=1)
         traj[t + 1] = state.positions()[0]
     return traj
-
-
-def _progress(total: int, desc: str, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, leave=False)
 
 
 # -- stage 1 --------------------------------------------------------------------------------------
@@ -231,150 +228,6 @@ def fit_globals(builder_for, observation: MotionObservation, *, params: SimParam
     if bar is not None:
         bar.close()
     return space.to_values(best_u[:D]), history, pattern(best_u)
-
-
-# -- stage 2 --------------------------------------------------------------------------------------
-class _Adam:
-    """Adam on a NumPy vector (Kingma & Ba; bias-corrected moments)."""
-
-    def __init__(self, size: int, lr: float, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8):
-        self.lr, self.b1, self.b2, self.eps = lr, beta1, beta2, eps
-        self.m = np.zeros(size)
-        self.v = np.zeros(size)
-        self.t = 0
-
-    def step(self, x: np.ndarray, grad: np.ndarray) -> np.ndarray:
-        self.t += 1
-        self.m = self.b1 * self.m + (1 - self.b1) * grad
-        self.v = self.b2 * self.v + (1 - self.b2) * grad * grad
-        m_hat = self.m / (1 - self.b1 ** self.t)
-        v_hat = self.v / (1 - self.b2 ** self.t)
-        return x - self.lr * m_hat / (np.sqrt(v_hat) + self.eps)
-
-
-def frame_targets(observation: MotionObservation, particle_index: np.ndarray, t: int, weights: LossWeights,
-                  device):
-    """Loss targets of the step from frame t to t+1 (tracking at t+1, acceleration at t, cloud at t+1)."""
-    from .identify_tape import FrameTargets
-
-    vis = observation.visible
-    pts = observation.points
-    nvis = int(vis[t + 1].sum())
-    track_w = vis[t + 1] / max(nvis, 1)
-    accel = np.zeros_like(pts[0])
-    accel_w = np.zeros(len(track_w))
-    if t >= 1 and weights.acceleration > 0:
-        ok = vis[t + 1] & vis[t] & vis[t - 1]
-        accel = pts[t + 1] - 2.0 * pts[t] + pts[t - 1]
-        accel_w = weights.acceleration * ok / max(int(ok.sum()), 1)
-    cloud = None if observation.clouds is None else observation.clouds[t + 1]
-    return FrameTargets(device, particle_index, pts[t + 1], track_w, accel, accel_w, cloud=cloud,
-                        chamfer_weight=weights.chamfer if cloud is not None else 0.0)
-
-
-def spring_smoother(model, length: float):
-    """Row-normalised Gaussian averaging (S, S) sparse over spring rest midpoints, width ``length`` [m].
-
-    Applied to the per-spring gradient before Adam: one spring's stiffness is weakly determined by
-    the motion, a region's is not, so averaging over neighbours removes the per-spring noise while
-    keeping the pattern free. None when ``length`` is 0.
-    """
-    if length <= 0:
-        return None
-    from scipy.sparse import coo_matrix
-    from scipy.spatial import cKDTree
-
-    ij = model.spring_indices.numpy().astype(np.int64)
-    mid = 0.5 * (model.rest_positions[ij[:, 0]] + model.rest_positions[ij[:, 1]])
-    pairs = cKDTree(mid).query_pairs(3.0 * length, output_type="ndarray")
-    rows = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(len(mid))])
-    cols = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(len(mid))])
-    w = np.exp(-0.5 * (np.linalg.norm(mid[rows] - mid[cols], axis=1) / length) ** 2)
-    G = coo_matrix((w, (rows, cols)), shape=(len(mid), len(mid))).tocsr()
-    return G.multiply(1.0 / np.asarray(G.sum(axis=1))).tocsr()
-
-
-def check_gradient_backend(backend: str) -> None:
-    """Raise ``NotImplementedError`` for a backend without gradients (stage 2 needs Warp's tape)."""
-    if backend not in GRADIENT_BACKENDS:
-        raise NotImplementedError(f"backend {backend!r} has no gradients: stage 2 of identification backpropagates "
-                                  f"through wp.Tape and needs one of {GRADIENT_BACKENDS}; run stage 1 with "
-                                  f"{backend!r} (IdentifyConfig.backend) and stage 2 with 'warp'")
-
-
-def fit_springs(model, observation: MotionObservation, *, config: IdentifyConfig = IdentifyConfig(),
-                backend: str = "warp"):
-    """Stage 2: Adam on per-spring log Y and on the globals named in ``config.stage2_globals``.
-
-    ``model`` supplies topology, params and the starting log Y. Every epoch runs the observed
-    motion from rest, one taped frame at a time from the simulation's own (detached) state, with
-    one Adam step per frame. Returns (log Y (spring_count,), globals dict, per-epoch mean frame
-    loss [m^2]).
-    """
-    from .identify_tape import FrameTape
-
-    check_gradient_backend(backend)
-    if model.params.particle_collision:
-        raise NotImplementedError("stage 2 does not differentiate particle-particle collision; "
-                                  "set SimParams.particle_collision=False for identification")
-    p = model.params
-    idx = observation.check_model(model.rest_positions, model.controller_count, p.frame_dt)
-    log_y = model.spring_log_stiffness.numpy().astype(np.float64)
-    values = np.array([getattr(p, n) for n in STAGE2_GLOBALS], dtype=np.float64)
-    learn = np.array([n in config.stage2_globals for n in STAGE2_GLOBALS])
-    is_log = np.array(_STAGE2_LOG) & (values > 0)
-    learn &= ~(np.array(_STAGE2_LOG) & (values <= 0))  # a zero dashpot/drag stays zero
-    control = model.control()
-    W = config.window_frames or observation.frame_count - 1
-    tape = FrameTape(model, control, log_y, values, frames=W)
-    targets = [frame_targets(observation, idx, t, config.weights, model.device)
-               for t in range(observation.frame_count - 1)]
-    smooth = spring_smoother(model, config.smoothing_length)
-    adam_y = _Adam(len(log_y), config.adam_lr)
-    adam_g = _Adam(len(values), config.global_lr)
-    hi = math.log(p.spring_Y_max)
-    lo = math.log(p.spring_Y_min) + 1e-3 if p.spring_Y_min > 0 else -math.inf
-    bounds = np.array(_STAGE2_BOUNDS)
-    path = observation.controller_points
-    starts = list(range(0, len(targets), W))
-    history = []
-    bar = _progress(config.adam_epochs, "identify stage 2 (Adam)", config.progress)
-    for epoch in range(config.adam_epochs):
-        q = model.rest_positions.copy()
-        qd = np.zeros_like(q)
-        q_prev = q.copy()
-        losses = []
-        acc_y, acc_g = np.zeros_like(log_y), np.zeros_like(values)
-        for t in starts:
-            w = min(W, len(targets) - t)
-            tape.set_history(q_prev)
-            loss = tape.run(q, qd, path[t:t + w + 1], targets[t:t + w])
-            if not math.isfinite(loss):
-                raise SimulationDivergedError(f"stage 2 diverged in epoch {epoch}, frames {t}..{t + w}: loss {loss}",
-                                              frame=t, particles=[])
-            grad_y, grad_g = tape.backward()
-            acc_y, acc_g = acc_y + np.nan_to_num(grad_y), acc_g + np.nan_to_num(grad_g)
-            if config.step_every == "frame" or t == starts[-1]:
-                g_y = acc_y if smooth is None else smooth @ acc_y
-                log_y = np.clip(adam_y.step(log_y, g_y), lo, hi)
-                tape.log_stiffness.assign(log_y.astype(np.float32))
-                if learn.any() and config.global_lr > 0:
-                    u = np.where(is_log, np.log(np.maximum(values, 1e-30)), values)
-                    g = np.where(learn, acc_g * np.where(is_log, values, 1.0), 0.0)
-                    u = np.where(learn, adam_g.step(u, g), u)
-                    values = np.clip(np.where(is_log, np.exp(u), u), bounds[:, 0], bounds[:, 1])
-                    tape.globals.assign(values.astype(np.float32))
-                acc_y, acc_g = np.zeros_like(acc_y), np.zeros_like(acc_g)
-            q, qd, q_prev = tape.final_state()
-            losses.append(loss / w)
-        history.append(float(np.mean(losses)))
-        log.info("stage 2 epoch %d: mean frame loss %.6g m^2", epoch + 1, history[-1])
-        if bar is not None:
-            bar.set_postfix(loss=f"{history[-1]:.3e}")
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    return log_y, dict(zip(STAGE2_GLOBALS, values.tolist())), history
 
 
 # -- both stages ----------------------------------------------------------------------------------
