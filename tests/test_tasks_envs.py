@@ -16,6 +16,15 @@ W, H = 128, 96
 pytestmark = [pytest.mark.render, pytest.mark.slow]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def render_device_keeper():
+    """Keep one env alive for the module: SAPIEN then reuses its render device (and compiled
+    shaders) for every env made here, instead of rebuilding it (~20 s on lavapipe) per env."""
+    env = gym.make("PhysflowPlaceCup-v1", robot_uids="panda", obs_mode="state", sensor_configs=dict(width=32, height=24))
+    yield env
+    env.close()
+
+
 def _object_reference(spec):
     """A world point on the task object (m) and a radius within which its pixels must lie."""
     g = spec.goal

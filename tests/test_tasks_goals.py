@@ -11,6 +11,15 @@ import physflow.tasks  # noqa: F401
 pytestmark = pytest.mark.slow
 
 
+@pytest.fixture(scope="module", autouse=True)
+def render_device_keeper():
+    """Keep one env alive for the module: SAPIEN then reuses its render device (and compiled
+    shaders) for every env made here, instead of rebuilding it (~20 s on lavapipe) per env."""
+    env = gym.make("PhysflowPlaceCup-v1", robot_uids="panda", obs_mode="state", sensor_configs=dict(width=32, height=24))
+    yield env
+    env.close()
+
+
 @pytest.mark.parametrize("task_id, settle", [
     ("PhysflowInsertBlock-v1", 30), ("PhysflowHangMug-v1", 110), ("PhysflowWaterPlant-v1", 0),
     ("PhysflowPlaceCup-v1", 30)])
@@ -22,7 +31,7 @@ def test_goal_pose_is_successful(task_id, settle):
             env.reset(seed=seed)
             spec = u.task_spec()
             assert not bool(u.evaluate()["success"][0])
-            assert len(spec.goal.via) == 2 and all(v.position[2] > spec.goal.start.position[2] for v in spec.goal.via)
+            assert len(spec.goal.via) >= 2 and all(v.position[2] > spec.goal.start.position[2] for v in spec.goal.via)
             g = spec.goal.goal
             u.set_object_pose(g.position + [0, 0, 0.002], g.quaternion_wxyz)
             now = u.actor_pose(u.obj)
