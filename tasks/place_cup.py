@@ -15,7 +15,7 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from .objects import SAUCER, build_cup, build_saucer
-from .rigid_base import RigidTaskEnv, up_axis, yaw_quat
+from .rigid_base import RigidTaskEnv, up_axis
 from .spec import Pose
 
 CUP_REGION = ((-0.05, -0.12), (0.05, 0.05))

@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import physflow.tasks
+import physflow.tasks  # noqa: F401  (registers the envs)
 from physflow.robots import robot_description
 from physflow.tasks import TASK_IDS
 from physflow.tasks.camera import read_camera
