@@ -88,7 +88,7 @@ class CustomRigidEnv(RigidTaskEnv):
                 Pose(goal.position + [0, 0, self.lift], goal.quaternion_wxyz)]
 
     def _evaluate(self):
-        goal = torch.as_tensor(self._goal_pose().position, dtype=torch.float32)
+        goal = torch.tensor(np.array(self._goal_pose().position), dtype=torch.float32)
         err = torch.linalg.norm(self.obj.pose.p - goal, dim=-1)
         return dict(success=(err <= self.tolerance) & self._at_rest(), position_error=err)
 
