@@ -88,20 +88,20 @@ def _fma_chains(iters: int, out: wp.array(dtype=float)):
     out[i] = x0 + x1 + x2 + x3 + x4 + x5 + x6 + x7
 
 
-def parity(device: str) -> list[dict]:
+def parity(device: str, seeds=(0, 3), graph: bool = True) -> list[dict]:
     """Tiled variants and graph on ``device`` against the float64 NumPy reference (every effect)."""
     from sim_helpers import every_effect_params, random_spring_system, reference_run
 
     from physflow.sim import Solver
 
     rows = []
-    for seed in (0, 3):
+    for seed in seeds:
         b, qd0 = random_spring_system(seed, controllers=2)
         model = b.finalize(device, world_count=3, params=every_effect_params(particle_collision=False))
         cqd = np.random.default_rng(seed).normal(0.0, 0.3, size=(3, 2, 3))
         ref = None
-        for name, opts in [("graph", {"mode": "graph"})] + [(k, {"mode": "tiled", **v}) for k, v in VARIANTS.items()
-                                                              if "block_dim" not in v]:
+        for name, opts in [("graph", {"mode": "graph"})] * graph + [(k, {"mode": "tiled", **v})
+                                                                    for k, v in VARIANTS.items() if "block_dim" not in v]:
             state, control = model.state(), model.control()
             state.set_velocities(qd0)
             control.set_controller_velocity(cqd)
@@ -166,6 +166,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small sizes (a CPU smoke run)")
     ap.add_argument("--profile", type=int, default=0, help="only run one tiled frame of this many ropes")
     ap.add_argument("--variants", default=",".join(VARIANTS), help="tiled variants to sweep (names of VARIANTS)")
+    ap.add_argument("--minimal", action="store_true",
+                    help="parity of the default variant, tiled vs Newton graph at 1 and 1,024 ropes, the budget")
     args = ap.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
@@ -187,8 +189,12 @@ def main(argv=None) -> int:
     print(f"card: {result['card']}", flush=True)
     batches = [1, 4] if args.quick else [1, 100, 1024]
     out_json = os.path.join(args.out, "gpu_tiled.json")
-    for key, fn in [("ceilings", lambda: ceilings(args.device) if dev.is_cuda else None),
-                    ("parity", lambda: parity(args.device))]:
+    if args.minimal:
+        for name in [v for v in VARIANTS if v != "default"]:
+            del VARIANTS[name]
+    for key, fn in [("ceilings", lambda: None if args.minimal or not dev.is_cuda else ceilings(args.device)),
+                    ("parity", lambda: parity(args.device, seeds=(3,) if args.minimal else (0, 3),
+                                                     graph=not args.minimal))]:
         result[key] = _guarded(key, fn)
         _write(out_json, result)
     print(f"ceilings: {result['ceilings']}", flush=True)
@@ -198,7 +204,8 @@ def main(argv=None) -> int:
     st_json = os.path.join(args.out, f"sim_throughput_{tag}.json")
     _guarded("sim_throughput", lambda: st.main(
         ["--device", args.device, "--backends", "warp,newton", "--batch", "1,4" if args.quick else "1,100,1024",
-         "--frames", "2" if args.quick else "3", "--min-seconds", "0" if args.quick else "1.0", "--json", st_json]))
+         "--frames", "2" if args.quick else "3", "--min-seconds", "0" if args.quick else "1.0", "--json", st_json])
+        if not args.minimal else _compare(args.device, st, st_json, result["command"], (1, 4) if args.quick else (1, 1024)))
 
     from physflow.sim import backend_warp
 
@@ -208,10 +215,31 @@ def main(argv=None) -> int:
         mpc_args += ["--samples", "4", "--iterations", "1", "--frames", "4"]
     _guarded("mpc_rope", lambda: _load("mpc_rope").main(mpc_args))
 
+    if args.minimal:
+        return 0
     result["sweep"] = _guarded("sweep", lambda: sweep(args.device, batches, st, 2 if args.quick else 3,
                                                       0.0 if args.quick else 0.5))
     _write(out_json, result)
     return 0
+
+
+def _compare(device: str, st, path: str, command: str, batches=(1, 1024)) -> None:
+    """sim_throughput's records for warp "tiled" and Newton "graph" only (default: 1 and 1,024 ropes)."""
+    records = []
+    for batch in batches:
+        model = st.rope_model(device, batch)
+        runners = {("warp", "tiled"): st.physflow_frame("warp", "tiled", model),
+                   ("newton", "graph"): st.newton_frame("graph", model)}
+        for (name, mode), sec in st.time_interleaved(runners, 3, 0.3).items():
+            rate = batch * model.particle_count * st.SUBSTEPS / sec
+            records.append({"backend": name, "mode": mode, "device": device, "card": st.card_name(device),
+                            "batch": batch, "particles": model.particle_count, "springs": model.spring_count,
+                            "substeps_per_frame": st.SUBSTEPS, "seconds_per_frame": sec,
+                            "particle_substeps_per_s": rate})
+            print(f"{name:8s} {mode:6s} batch {batch:5d}: {rate / 1e9:7.3f} G particle-substeps/s "
+                  f"({sec * 1e3:.3f} ms/frame)", flush=True)
+    _write(path, {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                  "command": command, "warp": wp.__version__, "records": records})
 
 
 def _guarded(name: str, fn):
