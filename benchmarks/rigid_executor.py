@@ -1,7 +1,7 @@
 """Rigid executor benchmark: Kabsch accuracy vs outliers, trajopt solve times, task success.
 
     python benchmarks/rigid_executor.py --json out.json [--seeds 10] [--task-seeds 3]
-        [--robots panda spot_arm] [--tasks PhysflowPlaceCup-v1 ...] [--skip-tasks]
+        [--robots panda spot_arm] [--tasks PhysflowPlaceCup-v1 ...] [--skip-tasks | --only-tasks]
 
 Sections of the JSON: ``kabsch`` (rotation [deg] / translation [mm] errors per outlier fraction,
 RANSAC and plain), ``trajopt`` (solve time median / p90 [ms] for T = 50 per robot, with and
@@ -161,9 +161,11 @@ def main():
     parser.add_argument("--robots", nargs="+", default=["panda"], choices=["panda", "spot_arm"])
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--skip-tasks", action="store_true", help="only the Kabsch and trajopt sections")
+    parser.add_argument("--only-tasks", action="store_true", help="only the task section")
     args = parser.parse_args()
-    result = {"machine": {"cpu": platform.processor() or platform.machine(), "python": platform.python_version()},
-              "kabsch": kabsch_section(args.seeds), "trajopt": trajopt_section(args.seeds)}
+    result = {"machine": {"cpu": platform.processor() or platform.machine(), "python": platform.python_version()}}
+    if not args.only_tasks:
+        result.update(kabsch=kabsch_section(args.seeds), trajopt=trajopt_section(args.seeds))
     if not args.skip_tasks:
         result["tasks"] = task_section(args.tasks, args.robots, args.task_seeds)
     with open(args.json, "w") as fh:

@@ -106,7 +106,7 @@ def test_degenerate_flow_fails_with_frame(panda_executor):
         RigidExecutor("panda", panda_executor.settings.__class__(bridge_missing_frames=False)).plan(obs, bad)
 
 
-def _run_task(task_id, robot="panda", seed=0):
+def _run_task(task_id, executor, seed=0):
     import gymnasium as gym
 
     import physflow.tasks  # noqa: F401  (registers the envs)
@@ -114,21 +114,22 @@ def _run_task(task_id, robot="panda", seed=0):
     from physflow.plan.reference_flow import reference_flow
     from physflow.plan.rigid_executor import execute_plan
 
-    env = gym.make(task_id, robot_uids=robot, obs_mode="none", control_mode="pd_joint_pos",
+    env = gym.make(task_id, robot_uids=executor.model.uid, obs_mode="none", control_mode="pd_joint_pos",
                    sensor_configs=dict(width=320, height=240))
     try:
         env.reset(seed=seed)
         obs = ExecutorObservation.from_env(env)
         pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
         flow = reference_flow(env.unwrapped.task_spec(), pts, seed=seed)
-        plan = RigidExecutor(robot).plan(obs, flow)
+        plan = executor.plan(obs, flow)
         return execute_plan(env, plan)
     finally:
         env.close()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task_id", ["PhysflowInsertBlock-v1", "PhysflowPlaceCup-v1", "PhysflowOpenDrawer-v1"])
-def test_panda_succeeds_with_reference_flow(task_id):
-    result = _run_task(task_id)
+@pytest.mark.parametrize("task_id, seed", [("PhysflowHangMug-v1", 1), ("PhysflowInsertBlock-v1", 2),
+                                           ("PhysflowPlaceCup-v1", 0), ("PhysflowOpenDrawer-v1", 1)])
+def test_panda_succeeds_with_reference_flow(task_id, seed, panda_executor):
+    result = _run_task(task_id, panda_executor, seed)
     assert result.success, result.info
