@@ -4,10 +4,14 @@ from .builder import SpringMassBuilder
 from .errors import BuilderError, SimulationDivergedError
 from .model import Control, SpringMassModel, State
 from .params import SimParams
+from .recording import SpringMassTrajectory, TrajectoryRecorder, save_state
 from .shapes import reference_rope
 from .solver import Solver, register_backend
 
 __all__ = [
     "SpringMassBuilder", "SpringMassModel", "State", "Control", "SimParams", "Solver", "register_backend",
     "reference_rope", "BuilderError", "SimulationDivergedError",
+    "SpringMassTrajectory", "TrajectoryRecorder", "save_state",
 ]
+# System identification lives in physflow.sim.identify (identify, IdentifyConfig) with
+# identify_loss.MotionObservation, identify_params.ParamSpace and identify_io.IdentifiedModel.
