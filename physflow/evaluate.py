@@ -146,7 +146,7 @@ def plot_failures(outcomes: list, path: Path) -> Path:
         bottom += counts[i]
     ax.set_xticks(range(len(groups)), [f"{_short(t)}\n{r}" for t, r in groups], fontsize=7)
     ax.set_ylabel("trials")
-    ax.set_title("outcome per task and robot", pad=24)
+    ax.set_ylabel("trials (success, then failure classes)")
     ax.legend(fontsize=7, ncol=6, loc="lower center", bbox_to_anchor=(0.5, 1.08), frameon=False)
     fig.tight_layout()
     fig.savefig(path)
