@@ -145,7 +145,6 @@ def plot_failures(outcomes: list, path: Path) -> Path:
         ax.bar(range(len(groups)), counts[i], bottom=bottom, label=label, color=colours[i])
         bottom += counts[i]
     ax.set_xticks(range(len(groups)), [f"{_short(t)}\n{r}" for t, r in groups], fontsize=7)
-    ax.set_ylabel("trials")
     ax.set_ylabel("trials (success, then failure classes)")
     ax.legend(fontsize=7, ncol=6, loc="lower center", bbox_to_anchor=(0.5, 1.08), frameon=False)
     fig.tight_layout()
