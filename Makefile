@@ -1,6 +1,7 @@
 # physflow's single entry point. Every target installs what a fresh machine lacks, idempotently.
-#   make demo   set everything up, then run the demo task
-#   make test   set everything up, then run the test suite
+#   make demo      set everything up, then run the demo task (the rope task with the Panda in ManiSkill)
+#   make test      set everything up, then run the test suite
+#   make sim-demo  the simulator alone: the reference rope dragged across a table
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -12,7 +13,7 @@ TORCH_CPU_WHEEL := $(firstword $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl))
 DEMO_ARGS ?=
 TEST_ARGS ?=
 
-.PHONY: setup system demo test bench clean
+.PHONY: setup system demo sim-demo test bench clean
 
 setup: system $(STAMP)
 
@@ -28,15 +29,21 @@ endif
 	$(PIP) install -q -e ".[test]"
 	@touch $(STAMP)
 
+DEMO_CONFIG ?= tasks/configs/straighten_rope_panda.yaml
+
 demo: setup
-	$(VENV)/bin/physflow demo $(DEMO_ARGS)
+	$(VENV)/bin/physflow run $(DEMO_CONFIG) $(DEMO_ARGS)
+
+sim-demo: setup
+	$(VENV)/bin/physflow demo
 
 test: setup
 	@PHYSFLOW_WITH_BROWSER=1 bash scripts/install_system.sh
 	$(PY) -m pytest -n 2 --timeout 900 $(TEST_ARGS)
 
 bench: setup
-	$(PY) benchmarks/sim_throughput.py --device cpu --backends warp,newton --batch 1,16 --json benchmarks/results/sim_throughput_cpu.json
+	$(PY) benchmarks/sim_throughput.py --device cpu --backends warp,warp-gather,taichi,newton --batch 1,16 \
+		--json benchmarks/results/sim_throughput_cpu.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info
