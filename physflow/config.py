@@ -80,13 +80,22 @@ class FlowConfig(_Strict):
 class RigidConfig(_Strict):
     """Rigid / articulated executor: grasp, object-centric EE targets, trajectory tracking.
 
-    trajopt_*: weights of NovaFlow's trajectory optimisation (``physflow.plan.trajopt``).
+    executor: ``trajopt`` (``physflow.plan.rigid_executor.RigidExecutor``: IK + collision-aware
+    trajectory optimisation of the approach, grasp, follow and retreat phases in joint space,
+    run with ``pd_joint_pos`` control) or ``ee`` (the TCP targets tracked in closed loop by the
+    end-effector controller, ``pd_ee_delta_pose``; see ``physflow.run_rigid``).
+    trajopt_*: weights of NovaFlow's trajectory optimisation (``physflow.plan.trajopt``;
+    ``trajopt`` executor only).
+    The other keys are for the ``ee`` executor (``trajopt`` uses RigidExecutorSettings: 0.12 m
+    pre-grasp, always releases, settles 60 steps, mirrors rigid clouds):
     approach_height [m]: pre-grasp offset along the approach axis. steps_per_waypoint: env
     control steps per flow frame. settle_steps: steps held after release. release_at_end:
     open the gripper at the goal (False: hold the final pose, e.g. while pouring).
     mirror_cloud: complete the camera's one-sided object cloud by mirroring it through the
     vertical axis of its top face (exact for upright boxes and cylinders; off for others).
     """
+
+    executor: Literal["trajopt", "ee"] = "trajopt"
 
     trajopt_track_position: float = Field(2e4, ge=0)
     trajopt_track_rotation: float = Field(2e3, ge=0)

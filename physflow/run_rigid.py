@@ -2,12 +2,17 @@
 
 NovaFlow's rigid executor: the object's motion M(t) is recovered from the flow by Kabsch
 (``physflow.plan.kabsch.poses_from_flow``), a grasp G is chosen on the observed object cloud
-(``physflow.plan.grasp``), and the gripper follows T_ee(t) = M(t) @ G. Here the TCP targets are
-tracked in closed loop by the robot's end-effector controller (``physflow.rope_plant.TcpDriver``,
-whose IK is ManiSkill's).
+(``physflow.plan.grasp``), and the gripper follows T_ee(t) = M(t) @ G. ``cfg.rigid.executor``
+picks how T_ee(t) is turned into robot motion:
 
-For the drawer the grasp is the handle bar from above (fingers across the bar), at the
-handle position the task spec reports. Units: m, rad; poses (4,4) world.
+* ``"trajopt"``: ``physflow.plan.rigid_executor.RigidExecutor`` (IK + collision-aware trajectory
+  optimisation, phase by phase, in joint space; the env must use ``control_mode="pd_joint_pos"``),
+  with the config's ``trajopt_*`` weights.
+* ``"ee"``: the TCP targets are tracked in closed loop by the robot's end-effector controller
+  (``physflow.rope_plant.TcpDriver``, whose IK is ManiSkill's; ``"pd_ee_delta_pose"``). For the
+  drawer the grasp is then the handle bar from above, at the handle position the task spec reports.
+
+Units: m, rad; poses (4,4) world.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ class RigidExecution:
     message: str = ""
 
 
-def _object_reference(spec):
+def object_reference(spec):
     """A point (3,) that moves with the object: rigid -> its position, drawer -> its handle."""
     g = spec.goal
     return np.asarray(g.handle_position if spec.object_kind == "articulated" else g.start.position, float)
@@ -61,8 +66,24 @@ def choose_grasp(env, cfg) -> np.ndarray:
     return np.asarray(grasps[0].pose, float)
 
 
+def control_mode_for(cfg) -> str:
+    """The ManiSkill control mode a rigid / articulated run needs with ``cfg.rigid.executor``."""
+    return "pd_joint_pos" if cfg.rigid.executor == "trajopt" else "pd_ee_delta_pose"
+
+
 def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecution:
-    """Grasp, follow the flow's object motion with the TCP, place and release."""
+    """Grasp, follow the flow's object motion, place and release, with ``cfg.rigid.executor``.
+
+    on_step: called with the env after every control step; progress: ``(done, total)`` per
+    flow waypoint ("ee") or per planned control step ("trajopt").
+    """
+    if cfg.rigid.executor == "trajopt":
+        return _execute_trajopt(env, flow, cfg, on_step=on_step, progress=progress)
+    return _execute_ee(env, flow, cfg, on_step=on_step, progress=progress)
+
+
+def _execute_ee(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecution:
+    """The "ee" executor: TCP targets tracked by the end-effector controller."""
     from physflow.plan.grasp import NoGraspError
     from physflow.plan.kabsch import DegenerateFlowError, poses_from_flow
     from physflow.rope_plant import TcpDriver
@@ -91,7 +112,7 @@ def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecut
     d.move(grasp[:3, 3] - r.approach_height * approach, grasp[:3, :3], steps=80, tol=0.006)
     d.move(grasp[:3, 3], grasp[:3, :3], steps=50, tol=0.003)
     d.set_gripper(True, steps=10)
-    ref0 = _object_reference(spec)
+    ref0 = object_reference(spec)
     mid = len(targets) // 2
     for t, target in enumerate(targets):
         for _ in range(r.steps_per_waypoint):
@@ -99,7 +120,7 @@ def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecut
         result.tracking_error.append(float(np.linalg.norm(d.tcp()[:3, 3] - target[:3, 3])))
         if t == mid:
             expected = motion[t, :3, :3] @ ref0 + motion[t, :3, 3]
-            result.object_lag = float(np.linalg.norm(_object_reference(u.task_spec()) - expected))
+            result.object_lag = float(np.linalg.norm(object_reference(u.task_spec()) - expected))
         if progress is not None:
             progress(t + 1, len(targets))
     d.move(targets[-1][:3, 3], targets[-1][:3, :3], steps=40, tol=0.004)
@@ -110,4 +131,95 @@ def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecut
     moved = float(np.linalg.norm(motion[mid, :3, 3]))
     if result.object_lag > max(0.03, 0.5 * moved):
         result.failure, result.message = "grasp", f"object lagged the flow by {result.object_lag:.3f} m mid-way"
+    return result
+
+
+def _weighted_executor(robot: str, cfg):
+    """A RigidExecutor whose trajectory optimisers use the config's ``trajopt_*`` weights."""
+    from physflow.plan.rigid_executor import RigidExecutor, RigidExecutorSettings
+    from physflow.plan.trajopt import TrajectoryOptimizer, TrajOptWeights
+
+    r = cfg.rigid
+    weights = TrajOptWeights(track_position=r.trajopt_track_position, track_rotation=r.trajopt_track_rotation,
+                             smooth=r.trajopt_smooth, rest=r.trajopt_rest, limits=r.trajopt_limits,
+                             collision=r.trajopt_collision)
+
+    class _Weighted(RigidExecutor):
+        # RigidExecutor builds its optimisers with the default weights; same cache, our weights.
+        def _optimizer(self, horizon, spheres):
+            key = (horizon, spheres.links, spheres.centers.tobytes())
+            if key not in self._optimizers:
+                self._optimizers[key] = TrajectoryOptimizer(
+                    self.model.chain, horizon, dt=self.settings.control_dt, spheres=spheres, weights=weights,
+                    safety_margin=self.settings.safety_margin, q_rest=self.model.rest)
+            return self._optimizers[key]
+
+    return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed))
+
+
+def _planning_failure(message: str) -> str:
+    """NovaFlow's failure class of a PlanningError from RigidExecutor.plan."""
+    if message.startswith("object motion cannot be recovered") or "flow moves < 1 cm" in message:
+        return "tracking"
+    if message.startswith("no grasp on the observed object"):
+        return "grasp"
+    return "execution"  # no feasible (reachable, collision-free, trackable) plan
+
+
+class _SteppedEnv:
+    """The env, with a callback after every ``step`` (what execute_plan calls)."""
+
+    def __init__(self, env, after_step):
+        self._env, self._after = env, after_step
+        self.unwrapped = env.unwrapped
+
+    def step(self, action):
+        out = self._env.step(action)
+        self._after()
+        return out
+
+
+def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecution:
+    """The "trajopt" executor: RigidExecutor.plan on the current observation, execute_plan."""
+    from physflow.plan.plan_types import ExecutorObservation, PlanningError
+    from physflow.plan.rigid_executor import execute_plan, resample_poses
+
+    u = env.unwrapped
+    executor = _weighted_executor(u.robot_uids, cfg)
+    try:
+        plan = executor.plan(ExecutorObservation.from_env(env), flow)
+    except PlanningError as err:
+        return RigidExecution(None, np.zeros((0, 4, 4)), failure=_planning_failure(str(err)), message=str(err))
+    before = sum(len(s.q) for s in plan.segments[:[s.name for s in plan.segments].index("follow")])
+    follow = plan.segment("follow")
+    n_follow = len(follow.result.q)
+    targets = resample_poses(plan.ee_targets, n_follow)  # world TCP target per follow step
+    motion = resample_poses(plan.object_poses, n_follow)
+    total = sum(len(s.q) for s in plan.segments)
+    result = RigidExecution(np.asarray(plan.grasp.pose, float), plan.ee_targets)
+    ref0 = object_reference(u.task_spec())
+    count = [0]
+
+    def after_step():
+        k = count[0] - before
+        if 0 <= k < n_follow:
+            tcp = u.agent.tcp.pose.to_transformation_matrix()
+            tcp = (tcp.cpu().numpy() if hasattr(tcp, "cpu") else np.asarray(tcp))[0]
+            result.tracking_error.append(float(np.linalg.norm(tcp[:3, 3] - targets[k, :3, 3])))
+            if k == n_follow // 2:
+                expected = motion[k, :3, :3] @ ref0 + motion[k, :3, 3]
+                result.object_lag = float(np.linalg.norm(object_reference(u.task_spec()) - expected))
+        count[0] += 1
+        if on_step is not None:
+            on_step(env)
+        if progress is not None and count[0] <= total:
+            progress(count[0], total)
+
+    done = execute_plan(_SteppedEnv(env, after_step), plan)
+    moved = float(np.linalg.norm(motion[n_follow // 2, :3, 3]))
+    if not done.success and result.object_lag > max(0.03, 0.5 * moved):
+        result.failure, result.message = "grasp", f"object lagged the flow by {result.object_lag:.3f} m mid-way"
+    else:
+        result.message = (f"trajopt plan executed: {done.steps} control steps, max joint error "
+                          f"{done.max_joint_error:.3f}, planning {sum(plan.timings.values()):.1f} s")
     return result

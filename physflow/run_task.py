@@ -3,7 +3,7 @@
 ``run_task(cfg)`` makes the task's ManiSkill env, reads the initial observation, generates and
 selects the 3D object flow (``physflow.flow.generator``, or loads ``flow.file``), executes it
 (rope: sampling MPC on the env's spring-mass rope; rigid / drawer: grasp + object-centric TCP
-targets) and evaluates the task's success. The run folder (``physflow.viz.run_files`` layout)::
+targets, by trajectory optimisation or the EE controller: ``rigid.executor``) and evaluates the task's success. The run folder (``physflow.viz.run_files`` layout)::
 
     RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config
     RUN_DIR/images/        flow images of the candidates (candidate_<i>.png)
@@ -37,16 +37,20 @@ def run_folder(cfg) -> Path:
 
 
 def make_env(cfg, **env_kwargs):
-    """The config's ManiSkill env (EE delta-pose control, RGB-D + segmentation, rgb render)."""
+    """The config's ManiSkill env (RGB-D + segmentation, rgb render). Control: EE delta pose for
+    the rope and the ``ee`` rigid executor, joint positions for the ``trajopt`` one."""
     import gymnasium as gym
 
     import physflow.tasks  # noqa: F401  (registers the envs)
 
     if cfg.task.startswith("PhysflowCustom"):
         import physflow.custom_task  # noqa: F401
+    from physflow.run_rigid import control_mode_for
+
     w, h = cfg.camera.width, cfg.camera.height
+    mode = "pd_ee_delta_pose" if cfg.task == "PhysflowStraightenRope-v1" else control_mode_for(cfg)
     return gym.make(cfg.task, **env_kwargs, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
-                    control_mode="pd_ee_delta_pose", render_mode="rgb_array",
+                    control_mode=mode, render_mode="rgb_array",
                     sensor_configs=dict(width=w, height=h),
                     human_render_camera_configs=dict(width=cfg.execution.video_size, height=cfg.execution.video_size))
 
@@ -164,7 +168,8 @@ def _execute(env, flow, cfg, recorder, timer, show):
 
     bar = _bar(show, flow.frame_count, "tracking waypoints")
     with timer("execute"):
-        ex = execute_rigid(env, flow, cfg, on_step=recorder, progress=lambda k, n: bar.update(1))
+        ex = execute_rigid(env, flow, cfg, on_step=recorder,
+                           progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
     bar.close()
     detail = {"grasp_found": ex.grasp is not None, "object_lag_m": None if np.isnan(ex.object_lag) else ex.object_lag,
               "mean_tracking_error_m": float(np.mean(ex.tracking_error)) if ex.tracking_error else None}

@@ -98,3 +98,11 @@ def test_overrides_are_validated(tmp_path):
     assert cfg.with_overrides(robot="spot_arm", seed=4).name == "PlaceCup_spot_arm"
     with pytest.raises(ConfigError, match=r"unknown robot 'r2d2'"):
         cfg.with_overrides(robot="r2d2")
+
+
+def test_rigid_executor_key_defaults_to_trajopt_and_is_checked(tmp_path):
+    cfg = load_config(_write(tmp_path, "task: PhysflowPlaceCup-v1\n"))
+    assert cfg.rigid.executor == "trajopt"
+    assert load_config(_write(tmp_path, "task: PhysflowPlaceCup-v1\nrigid: {executor: ee}\n")).rigid.executor == "ee"
+    with pytest.raises(ConfigError, match=r"rigid\.executor: Input should be 'trajopt' or 'ee'.*'mpc'"):
+        load_config(_write(tmp_path, "task: PhysflowPlaceCup-v1\nrigid: {executor: mpc}\n"))

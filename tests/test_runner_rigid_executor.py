@@ -1,0 +1,57 @@
+"""The runner's rigid executor choice: control mode, the config's trajopt weights reaching the
+optimiser, and PlanningError -> NovaFlow failure class (fast; full runs: test_runner_end_to_end)."""
+
+import numpy as np
+import pytest
+
+from physflow.config import TaskConfig
+from physflow.run_rigid import _planning_failure, _weighted_executor, control_mode_for
+
+
+def _cfg(**rigid):
+    return TaskConfig.model_validate({"task": "PhysflowPlaceCup-v1", "rigid": rigid})
+
+
+def test_control_mode_follows_the_executor():
+    assert control_mode_for(_cfg()) == "pd_joint_pos"
+    assert control_mode_for(_cfg(executor="ee")) == "pd_ee_delta_pose"
+
+
+def test_config_weights_reach_the_trajectory_optimiser():
+    executor = _weighted_executor("panda", _cfg(trajopt_smooth=3.5, trajopt_collision=7.0, trajopt_rest=0.2))
+    opt = executor._optimizer(5, executor.model.arm_spheres)
+    w = opt.weights
+    assert (w.smooth, w.collision, w.rest) == (3.5, 7.0, 0.2)
+    assert (w.track_position, w.track_rotation, w.limits) == (2e4, 2e3, 100.0)
+    assert executor._optimizer(5, executor.model.arm_spheres) is opt  # cached per horizon
+
+
+def test_degenerate_flow_is_a_tracking_failure():
+    from physflow.flow.types import ObjectFlow
+    from physflow.plan.plan_types import ExecutorObservation, PlanningError
+
+    rng = np.random.default_rng(0)
+    points = np.repeat(rng.normal(size=(1, 50, 3)), 8, axis=0).astype(np.float32)
+    visible = np.zeros((8, 50), bool)
+    visible[:4] = True
+    visible[4:, :2] = True  # two points cannot fix a pose from frame 4 on
+    flow = ObjectFlow(points, visible, 8.0, "box", "rigid")
+    obs = ExecutorObservation(depth=np.zeros((4, 4)), object_mask=np.zeros((4, 4), bool), K=np.eye(3),
+                              cam_to_world=np.eye(4), robot_qpos={}, robot_base=np.eye(4))
+    from physflow.plan.rigid_executor import RigidExecutorSettings
+
+    executor = _weighted_executor("panda", _cfg())
+    executor.settings = RigidExecutorSettings(bridge_missing_frames=False)
+    with pytest.raises(PlanningError) as err:
+        executor.plan(obs, flow)
+    assert "object motion cannot be recovered" in str(err.value)
+    assert _planning_failure(str(err.value)) == "tracking"
+
+
+@pytest.mark.parametrize("message, kind", [
+    ("no grasp on the observed object: no antipodal pair", "grasp"),
+    ("the articulated part's flow moves < 1 cm: no direction to pull in", "tracking"),
+    ("no feasible plan for the panda from 40 grasp candidates; move the object", "execution"),
+])
+def test_planning_error_classes(message, kind):
+    assert _planning_failure(message) == kind
