@@ -215,7 +215,12 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
         if progress is not None and count[0] <= total:
             progress(count[0], total)
 
-    done = execute_plan(_SteppedEnv(env, after_step), plan)
+    settle = 60  # execute_plan's default: a hung mug nudged by the retreating fingers comes to rest
+    if not cfg.rigid.release_at_end:
+        plan = _holding_plan(plan, cfg.rigid.settle_steps)
+        total = sum(len(s.q) for s in plan.segments)
+        settle = 1  # execute_plan ends with an open-gripper settle phase; keep it to one step
+    done = execute_plan(_SteppedEnv(env, after_step), plan, settle_steps=settle)
     moved = float(np.linalg.norm(motion[n_follow // 2, :3, 3]))
     if not done.success and result.object_lag > max(0.03, 0.5 * moved):
         result.failure, result.message = "grasp", f"object lagged the flow by {result.object_lag:.3f} m mid-way"
@@ -223,3 +228,17 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
         result.message = (f"trajopt plan executed: {done.steps} control steps, max joint error "
                           f"{done.max_joint_error:.3f}, planning {sum(plan.timings.values()):.1f} s")
     return result
+
+
+def _holding_plan(plan, hold_steps: int):
+    """``plan`` with its release and retreat phases replaced by holding the final pose closed for
+    ``hold_steps`` (>= 1) control steps (``release_at_end: false``, e.g. while pouring)."""
+    from dataclasses import replace
+
+    from physflow.plan.plan_types import PlanSegment
+
+    names = [s.name for s in plan.segments]
+    kept = plan.segments[: names.index("follow") + 1]
+    last = kept[-1].q[-1]
+    n = max(int(hold_steps), 1)
+    return replace(plan, segments=kept + [PlanSegment("hold", np.tile(last, (n, 1)), np.ones(n, bool))])

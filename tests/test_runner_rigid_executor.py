@@ -55,3 +55,16 @@ def test_degenerate_flow_is_a_tracking_failure():
 ])
 def test_planning_error_classes(message, kind):
     assert _planning_failure(message) == kind
+
+
+def test_holding_plan_keeps_the_gripper_closed_after_the_follow_phase():
+    from physflow.plan.plan_types import Plan, PlanSegment
+    from physflow.run_rigid import _holding_plan
+
+    q = np.arange(12.0).reshape(4, 3)
+    segs = [PlanSegment(name, q + i, np.full(4, closed)) for i, (name, closed) in
+            enumerate([("approach", False), ("follow", True), ("release", False), ("retreat", False)])]
+    held = _holding_plan(Plan("panda", ["a", "b", "c"], segs, None, np.eye(4)[None], np.eye(4)[None]), 5)
+    assert [s.name for s in held.segments] == ["approach", "follow", "hold"]
+    hold = held.segment("hold")
+    assert hold.closed.all() and hold.q.shape == (5, 3) and np.array_equal(hold.q, np.tile(q[-1] + 1, (5, 1)))
