@@ -86,11 +86,12 @@ class RigidConfig(_Strict):
     end-effector controller, ``pd_ee_delta_pose``; see ``physflow.run_rigid``).
     trajopt_*: weights of NovaFlow's trajectory optimisation (``physflow.plan.trajopt``;
     ``trajopt`` executor only).
-    The other keys are for the ``ee`` executor (``trajopt`` uses RigidExecutorSettings: 0.12 m
-    pre-grasp, always releases, settles 60 steps, mirrors rigid clouds):
+    release_at_end (both executors): open the gripper at the goal (False: hold the final pose
+    closed, e.g. while pouring; ``trajopt`` then holds it ``settle_steps`` steps, no retreat).
+    The other keys are for the ``ee`` executor (``trajopt`` uses ``RigidExecutorSettings``: a
+    0.12 m pre-grasp, 60 settle steps after the retreat, rigid clouds always mirrored):
     approach_height [m]: pre-grasp offset along the approach axis. steps_per_waypoint: env
-    control steps per flow frame. settle_steps: steps held after release. release_at_end:
-    open the gripper at the goal (False: hold the final pose, e.g. while pouring).
+    control steps per flow frame. settle_steps: steps held after release.
     mirror_cloud: complete the camera's one-sided object cloud by mirroring it through the
     vertical axis of its top face (exact for upright boxes and cylinders; off for others).
     """
