@@ -16,19 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
-import platform
 import sys
 
-
-def cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
+from machine import cpu_name
 
 
 def main(argv=None) -> int:

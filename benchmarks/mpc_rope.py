@@ -23,25 +23,12 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import sys
 import time
 
 import numpy as np
 
-
-def machine(device: str) -> str:
-    import warp as wp
-
-    if device.startswith("cuda"):
-        return wp.get_device(device).name
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
+from machine import card_name as machine
 
 
 def straighten(args) -> dict:

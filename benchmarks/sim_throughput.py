@@ -17,7 +17,6 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -25,24 +24,14 @@ import time
 import numpy as np
 import warp as wp
 
+from machine import card_name
+
 SUBSTEPS = 666
 PHYSFLOW_MODES = {"warp": ["fused", "graph", "eager", "tiled"], "warp-gather": ["eager", "graph"], "taichi": ["lanes", "gather"],
                   "physflow-newton": ["semi_implicit"]}
 # Benchmark names that differ from the Solver's backend names ("newton" here is Newton's own baseline).
 PHYSFLOW_BACKENDS = {"physflow-newton": "newton"}
 MODE_OPTION = {"physflow-newton": "solver"}  # the backend option a mode sets (default "mode")
-
-
-def card_name(device: str) -> str:
-    if device.startswith("cuda"):
-        return wp.get_device(device).name
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
 
 
 def rope_model(device: str, batch: int):
