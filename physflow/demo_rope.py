@@ -7,11 +7,11 @@ Writes a picture (``rope_drag.png``: top and side views at a few instants) and a
 from __future__ import annotations
 
 import os
-import tempfile
 import time
 
 import numpy as np
 
+from physflow.atomic_file import write_atomic
 from physflow.sim import SimParams, Solver, reference_rope
 
 
@@ -76,7 +76,7 @@ def render(traj, ctrl, fps, out_dir: str) -> tuple[str, str]:
     top.set_title("PhysTwin rope (432 particles) dragged by a controller point (x)")
     fig.tight_layout()
     png = os.path.join(out_dir, "rope_drag.png")
-    _atomic(lambda p: fig.savefig(p, dpi=110, format="png"), png)
+    write_atomic(png, lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)
 
     mp4 = os.path.join(out_dir, "rope_drag.mp4")
@@ -93,20 +93,8 @@ def render(traj, ctrl, fps, out_dir: str) -> tuple[str, str]:
                 w.append_data(np.asarray(fig.canvas.buffer_rgba())[..., :3])
         plt.close(fig)
 
-    _atomic(write_video, mp4, suffix=".mp4")
+    write_atomic(mp4, write_video)
     return png, mp4
-
-
-def _atomic(write, path: str, suffix: str = ".png") -> None:
-    """Write through a temporary file in the same folder, then rename: no half-written outputs."""
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), suffix=suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def main(out_dir: str = "out/demo", frames: int = 60, device: str = "cpu") -> dict:

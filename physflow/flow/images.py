@@ -7,13 +7,13 @@ look at a flow. Written as PNG atomically (temp file + rename).
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from physflow.flow.geometry import project
-from physflow.flow.types import ObjectFlow, _chmod_like_open
+from physflow.atomic_file import write_bytes_atomic
+from physflow.flow.types import ObjectFlow
 
 
 def draw_flow_image(first_frame: np.ndarray, flow: ObjectFlow, intrinsics: np.ndarray,
@@ -68,17 +68,7 @@ def write_png_atomic(path: str | os.PathLike, rgb: np.ndarray) -> Path:
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:
         raise OSError(f"{path}: PNG encoding failed")
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.tobytes())
-        _chmod_like_open(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return write_bytes_atomic(path, buf.tobytes())
 
 
 def write_flow_images(out_dir: str | os.PathLike, first_frames, flows, intrinsics: np.ndarray,

@@ -8,11 +8,12 @@ version and every field, so a file written by another tool fails with the field 
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from physflow.atomic_file import write_atomic
 
 FLOW_FORMAT_VERSION = 1
 OBJECT_KINDS = ("rigid", "articulated", "deformable")
@@ -148,13 +149,6 @@ class ObjectFlow:
                 raise FlowFormatError(f"{path}: {err}") from None
 
 
-def _chmod_like_open(path: str) -> None:
-    """Give a mkstemp file (mode 0600) the mode a plain ``open`` would: 0666 minus the umask."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
-
-
 def write_npz_atomic(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> Path:
     """Save ``arrays`` as an uncompressed .npz at ``path`` via a temp file and ``os.replace``.
 
@@ -163,18 +157,7 @@ def write_npz_atomic(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> 
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"{path}: expected a .npz file name")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        _chmod_like_open(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return write_atomic(path, lambda tmp: np.savez(tmp, **arrays))
 
 
 @dataclass(frozen=True)

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from physflow.atomic_file import write_bytes_atomic
 
 from .headless_browser import BrowserError, HeadlessChromium
 
@@ -62,17 +63,7 @@ def save_png_atomic(path: str | os.PathLike, png: bytes) -> Path:
     path = Path(path)
     if not png.startswith(b"\x89PNG"):
         raise ValueError(f"{path}: the bytes to save are not a PNG image")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(png)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    return write_bytes_atomic(path, png)
     return path
 
 

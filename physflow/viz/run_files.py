@@ -21,13 +21,13 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from physflow.atomic_file import write_bytes_atomic
 from physflow.flow.types import FlowFormatError, ObjectFlow, write_npz_atomic
 
 from .robot_trajectory import RobotTrajectory, RobotTrajectoryFormatError
@@ -307,14 +307,5 @@ def write_run(folder: str | os.PathLike, *, results: dict, scene: ScenePointClou
         sim.save(folder / SIM_FILE)
     if robot is not None:
         robot.save(folder / ROBOT_FILE)
-    fd, tmp = tempfile.mkstemp(prefix="results.", suffix=".tmp.json", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text + "\n")
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are meant to be shared
-        os.replace(tmp, folder / RESULTS_FILE)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_bytes_atomic(folder / RESULTS_FILE, (text + "\n").encode())
     return folder
