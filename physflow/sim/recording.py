@@ -8,11 +8,12 @@ every field and names the bad one.
 from __future__ import annotations
 
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from physflow.npz_file import open_versioned_npz
 
 __all__ = ["SIM_TRAJECTORY_FORMAT_VERSION", "SpringMassTrajectory", "TrajectoryFormatError", "TrajectoryRecorder",
            "save_state"]
@@ -131,21 +132,8 @@ class SpringMassTrajectory:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SpringMassTrajectory":
         """Read a file written by :meth:`save`; raises TrajectoryFormatError naming the bad key."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"SpringMassTrajectory.load: no file {path}")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-            raise TrajectoryFormatError(f"{path}: not a readable .npz file ({err})") from None
-        with data:
-            missing = [k for k in _REQUIRED_KEYS if k not in data.files]
-            if missing:
-                raise TrajectoryFormatError(f"{path}: missing keys {missing} (has {sorted(data.files)})")
-            version = int(data["format_version"])
-            if version != SIM_TRAJECTORY_FORMAT_VERSION:
-                raise TrajectoryFormatError(
-                    f"{path}: format_version {version}, this physflow reads {SIM_TRAJECTORY_FORMAT_VERSION}")
+        with open_versioned_npz(path, what="SpringMassTrajectory", required=_REQUIRED_KEYS,
+                                version=SIM_TRAJECTORY_FORMAT_VERSION, error=TrajectoryFormatError) as data:
             try:
                 return cls(
                     particle_q=data["particle_q"], spring_indices=data["spring_indices"], fps=float(data["fps"]),

@@ -7,11 +7,12 @@ the file's folder), so the viewer can draw the robot with its meshes.
 from __future__ import annotations
 
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from physflow.npz_file import open_versioned_npz
 
 __all__ = ["ROBOT_TRAJECTORY_FORMAT_VERSION", "RobotTrajectory", "RobotTrajectoryFormatError"]
 
@@ -133,21 +134,8 @@ class RobotTrajectory:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "RobotTrajectory":
         """Read a file written by :meth:`save`; raises RobotTrajectoryFormatError naming the bad key."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"RobotTrajectory.load: no file {path}")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-            raise RobotTrajectoryFormatError(f"{path}: not a readable .npz file ({err})") from None
-        with data:
-            missing = [k for k in _REQUIRED_KEYS if k not in data.files]
-            if missing:
-                raise RobotTrajectoryFormatError(f"{path}: missing keys {missing} (has {sorted(data.files)})")
-            version = int(data["format_version"])
-            if version != ROBOT_TRAJECTORY_FORMAT_VERSION:
-                raise RobotTrajectoryFormatError(
-                    f"{path}: format_version {version}, this physflow reads {ROBOT_TRAJECTORY_FORMAT_VERSION}")
+        with open_versioned_npz(path, what="RobotTrajectory", required=_REQUIRED_KEYS,
+                                version=ROBOT_TRAJECTORY_FORMAT_VERSION, error=RobotTrajectoryFormatError) as data:
             try:
                 return cls(
                     robot_name=str(data["robot_name"]), urdf_path=str(data["urdf_path"]),
