@@ -8,9 +8,11 @@ a tiny test rotation instead of assumed.
 
 ``ManiSkillRopePlant`` implements ``physflow.plan.deformable_executor.RopePlant`` on
 ``PhysflowStraightenRope-v1``: ``observe`` reads the env's spring-mass rope particles and the
-actual TCP; ``grasp_at`` descends onto the rope and closes the gripper (the env attaches the
-particles near the fingers); ``apply`` moves the TCP target by one MPC action over
-``env_steps`` control steps. Units: m, rad; poses are (4,4) world transforms.
+actual pinch point of the gripper (the env's ``grip_matrix()``: the TCP for the Panda, 3 cm
+beyond it between Spot's jaw tips), which is the "TCP" the MPC plans; ``grasp_at`` descends
+onto the rope and closes the gripper (the env attaches the particles near the pinch point);
+``apply`` moves the TCP target by one MPC action over ``env_steps`` control steps. Units: m,
+rad; poses are (4,4) world transforms.
 """
 
 from __future__ import annotations
@@ -156,9 +158,16 @@ class ManiSkillRopePlant:
     def observe(self):
         from physflow.plan.rope_rollout import RopeObservation
 
-        tcp = self.driver.tcp()
         vel = self.u.rope.state.velocities()[0].astype(np.float64)
-        return RopeObservation(self.u.rope_positions(), tcp[:3, 3].copy(), vel, 0.0)
+        return RopeObservation(self.u.rope_positions(), self.grip_point(), vel, 0.0)
+
+    def grip_point(self) -> np.ndarray:
+        """(3,) actual pinch point of the gripper [m]."""
+        return self.u.grip_matrix()[:3, 3].copy()
+
+    def _tcp_for_grip(self, grip) -> np.ndarray:
+        """(3,) TCP position that puts the pinch point at ``grip`` with the grasp rotation."""
+        return np.asarray(grip, float) - self.rotation @ self.u.grip_offset
 
     def grasp_at(self, tcp) -> int:
         tcp = np.asarray(tcp, dtype=np.float64)
@@ -167,7 +176,11 @@ class ManiSkillRopePlant:
         tangent = pts[min(i + 1, len(pts) - 1)] - pts[max(i - 1, 0)]
         # fingers close across the rope
         closing = np.array([-tangent[1], tangent[0]]) if np.linalg.norm(tangent[:2]) > 1e-6 else np.array([1.0, 0])
-        self.rotation = top_down_rotation(closing, self.u.robot_uids)
+        # the two jaws are interchangeable for holding a rope: of the two closing directions take
+        # the one nearer the TCP's rotation now (Spot's wrist roll otherwise runs into its limit)
+        now = self.driver.tcp()[:3, :3]
+        self.rotation = min((top_down_rotation(s * closing, self.u.robot_uids) for s in (1.0, -1.0)),
+                            key=lambda r: Rotation.from_matrix(r @ now.T).magnitude())
         xy = tcp[:2].copy()
         if i in (0, len(pts) - 1) and np.linalg.norm(tangent[:2]) > 1e-6:
             # overhang the end: the held particles keep their curved shape, so hold as few as possible
@@ -176,10 +189,10 @@ class ManiSkillRopePlant:
         low = np.r_[xy, self.u.task_spec().table_height + self.grasp_height]
         d = self.driver
         d.closed = False
-        d.move(low + [0, 0, self.approach], self.rotation, steps=80, tol=0.006)
-        d.move(low, self.rotation, steps=50, tol=0.003)
+        d.move(self._tcp_for_grip(low + [0, 0, self.approach]), self.rotation, steps=80, tol=0.006)
+        d.move(self._tcp_for_grip(low), self.rotation, steps=50, tol=0.003)
         d.set_gripper(True, steps=8)
-        self.target = d.tcp()[:3, 3].copy()
+        self.target = self.grip_point()
         return int((self.u.rope.control.attach_particle.numpy() >= 0).sum())
 
     def apply(self, action) -> None:
@@ -187,10 +200,10 @@ class ManiSkillRopePlant:
         # from the actual TCP, as the MPC planned it: a commanded path the arm cannot follow
         # (reach, contact) must not run away from the robot
         start = self.driver.tcp()[:3, 3]
-        self.target = start + action[:3]
+        self.target = self.grip_point() + action[:3]
         for k in range(1, self.env_steps + 1):
             self.driver.step_toward(start + (k / self.env_steps) * action[:3], self.rotation)
-        self.tcp_error.append(float(np.linalg.norm(self.driver.tcp()[:3, 3] - self.target)))
+        self.tcp_error.append(float(np.linalg.norm(self.grip_point() - self.target)))
 
     def release(self) -> None:
         self.driver.set_gripper(False, steps=6)

@@ -2,7 +2,8 @@
 
 Each ``env.step`` first runs PhysX (robot), then advances the rope by the control period
 (``1 / control_freq`` s = 1000 substeps of 5e-5 s at 20 Hz) with the gripper's 8 controller
-points moving to the robot's actual TCP pose. Closing the gripper (finger opening below half)
+points moving to the robot's actual pinch point (``grip_matrix()``: the TCP pose moved by the
+robot's ``GRIP_OFFSET``). Closing the gripper (finger opening below half)
 attaches the rope particles within 2 cm of the controller points; opening releases them. The
 table top is the rope's ground. The rope is drawn by one kinematic visual sphere per particle
 (each its own segmentation id, listed in ``TaskSpec.segmentation_ids``), in coloured bands.
@@ -30,6 +31,11 @@ from .textures import speckle_texture, stripe_texture, textured_material
 
 ROPE_REGION = ((0.0, 0.0), (0.04, 0.06))
 END_RATIO, MAX_DEVIATION = 0.9, 0.02
+# Where the closed jaws pinch a rope, in the TCP frame [m]. The Panda's TCP is at its fingertips.
+# Spot's TCP is mid-length between 9 cm jaws whose tips reach 4 cm beyond it along the approach
+# (x): held top-down over the table the TCP stays >= 4.3 cm up, so a rope on the table lies
+# between the jaw tips, 3 cm beyond the TCP.
+GRIP_OFFSET = {"panda": (0.0, 0.0, 0.0), "spot_arm": (0.03, 0.0, 0.0)}
 BAND = 6  # beads per colour band
 _ROPE_KEYS = ("positions", "velocities", "controllers", "attach_particle", "attach_rest")
 
@@ -63,6 +69,17 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     def _tcp_matrix(self) -> np.ndarray:
         return _to_np(self.agent.tcp.pose.to_transformation_matrix())[0].astype(np.float64)
 
+    @property
+    def grip_offset(self) -> np.ndarray:
+        """(3,) the pinch point in the TCP frame [m] (``GRIP_OFFSET`` of the robot)."""
+        return np.asarray(GRIP_OFFSET[self.robot_uids], dtype=np.float64)
+
+    def grip_matrix(self) -> np.ndarray:
+        """(4,4) the TCP pose moved to the pinch point: the gripper's controller cube follows it."""
+        pose = self._tcp_matrix()
+        pose[:3, 3] += pose[:3, :3] @ self.grip_offset
+        return pose
+
     def _gripper_closed(self) -> bool:
         q = _to_np(self.agent.robot.get_qpos())[0]
         desc = self.robot_description()
@@ -72,7 +89,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     def _place_objects(self, rng, options):
         centre = np.asarray(ROPE_REGION[0]) + rng.uniform(-1, 1, 2) * np.asarray(ROPE_REGION[1])
         pts = curve_points(np.random.default_rng(rng.randint(2**31)), self.rope_config, centre)
-        self.rope.reset(pts, self._tcp_matrix())
+        self.rope.reset(pts, self.grip_matrix())
         self._was_closed = self._gripper_closed()
         self._update_beads()
 
@@ -84,7 +101,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         elif not closed and self._was_closed:
             self.rope.release()
         self._was_closed = closed
-        self.rope.advance(self._tcp_matrix(), 1.0 / self.control_freq)
+        self.rope.advance(self.grip_matrix(), 1.0 / self.control_freq)
         self._update_beads()
 
     def _update_beads(self):
