@@ -242,7 +242,8 @@ def identify(builder: SpringMassBuilder, observation: MotionObservation, *, para
         space: the searched globals; ``initial``: their starting values by name.
         rebuild: ``rebuild(object_radius, object_max_neighbours) -> SpringMassBuilder``, needed
             when ``space`` searches the topology.
-    Returns an ``IdentifiedModel``; ``info`` holds the loss histories and seconds per stage.
+    Returns an ``IdentifiedModel``; ``info`` holds the loss histories, seconds per stage and the
+    first stage-1 result (``stage1_values``; ``stage1_log_stiffness``: its (S,) per-spring log Y).
     """
     from .identify_io import IdentifiedModel
 
@@ -276,7 +277,7 @@ def identify(builder: SpringMassBuilder, observation: MotionObservation, *, para
         return cache[key]
 
     seconds1 = seconds2 = 0.0
-    hist1, hist2, log_y, start, stage1_values = [], [], None, dict(initial), None
+    hist1, hist2, log_y, start, stage1_values, stage1_log_y = [], [], None, dict(initial), None, None
     for round_index in range(config.rounds):
         t0 = time.perf_counter()
         values, h1, pattern = fit_globals(builder_for, observation, params=params, space=space, initial=start,
@@ -286,6 +287,7 @@ def identify(builder: SpringMassBuilder, observation: MotionObservation, *, para
         t1 = time.perf_counter()
         model = _candidate(builder_for, params, space, values, device, pattern)
         log_y, h2 = model.spring_log_stiffness.numpy().astype(np.float64), []
+        stage1_log_y = stage1_log_y if stage1_log_y is not None else log_y.tolist()
         if config.adam_epochs:
             log_y, learned, h2 = fit_springs(model, observation, config=config)
             learned = {k: v for k, v in learned.items() if k in config.stage2_globals}
@@ -302,5 +304,6 @@ def identify(builder: SpringMassBuilder, observation: MotionObservation, *, para
     if GLOBAL_STIFFNESS in fitted:
         fitted[GLOBAL_STIFFNESS] = float(np.exp(np.mean(log_y)))  # geometric mean after stage 2
     info = {"stage1_seconds": seconds1, "stage2_seconds": seconds2, "stage1_history": hist1,
-            "stage2_history": hist2, "stage1_values": stage1_values, "rounds": config.rounds}
+            "stage2_history": hist2, "stage1_values": stage1_values,
+            "stage1_log_stiffness": stage1_log_y, "rounds": config.rounds}
     return IdentifiedModel.from_model(model, log_stiffness=log_y, fitted=fitted, info=info)

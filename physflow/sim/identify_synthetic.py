@@ -18,7 +18,7 @@ from .identify_loss import MotionObservation
 from .params import SimParams
 
 __all__ = ["RopeProblem", "rope_problem", "waypoint_path", "TRAIN_WAYPOINTS", "HELDOUT_WAYPOINTS",
-           "observe"]
+           "observe", "far_half_springs", "recovery_config", "recovery_space", "initial_guess", "recovery_report"]
 
 # (time [s], controller displacement from its start [m]) — piecewise linear between them
 TRAIN_WAYPOINTS = [(0.0, (0.0, 0.0, 0.0)), (0.06, (0.0, 0.0, 0.0)), (0.42, (0.02, 0.16, 0.0)),
@@ -57,6 +57,10 @@ class RopeProblem:
         """The same topology with every spring at ``stiffness`` Y [N] (an initial guess)."""
         return rope_builder(self.builder.particle_count, stiffness)
 
+    def far_half(self) -> np.ndarray:
+        """(spring_count,) bool: springs of the far half (the one ``halves_ratio`` scales)."""
+        return far_half_springs(self.builder.particle_count)
+
 
 def chain_springs(count: int) -> list[tuple[int, int]]:
     """Spring pairs of a chain: (k, k+1) and (k, k+2), in builder order."""
@@ -66,6 +70,11 @@ def chain_springs(count: int) -> list[tuple[int, int]]:
         if k + 2 < count:
             pairs.append((k, k + 2))
     return pairs
+
+
+def far_half_springs(count: int) -> np.ndarray:
+    """(spring_count,) bool: chain springs whose midpoint lies in the half away from the grip."""
+    return np.array(chain_springs(count)).mean(axis=1) >= (count - 1) / 2.0
 
 
 GRIP_HEIGHT = 0.015  # [m] controller point above particle 0 (controller springs of rest >= 1.5 cm stay stable)
@@ -109,9 +118,8 @@ def rope_problem(*, count: int = 40, stiffness=2e3, halves_ratio: float = 1.0, f
     """
     params = params or SimParams(dt=2.5e-4, substeps=128, dashpot_damping=100.0, drag_damping=1.5,
                                  ground_friction=0.5, ground_elasticity=0.3, controller_Y=1e4, spring_Y_max=1e5)
-    keys = np.array(chain_springs(count))
-    y = np.full(len(keys), float(stiffness))
-    y[keys.mean(axis=1) >= (count - 1) / 2.0] *= halves_ratio
+    y = np.full(len(chain_springs(count)), float(stiffness))
+    y[far_half_springs(count)] *= halves_ratio
     builder = rope_builder(count, y)
     start = builder.positions()[0] + (0.0, 0.0, GRIP_HEIGHT)
     fdt = params.frame_dt
@@ -131,6 +139,24 @@ def recovery_space():
     return ParamSpace([ParamRange(n, lo, hi, log=lg) for n, lo, hi, lg in RECOVERY_RANGES])
 
 
+def recovery_config(halves: bool, *, seed: int = 0, progress: bool = False):
+    """The ``IdentifyConfig`` that recovers ``rope_problem``'s globals from a 3x guess.
+
+    Uniform rope: one global Y. Halves rope: stage 1 also searches two stiffness regions (k-means
+    on a straight rope: its two halves), since one global Y cannot represent the rope and CMA-ES
+    then trades stiffness against the dashpot; the six coordinates need a larger budget. Stage 2
+    then refines per spring with a small learning rate (the truncated one-frame gradient is
+    biased, and a large step walks away from stage 1's fit).
+    """
+    from .identify import IdentifyConfig
+
+    if halves:
+        return IdentifyConfig(cma_iterations=60, cma_population=16, cma_sigma=0.2, stiffness_regions=2,
+                              adam_epochs=4, adam_lr=2e-3, seed=seed, progress=progress)
+    return IdentifyConfig(cma_iterations=35, cma_population=12, cma_sigma=0.2, adam_epochs=1, adam_lr=2e-3,
+                          seed=seed, progress=progress)
+
+
 def true_globals(problem: RopeProblem) -> dict:
     """The hidden globals; ``spring_Y`` is the geometric mean of the true per-spring Y."""
     p = problem.params
@@ -147,19 +173,29 @@ def initial_guess(problem: RopeProblem, factor: float = 3.0) -> dict:
 
 
 def recovery_report(problem: RopeProblem, initial: dict, result) -> dict:
-    """Per global {param, true, initial, fitted, rel_error}, and tracking errors [m] of the initial guess,
-    the stage-1 model (one global Y) and the final model, on the training and the held-out path."""
+    """Rows {param, true, initial, fitted, rel_error}: per global (``params``) and per rope half for
+    the median spring Y (``half_median_Y``: near, far); tracking errors [m] of the initial guess,
+    the stage-1 model (first round, with its stiffness regions if any) and the final model, on the
+    training and the held-out path."""
     from .identify import simulate_path
     from .identify_loss import tracking_error
 
     truth = true_globals(problem)
     rows = [{"param": k, "true": truth[k], "initial": initial[k], "fitted": result.fitted[k],
              "rel_error": abs(result.fitted[k] - truth[k]) / abs(truth[k])} for k in truth]
+    halves = []
     guess_model = problem.guess_builder(initial["spring_Y"]).finalize(
         "cpu", params=problem.params.replace(**{k: v for k, v in initial.items() if k != "spring_Y"}))
     stage1 = result.info["stage1_values"]
     stage1_model = problem.guess_builder(stage1["spring_Y"]).finalize(
         "cpu", params=problem.params.replace(**{k: v for k, v in stage1.items() if k != "spring_Y"}))
+    if result.info.get("stage1_log_stiffness") is not None:
+        stage1_model.set_spring_stiffness(np.exp(np.asarray(result.info["stage1_log_stiffness"])))
+    far = problem.far_half()
+    for name, mask in (("Y_near_half_median", ~far), ("Y_far_half_median", far)):
+        true, fitted = float(np.median(problem.true_stiffness[mask])), float(np.median(result.stiffness[mask]))
+        halves.append({"param": name, "true": true, "initial": initial["spring_Y"], "fitted": fitted,
+                       "rel_error": abs(fitted - true) / true})
     fitted_model = result.finalize("cpu", controllers=True)
     idx = np.arange(problem.builder.particle_count)
     errors = {}
@@ -167,4 +203,4 @@ def recovery_report(problem: RopeProblem, initial: dict, result) -> dict:
         for split in ("train", "heldout"):
             obs = getattr(problem, split)
             errors[f"{split}_{name}"] = tracking_error(simulate_path(model, obs.controller_points), obs, idx)
-    return {"params": rows, "tracking_error_m": errors}
+    return {"params": rows, "half_median_Y": halves, "tracking_error_m": errors}
