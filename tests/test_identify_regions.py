@@ -1,11 +1,12 @@
-"""Stage-1 stiffness regions, stage-2 gradient smoothing and the whole-observation gradient window."""
+"""Stage-1 stiffness regions, stage-2 gradient smoothing, the whole-observation gradient window and
+stage 2 keeping its best epoch."""
 
 import numpy as np
 import pytest
 
 from physflow.sim import SimParams
-from physflow.sim.identify import IdentifyConfig, fit_springs, frame_targets, identify, spring_smoother
-from physflow.sim.identify_loss import LossWeights
+from physflow.sim.identify import IdentifyConfig, fit_springs, frame_targets, identify, simulate_path, spring_smoother
+from physflow.sim.identify_loss import LossWeights, tracking_error
 from physflow.sim.identify_params import ParamRange, ParamSpace, StiffnessRegions
 from physflow.sim.identify_synthetic import rope_problem
 from physflow.sim.identify_tape import FrameTape
@@ -110,3 +111,28 @@ def test_whole_window_gradient_matches_central_differences(rope):
     cfg = IdentifyConfig(adam_epochs=2, adam_lr=5e-2, window_frames=0, smoothing_length=0.05)
     _, _, history = fit_springs(model, obs, config=cfg)
     assert len(history) == 2 and history[1] < history[0]
+
+
+def test_stage2_keeps_its_best_epoch(rope):
+    """Started 1.5x off the true stiffness, a far too large step (lr 3 in log Y) overshoots and ends
+    worse than it started: keep_best returns the start, without it stage 2 returns the overshoot."""
+    problem, _ = rope
+    idx = np.arange(problem.builder.particle_count)
+
+    def model_at(log_y):
+        model = problem.builder.finalize("cpu", params=PARAMS)
+        model.set_spring_stiffness(np.exp(log_y))
+        return model
+
+    def error(log_y):
+        return tracking_error(simulate_path(model_at(log_y), problem.train.controller_points), problem.train, idx)
+
+    start = np.log(problem.true_stiffness * 1.5)
+    start_model = model_at(start)
+    fits = {}
+    for keep_best in (False, True):
+        cfg = IdentifyConfig(adam_epochs=2, adam_lr=3.0, keep_best=keep_best)
+        fits[keep_best] = fit_springs(start_model, problem.train, config=cfg)[0]
+    assert error(fits[False]) > 2 * error(start)  # the walk away is real
+    np.testing.assert_allclose(fits[True], start, atol=1e-6)
+    np.testing.assert_allclose(start_model.spring_log_stiffness.numpy(), start, atol=1e-6)  # model restored

@@ -72,6 +72,8 @@ class IdentifyConfig:
             contact scalars). Off by default: through stick-slip ground contact the one-frame
             gradient of friction and restitution disagrees with finite differences by tens of
             percent, and stage 1 already fits them well.
+        keep_best: stage 2 returns the parameters (at its start or after an epoch) whose forward
+            simulation tracks the observation best, not the last (PhysTwin keeps its best checkpoint).
         weights: loss weights.
         backend: forward backend of stage 1; stage 2 needs one of ``GRADIENT_BACKENDS``.
         progress: show a tqdm bar with the loss (logging at INFO happens either way).
@@ -91,6 +93,7 @@ class IdentifyConfig:
     stage2_globals: tuple = ()
     smoothing_length: float = 0.0
     lr_decay: float = 1.0
+    keep_best: bool = True
     weights: LossWeights = field(default_factory=LossWeights)
     backend: str = "warp"
     progress: bool = False

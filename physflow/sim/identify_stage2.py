@@ -95,6 +95,29 @@ def spring_smoother(model, length: float):
     return G.multiply(1.0 / np.asarray(G.sum(axis=1))).tocsr()
 
 
+def _fixed_objective(model, observation: MotionObservation, idx, log_y, values, config) -> float:
+    """Stage-1 objective [m] of the whole observed motion at fixed log Y and ``STAGE2_GLOBALS`` values.
+
+    One forward simulation on ``config.backend``; ``model``'s stiffness and params are restored.
+    Returns inf if the simulation diverges.
+    """
+    from .identify import simulate_path
+    from .identify_loss import trajectory_loss
+
+    saved_y, saved_p = model.spring_log_stiffness.numpy().copy(), model.params
+    try:
+        model.spring_log_stiffness.assign(np.asarray(log_y, dtype=np.float32))
+        model.params = saved_p.replace(**{n: float(v) for n, v in zip(STAGE2_GLOBALS, values)})
+        loss = trajectory_loss(simulate_path(model, observation.controller_points, backend=config.backend),
+                               observation, idx, config.weights)
+    except SimulationDivergedError:
+        loss = math.inf
+    finally:
+        model.spring_log_stiffness.assign(saved_y)
+        model.params = saved_p
+    return loss if math.isfinite(loss) else math.inf
+
+
 def check_gradient_backend(backend: str) -> None:
     """Raise ``NotImplementedError`` for a backend without gradients (stage 2 needs Warp's tape)."""
     if backend not in GRADIENT_BACKENDS:
@@ -109,8 +132,11 @@ def fit_springs(model, observation: MotionObservation, *, config=None, backend: 
     ``model`` supplies topology, params and the starting log Y; ``config`` an ``IdentifyConfig``
     (None: the defaults). Every epoch runs the observed motion from rest in taped windows of
     ``config.window_frames`` frames (0: all), each from the simulation's own (detached) state, with
-    an Adam step per window (or per epoch). Returns (log Y (spring_count,), globals dict, per-epoch mean frame
-    loss [m^2]).
+    an Adam step per window (or per epoch). With ``config.keep_best`` the parameters returned are
+    those (at the start, or after an epoch) whose forward simulation tracks the observation best
+    (stage-1 objective), as PhysTwin keeps its best checkpoint: the truncated gradient is biased,
+    and from a good stage-1 fit Adam can walk away from it. Returns (log Y (spring_count,),
+    globals dict, per-epoch mean frame loss [m^2]).
     """
     from .identify import IdentifyConfig
     from .identify_tape import FrameTape
@@ -141,6 +167,8 @@ def fit_springs(model, observation: MotionObservation, *, config=None, backend: 
     path = observation.controller_points
     starts = list(range(0, len(targets), W))
     history = []
+    best = (_fixed_objective(model, observation, idx, log_y, values, config), log_y.copy(), values.copy(), 0) \
+        if config.keep_best else None
     bar = _progress(config.adam_epochs, "identify stage 2 (Adam)", config.progress)
     for epoch in range(config.adam_epochs):
         adam_y.lr, adam_g.lr = config.adam_lr * config.lr_decay ** epoch, config.global_lr * config.lr_decay ** epoch
@@ -173,9 +201,16 @@ def fit_springs(model, observation: MotionObservation, *, config=None, backend: 
             losses.append(loss / w)
         history.append(float(np.mean(losses)))
         log.info("stage 2 epoch %d: mean frame loss %.6g m^2", epoch + 1, history[-1])
+        if best is not None:
+            objective = _fixed_objective(model, observation, idx, log_y, values, config)
+            if objective < best[0]:
+                best = (objective, log_y.copy(), values.copy(), epoch + 1)
         if bar is not None:
             bar.set_postfix(loss=f"{history[-1]:.3e}")
             bar.update(1)
     if bar is not None:
         bar.close()
+    if best is not None:
+        log.info("stage 2 keeps epoch %d of %d: tracking objective %.6g m", best[3], config.adam_epochs, best[0])
+        log_y, values = best[1], best[2]
     return log_y, dict(zip(STAGE2_GLOBALS, values.tolist())), history
