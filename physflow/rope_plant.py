@@ -205,6 +205,18 @@ class ManiSkillRopePlant:
             self.driver.step_toward(start + (k / self.env_steps) * action[:3], self.rotation)
         self.tcp_error.append(float(np.linalg.norm(self.grip_point() - self.target)))
 
+    def set_down(self, *, hover: float = 0.005, speed: float = 0.005, steps: int = 30) -> None:
+        """Lower the held rope slowly (``speed`` m per control step) to ``hover`` m above the
+        grasp height, where it is: the held particles end just above the table. Pressing them
+        into it (or arriving fast) makes the ground contact kick the rope (measured: 2.6 m/s
+        at the held end, the far end thrown 3 cm toward it)."""
+        low = np.r_[self.grip_point()[:2], self.u.task_spec().table_height + self.grasp_height + hover]
+        fast, self.driver.max_step = self.driver.max_step, float(speed)
+        try:
+            self.driver.move(self._tcp_for_grip(low), self.rotation, steps=steps, tol=0.003)
+        finally:
+            self.driver.max_step = fast
+
     def release(self) -> None:
         self.driver.set_gripper(False, steps=6)
         up = self.driver.tcp()[:3, 3] + [0, 0, 0.08]

@@ -17,6 +17,14 @@ import dataclasses
 import numpy as np
 
 CONTROL_DT = 0.05  # s per ManiSkill control step of the physflow tasks (20 Hz)
+# xy box [m] the pulled end must end in: seen by the sensor camera (beyond x ~0.15 or y ~0.3 the
+# rope leaves its image and the tracks are lost) and within both arms' reach over the table
+PULL_REGION = ((-0.45, -0.40), (0.15, 0.28))
+MAX_STEP_Z = 0.02  # m per MPC step: the imagined pulls rise at most 5 cm in 2.5 s
+LIFT_MARGIN = 0.02  # m the TCP may rise above the flow's highest point
+FLOW_OVERHANG = 0.02  # m the imagined gripper closes beyond the end: straightened, the rope then
+# has no hook (held particles keep their curve; centred on the end: 2 cm hook, measured)
+GRIP_FLOOR = 0.017  # m: the pinch point stays 5 mm above its grasp height, the held particles off the table
 
 
 def planning_model(points: np.ndarray, cfg, ground_height: float):
@@ -30,12 +38,38 @@ def planning_model(points: np.ndarray, cfg, ground_height: float):
     return chain_on_curve(np.asarray(points, float), stiffness=cfg.model_stiffness), params
 
 
+def pull_direction(points: np.ndarray, grasp: int, reach: float) -> tuple[np.ndarray, float]:
+    """((2,) unit direction, distance [m] outside ``PULL_REGION``) to pull end ``grasp`` of the
+    rope ``points`` (N,3) [m] along.
+
+    Straight away from the far end unless that ends the pull (``reach`` rope lengths from the
+    far end) outside ``PULL_REGION``: then the smallest turn (15 degree steps, up to 90) that
+    ends inside, else the turn ending nearest to it.
+    """
+    far = points[-1] if grasp < len(points) // 2 else points[0]
+    length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+    away = points[grasp, :2] - far[:2]
+    heading = np.arctan2(away[1], away[0])
+    low, high = np.asarray(PULL_REGION, float)
+    best = (np.inf, None)
+    for turn in sorted(np.deg2rad(np.arange(-90, 91, 15)), key=lambda a: (abs(a), a)):
+        d = np.array([np.cos(heading + turn), np.sin(heading + turn)])
+        goal = far[:2] + reach * length * d
+        outside = float(np.linalg.norm(np.maximum(low - goal, 0) + np.maximum(goal - high, 0)))
+        if outside == 0.0:
+            return d, 0.0
+        best = min(best, (outside, d), key=lambda b: b[0])
+    return best[1], best[0]
+
+
 def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     """``CandidateMotion`` list: the planning rope pulled straight, ``cfg_flow.candidates`` variations.
 
     The end is drawn 1.4-1.6 rope lengths beyond the far end, so the whole rope is dragged and
     lies straight behind it (measured on the task's curves: deviation <= 2 cm; at 1.0 lengths
-    the middle keeps its bend, 6-7 cm).
+    the middle keeps its bend, 6-7 cm), along ``pull_direction`` (in view and reach).
+    Candidates alternate between the ends whose pull ends inside ``PULL_REGION`` (the nearest
+    one if neither does).
 
     Implausible kinds are made from the first natural motion: ``through_table`` sinks it by 3 cm,
     ``jump`` skips ahead mid-way, ``wrong_way`` plays it backwards (rope curling up).
@@ -49,10 +83,14 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     rng = np.random.default_rng(seed)
     duration = (cfg_flow.frame_count - 1) / cfg_flow.fps
     motions = []
+    misses = {e: pull_direction(start, e, 1.5)[1] for e in (0, len(start) - 1)}
+    ends = [e for e, miss in misses.items() if miss == 0.0] or [min(misses, key=misses.get)]
     for i in range(cfg_flow.candidates):
-        end = 0 if i % 2 == 0 else len(start) - 1
-        positions, _ = straightening_flow(builder, params, grasp_particle=end, duration=duration,
-                                          lift=float(rng.uniform(0.02, 0.05)), reach=float(rng.uniform(1.4, 1.6)))
+        end = ends[i % len(ends)]
+        lift, reach = float(rng.uniform(0.02, 0.05)), float(rng.uniform(1.4, 1.6))
+        positions, _ = straightening_flow(builder, params, grasp_particle=end, duration=duration, lift=lift,
+                                          reach=reach, direction=pull_direction(start, end, reach)[0],
+                                          overhang=FLOW_OVERHANG)
         idx = np.round(np.linspace(0, len(positions) - 1, cfg_flow.frame_count)).astype(int)
         motions.append(CandidateMotion(f"natural-{i}", True, particles=positions[idx].astype(np.float64)))
     base = motions[0].particles
@@ -65,6 +103,30 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
         else:
             motions.append(CandidateMotion(kind, False, particles=base[::-1].copy()))
     return motions
+
+
+def pulled_end(targets, positions: np.ndarray, span: int | None = None) -> int:
+    """The rope end (0 or N - 1) the flow pulls, for the observed particles ``positions`` (N,3).
+
+    With flow pairs near both ends (within ``span`` particles, default N / 8): the end whose
+    pairs move more (mean of each pair's largest displacement from t = 0, where seen). The
+    tracks can cover part of the rope only (then the pairs near one end are all there is, and
+    that end may be the dragged one): the leading end along the pairs' mean displacement,
+    since a pulled rope trails behind the end that pulls it.
+    """
+    count = len(positions)
+    span = max(1, count // 8) if span is None else int(span)
+    seen = (targets.weights > 0) & (targets.weights[:1] > 0)
+    step = np.where(seen[..., None], targets.targets - targets.targets[:1], 0.0)
+    moved = np.linalg.norm(step, axis=2).max(axis=0)
+    index = targets.particle_index.astype(int)
+    near = [np.abs(index - end) <= span for end in (0, count - 1)]
+    if near[0].any() and near[1].any():
+        return 0 if moved[near[0]].mean() >= moved[near[1]].mean() else count - 1
+    last = seen.shape[0] - 1 - np.argmax(seen[::-1], axis=0)  # last step each pair is seen
+    shift = step[last, np.arange(step.shape[1])][:, :2].mean(axis=0)
+    ends = np.asarray(positions, float)[[0, -1], :2]
+    return 0 if ends[0] @ shift >= ends[1] @ shift else count - 1
 
 
 def video_source(env, cfg, keyframes=None):
@@ -96,18 +158,24 @@ def execute_rope(env, flow, cfg, *, on_step=None, progress=None):
     obs = plant.observe()
     builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()))
     table = spec.table_height  # the TCP box below is within both arms' reach over the table
+    from physflow.plan.correspondence import flow_arrays
+
+    points, visible, _ = flow_arrays(flow)
+    # no higher than the flow goes: above the rope the cost hardly sees the height, so the
+    # sampled height would random-walk up and the lifted rope sag off the line
+    top = max(float(points[visible][:, 2].max()) if visible.any() else table, table + 0.03) + LIFT_MARGIN
     mpc = DeformableMPCConfig(
         planner=d.planner, cost=d.cost, num_samples=d.num_samples, iterations=d.iterations, horizon=d.horizon,
-        frames_per_step=d.env_steps_per_mpc_step, max_step=d.max_step, noise_scale=d.noise_scale,
-        temperature=d.temperature, workspace_low=(-0.45, -0.45, table + 0.012), workspace_high=(0.35, 0.45, table + 0.4),
+        frames_per_step=d.env_steps_per_mpc_step, max_step=d.max_step, max_step_z=min(MAX_STEP_Z, d.max_step),
+        noise_scale=d.noise_scale, temperature=d.temperature, workspace_low=(-0.45, -0.45, table + GRIP_FLOOR),
+        workspace_high=(0.35, 0.45, top),
         gripper=GripperSpec(half_size=0.01, grasp_radius=u.rope_config.grasp_radius), extra_steps=d.extra_steps,
         release_at_end=False, seed=cfg.seed)
     executor = DeformableExecutor(builder, flow, config=mpc, params=params)
     executor.start(obs)
-    # hold the rope by its end nearest the most-moving keypoint: every held particle keeps its
-    # initial shape in the gripper, so a grasp inside the rope leaves a bent tail
-    n = len(obs.positions)
-    end = 0 if executor.targets.grasp_particle < n / 2 else n - 1
+    # hold the rope by the end the flow moves more: every held particle keeps its initial shape
+    # in the gripper, so a grasp inside the rope leaves a bent tail
+    end = pulled_end(executor.targets, obs.positions)
     executor.config = dataclasses.replace(mpc, grasp_particle=end)
     grasp_tcp = executor.start(obs)
     held = plant.grasp_at(grasp_tcp)
@@ -138,5 +206,6 @@ def execute_rope(env, flow, cfg, *, on_step=None, progress=None):
         if progress is not None:
             progress(k + 1, total)
     if d.release_at_end:
+        plant.set_down()  # a held end dropped from the air lands off the line
         plant.release()
     return log, plant, held

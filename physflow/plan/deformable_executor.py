@@ -60,6 +60,8 @@ class DeformableMPCConfig:
         horizon: MPC steps planned ahead.
         frames_per_step: simulator frames per MPC step.
         max_step: bound on each TCP displacement component per step [m].
+        max_step_z: bound on the vertical one [m] (None: ``max_step``). A smaller vertical
+            bound (and noise) keeps the TCP height from drifting where the cost barely sees it.
         yaw: plan a yaw change per step too (action = dx, dy, dz, dyaw).
         max_yaw_step: bound on the yaw change per step [rad].
         workspace_low, workspace_high: box the TCP stays in [m]; its z range is the height bound.
@@ -83,6 +85,7 @@ class DeformableMPCConfig:
     horizon: int = 5
     frames_per_step: int = 3
     max_step: float = 0.03
+    max_step_z: float | None = None
     yaw: bool = False
     max_yaw_step: float = 0.2
     workspace_low: tuple[float, float, float] = (-1.0, -1.0, 0.0)
@@ -112,6 +115,8 @@ class DeformableMPCConfig:
                 raise ValueError(f"DeformableMPCConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not self.max_step > 0:
             raise ValueError(f"DeformableMPCConfig.max_step must be > 0, got {self.max_step}")
+        if self.max_step_z is not None and not self.max_step_z > 0:
+            raise ValueError(f"DeformableMPCConfig.max_step_z must be > 0 or None, got {self.max_step_z}")
         low, high = np.asarray(self.workspace_low, float), np.asarray(self.workspace_high, float)
         if low.shape != (3,) or high.shape != (3,) or np.any(low >= high):
             raise ValueError(f"DeformableMPCConfig.workspace_low {self.workspace_low} must be 3 values below "
@@ -174,6 +179,8 @@ class DeformableExecutor:
     def _make_planner(self):
         c = self.config
         bound = np.full(c.action_dim, c.max_step)
+        if c.max_step_z is not None:
+            bound[2] = c.max_step_z
         if c.yaw:
             bound[3] = c.max_yaw_step
         common = dict(horizon=c.horizon, action_dim=c.action_dim, action_low=-bound, action_high=bound,

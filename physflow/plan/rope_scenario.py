@@ -63,19 +63,28 @@ def straightness(centreline: np.ndarray, length: float) -> float:
 
 
 def straightening_flow(builder, params, *, grasp_particle: int = 0, duration: float = 1.5, lift: float = 0.03,
-                       reach: float = 1.0, gripper: GripperSpec = GripperSpec()) -> tuple[np.ndarray, np.ndarray]:
+                       reach: float = 1.0, direction=None, overhang: float = 0.0,
+                       gripper: GripperSpec = GripperSpec()) -> tuple[np.ndarray, np.ndarray]:
     """Simulate the scripted straightening pull; returns (positions (T, N, 3) [m], tcp (T, 3) [m]).
 
     The TCP starts at the grasped particle and moves, with a cosine speed profile, to the point
     ``reach`` x rope length beyond the far end along the far-end-to-grasp direction, rising
-    ``lift`` m and setting down again. One entry per simulator frame, the first at t = 0.
+    ``lift`` m and setting down again. ``direction`` (2,): pull along this horizontal direction
+    instead (from the far end). ``overhang`` [m]: grasp that far beyond the end particle along
+    the rope's end direction, so the gripper holds only the last few particles (the held ones
+    keep their curved shape: a grasp centred on the end leaves a ~2 cm hook on the straightened
+    rope). One entry per simulator frame, the first at t = 0.
     """
     plant = GrippedRope(builder, worlds=1, params=params, gripper=gripper, frames_per_step=1)
     rest = builder.positions()
     far = rest[-1] if grasp_particle < len(rest) // 2 else rest[0]
     start = rest[grasp_particle].astype(np.float64)
+    if overhang and grasp_particle in (0, len(rest) - 1):
+        inner = rest[1] if grasp_particle == 0 else rest[-2]
+        out = start[:2] - inner[:2]
+        start[:2] += overhang * out / max(np.linalg.norm(out), 1e-9)
     length = float(np.sum(np.linalg.norm(np.diff(rest, axis=0), axis=1)))
-    away = start[:2] - far[:2]
+    away = start[:2] - far[:2] if direction is None else np.asarray(direction, float)[:2]
     away = away / np.linalg.norm(away) if np.linalg.norm(away) > 1e-6 else np.array([1.0, 0.0])
     goal = np.array([*(far[:2] + reach * length * away), start[2]])
     frames = max(2, int(round(duration / plant.frame_dt)))

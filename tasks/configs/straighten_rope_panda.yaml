@@ -19,4 +19,5 @@ deformable:
   env_steps_per_mpc_step: 2
   extra_steps: 4
   max_steps: 40
+  model_stiffness: 3000.0  # planning chain: at 1e3 it stretches 15-20 % when dragged (the env's rope ~1 %)
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}
