@@ -205,6 +205,29 @@ class ManiSkillRopePlant:
             self.driver.step_toward(start + (k / self.env_steps) * action[:3], self.rotation)
         self.tcp_error.append(float(np.linalg.norm(self.grip_point() - self.target)))
 
+    def pull_taut(self, distance: float, *, speed: float = 0.01, low=None, high=None) -> float:
+        """Draw the held end ``distance`` m further away from the far end (horizontally, at
+        ``speed`` m per control step), clipped to the box ``low``/``high`` (3,) [m]; returns
+        the distance commanded. A taut rope sliding along itself straightens: kinetic friction
+        opposes the (tangential) motion, leaving the tension's sideways pull on a bow unopposed.
+        """
+        pts = self.u.rope_positions()
+        grip = self.grip_point()
+        far = pts[-1] if np.linalg.norm(pts[0] - grip) < np.linalg.norm(pts[-1] - grip) else pts[0]
+        away = np.r_[grip[:2] - far[:2], 0.0]
+        if np.linalg.norm(away) < 1e-6 or distance <= 0:
+            return 0.0
+        goal = grip + distance * away / np.linalg.norm(away)
+        if low is not None:
+            goal = np.clip(goal, low, high)
+        fast, self.driver.max_step = self.driver.max_step, float(speed)
+        try:
+            steps = int(np.ceil(np.linalg.norm(goal - grip) / speed)) + 5
+            self.driver.move(self._tcp_for_grip(goal), self.rotation, steps=steps, tol=0.004)
+        finally:
+            self.driver.max_step = fast
+        return float(np.linalg.norm(goal - grip))
+
     def set_down(self, *, hover: float = 0.005, speed: float = 0.005, steps: int = 30) -> None:
         """Lower the held rope slowly (``speed`` m per control step) to ``hover`` m above the
         grasp height, where it is: the held particles end just above the table. Pressing them

@@ -19,11 +19,14 @@ import numpy as np
 CONTROL_DT = 0.05  # s per ManiSkill control step of the physflow tasks (20 Hz)
 # xy box [m] the pulled end must end in: seen by the sensor camera (beyond x ~0.15 or y ~0.3 the
 # rope leaves its image and the tracks are lost) and within both arms' reach over the table
-PULL_REGION = ((-0.45, -0.40), (0.15, 0.28))
+# (nearer than ~0.3 m to the Panda's base, x < -0.32, its TCP lags 3-4 cm)
+PULL_REGION = ((-0.32, -0.40), (0.15, 0.28))
+REACH = np.array([1.25, 1.4])  # rope lengths from the far end the pulled end ends at (uniform)
 MAX_STEP_Z = 0.02  # m per MPC step: the imagined pulls rise at most 5 cm in 2.5 s
 LIFT_MARGIN = 0.02  # m the TCP may rise above the flow's highest point
 FLOW_OVERHANG = 0.02  # m the imagined gripper closes beyond the end: straightened, the rope then
 # has no hook (held particles keep their curve; centred on the end: 2 cm hook, measured)
+TAUT_PULL = 0.05  # m the held end is drawn on along the rope after the flow (the dragged rope's bow)
 GRIP_FLOOR = 0.017  # m: the pinch point stays 5 mm above its grasp height, the held particles off the table
 
 
@@ -65,9 +68,10 @@ def pull_direction(points: np.ndarray, grasp: int, reach: float) -> tuple[np.nda
 def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     """``CandidateMotion`` list: the planning rope pulled straight, ``cfg_flow.candidates`` variations.
 
-    The end is drawn 1.4-1.6 rope lengths beyond the far end, so the whole rope is dragged and
-    lies straight behind it (measured on the task's curves: deviation <= 2 cm; at 1.0 lengths
-    the middle keeps its bend, 6-7 cm), along ``pull_direction`` (in view and reach).
+    The end, grasped ``FLOW_OVERHANG`` beyond it, is drawn ``REACH`` (1.25-1.4) rope lengths from
+    the far end, so the whole rope is dragged and lies straight behind it (planning model on the
+    task's curves, 8 seeds: deviation 2-18 mm at 1.3 lengths; at 1.0 the middle keeps its bend,
+    6-7 cm), along ``pull_direction`` (in view and reach).
     Candidates alternate between the ends whose pull ends inside ``PULL_REGION`` (the nearest
     one if neither does).
 
@@ -83,11 +87,11 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     rng = np.random.default_rng(seed)
     duration = (cfg_flow.frame_count - 1) / cfg_flow.fps
     motions = []
-    misses = {e: pull_direction(start, e, 1.5)[1] for e in (0, len(start) - 1)}
+    misses = {e: pull_direction(start, e, REACH.mean())[1] for e in (0, len(start) - 1)}
     ends = [e for e, miss in misses.items() if miss == 0.0] or [min(misses, key=misses.get)]
     for i in range(cfg_flow.candidates):
         end = ends[i % len(ends)]
-        lift, reach = float(rng.uniform(0.02, 0.05)), float(rng.uniform(1.4, 1.6))
+        lift, reach = float(rng.uniform(0.02, 0.05)), float(rng.uniform(*REACH))
         positions, _ = straightening_flow(builder, params, grasp_particle=end, duration=duration, lift=lift,
                                           reach=reach, direction=pull_direction(start, end, reach)[0],
                                           overhang=FLOW_OVERHANG)
@@ -205,6 +209,8 @@ def execute_rope(env, flow, cfg, *, on_step=None, progress=None):
         log.tracking_error.append(executor.tracking_error(obs.positions))
         if progress is not None:
             progress(k + 1, total)
+    if TAUT_PULL > 0:
+        plant.pull_taut(TAUT_PULL, low=np.asarray(mpc.workspace_low), high=np.asarray(mpc.workspace_high))
     if d.release_at_end:
         plant.set_down()  # a held end dropped from the air lands off the line
         plant.release()
