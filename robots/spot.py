@@ -59,6 +59,10 @@ class SpotArm(BaseAgent):
     ee_link_name = TCP_LINK
     arm_stiffness, arm_damping, arm_force_limit = 2e3, 2e2, 300.0
     base_stiffness, base_damping, base_force_limit = 1e5, 1e4, 1e5
+    # The jaw's first contact is often a top edge with the object on the table: the reaction of a
+    # strong squeeze (40 N m, ~600 N at the jaw) pushed the PD-held arm away and the object with it.
+    # 1.5 N m (~25 N at the jaw's ~6 cm lever) holds the task objects with the jaws' friction of 2.
+    gripper_stiffness, gripper_damping, gripper_force_limit = 300.0, 1.5, 1.5
 
     @property
     def _controller_configs(self):
@@ -72,7 +76,8 @@ class SpotArm(BaseAgent):
             root_link_name="body")
         gripper = PDJointPosControllerConfig(
             self.gripper_joint_names, lower=GRIPPER_OPEN - 0.2, upper=GRIPPER_CLOSED + 0.05,
-            stiffness=300.0, damping=20.0, force_limit=40.0, normalize_action=False)
+            stiffness=self.gripper_stiffness, damping=self.gripper_damping, force_limit=self.gripper_force_limit,
+            normalize_action=False)
         base_abs = PDJointPosControllerConfig(
             self.base_joint_names, lower=None, upper=None, stiffness=self.base_stiffness,
             damping=self.base_damping, force_limit=self.base_force_limit, normalize_action=False)

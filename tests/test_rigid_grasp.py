@@ -186,3 +186,35 @@ def test_chosen_grasp_closes_on_object_and_lifts_it(shape):
     # The fingers stopped on the object (opening ≈ contact width), not closed on air.
     assert abs(fingers.sum() - grasp.width) < 0.008, (fingers, grasp.width)
     assert rise > 0.08
+
+
+def test_swinging_jaw_first_contact_is_the_farthest_point_on_its_arc():
+    from physflow.plan.grasp import _swing_first_contact
+
+    jaw = SPOT_GRIPPER.swing
+    # (approach, closing, breadth) in TCP coordinates: two points on the jaw's sweep at one depth;
+    # closing from its open angle, the jaw meets the one farther from the fixed jaw first.
+    pts = np.array([[[0.0, 0.05, 0.0], [0.0, 0.03, 0.0]]])
+    assert _swing_first_contact(pts, jaw, 0.02)[0] == pytest.approx(0.05)
+    # beyond the jaw's length from the pivot, or beside it across: never touched
+    pivot = np.array(jaw.pivot)
+    far = pivot + 1.3 * jaw.length * np.array([1.0, 0.1])
+    out = np.array([[[far[0], far[1], 0.0], [0.0, 0.04, 0.05]]])
+    assert np.isinf(_swing_first_contact(out, jaw, 0.02)[0])
+
+
+def test_spot_grasps_on_an_open_cup_enclose_it_not_its_rim():
+    """Spot's opening (0.085 m at the jaw tip) takes the whole 68 mm cup; a rim grasp would close the
+    fixed jaw on one wall while the swinging jaw sweeps onto the far one."""
+    import trimesh
+
+    outer = trimesh.creation.cylinder(radius=0.034, height=0.085, sections=48)
+    inner = trimesh.creation.cylinder(radius=0.029, height=0.085, sections=48)
+    inner.apply_translation([0, 0, 0.008])
+    cup = outer.difference(inner) if trimesh.boolean.engines_available else None
+    if cup is None:
+        pytest.skip("no trimesh boolean engine")
+    cup.apply_translation([0.5, 0.0, 0.0425])
+    pts, nrm = _observed_cloud(cup)
+    grasps = sample_grasps(pts, nrm, SPOT_GRIPPER, table_height=0.0, seed=0)
+    assert all(g.width > 0.06 for g in grasps), [round(g.width, 3) for g in grasps]

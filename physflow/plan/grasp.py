@@ -26,6 +26,22 @@ class NoGraspError(RuntimeError):
 
 
 @dataclass(frozen=True)
+class SwingingJaw:
+    """A jaw that pivots onto the fixed one, in TCP (approach a, closing d) coordinates [m, rad].
+
+    pivot (a, d); the jaw is a slab ``length`` long from the pivot, between ``face`` and ``back``
+    (signed offsets from its centre line; the face, the negative one, meets the object) and
+    opened by ``open_angle`` (0 = closed, parallel to the approach axis).
+    """
+
+    pivot: tuple[float, float]
+    length: float
+    face: float
+    back: float
+    open_angle: float
+
+
+@dataclass(frozen=True)
 class GripperModel:
     """Parallel-jaw geometry in the TCP frame [m].
 
@@ -49,6 +65,7 @@ class GripperModel:
     fixed_jaw: bool = False
     open_jaw_segment: tuple | None = None  # ((a0, d0), (a1, d1)) TCP coords of a swinging open jaw
     open_jaw_radius: float = 0.0
+    swing: "SwingingJaw | None" = None
 
     @property
     def opening_centre(self) -> float:
@@ -74,11 +91,13 @@ PANDA_HAND = GripperModel("panda_hand", 0.08, (0, 0, 1), (0, 1, 0), finger_depth
 # Spot's jaws (robots/spot_urdf.py): 0.09 m long ahead of the wrist, TCP at mid-length, closing
 # about the wrist's y axis onto the fixed lower jaw (at TCP z ≈ 0, the moving one opens to +z);
 # ~0.07 m usable opening at the TCP.
-SPOT_GRIPPER = GripperModel("spot_gripper", 0.07, (1, 0, 0), (0, 0, 1), finger_depth=0.05, finger_tip=0.04,
+SPOT_GRIPPER = GripperModel("spot_gripper", 0.085, (1, 0, 0), (0, 0, 1), finger_depth=0.05, finger_tip=0.04,
                             finger_thickness=0.02, finger_breadth=0.04, palm_depth=0.06,
                             palm_half_width=0.035, palm_half_breadth=0.035, fixed_jaw=True,
                             # pivot (0.11745, 0.01482) in the wrist, 0.09 m jaw opened by 1.2 rad
-                            open_jaw_segment=((-0.0476, 0.0148), (-0.0150, 0.0987)), open_jaw_radius=0.015)
+                            open_jaw_segment=((-0.0476, 0.0148), (-0.0150, 0.0987)), open_jaw_radius=0.015,
+                            swing=SwingingJaw(pivot=(-0.04755, 0.01482), length=0.09, face=-0.0128, back=0.0072,
+                                              open_angle=1.2))
 
 
 @dataclass(frozen=True)
@@ -195,7 +214,7 @@ def sample_grasps(
     between_lo = np.array([-g.finger_depth, mid - w_open / 2, -g.finger_breadth / 2])
     between_hi = np.array([g.finger_tip, mid + w_open / 2, g.finger_breadth / 2])
     rejects = {"no antipodal contact": 0, "too wide": 0, "finger collision": 0, "palm collision": 0,
-               "table collision": 0, "too few points between fingers": 0}
+               "table collision": 0, "too few points between fingers": 0, "swinging jaw hits elsewhere": 0}
     found: list[Grasp] = []
     for i in rng.choice(len(pts), size=min(contact_samples, len(pts)), replace=False):
         p, n = pts[i], nrm[i]
@@ -239,6 +258,12 @@ def sample_grasps(
             finger_hit = (moving_hit | _in_box(local, finger2_lo, finger2_hi)).any(axis=1)
             palm_hit = _in_box(local, palm_lo, palm_hi).any(axis=1)
             between = _in_box(local, between_lo, between_hi).sum(axis=1)
+            if g.swing is not None:
+                # The swinging jaw must first touch the far contact's side, not a wall it sweeps over.
+                first = _swing_first_contact(local, g.swing, g.finger_breadth / 2)
+                swing_ok = np.abs(first - (q - center) @ axis_d) <= 0.01
+            else:
+                swing_ok = np.ones(len(approaches), bool)
             for ai, a in enumerate(approaches):
                 if finger_hit[ai]:
                     rejects["finger collision"] += 1
@@ -251,6 +276,9 @@ def sample_grasps(
                     continue
                 if between[ai] < min_points_between:
                     rejects["too few points between fingers"] += 1
+                    continue
+                if not swing_ok[ai]:
+                    rejects["swinging jaw hits elsewhere"] += 1
                     continue
                 score = (1.0 * float(a @ pref) + 0.5 * antipodal
                          - 2.0 * np.linalg.norm(0.5 * (p + q) - centroid) / max(extent, 1e-6)
@@ -287,6 +315,32 @@ def _refined_axis(axis_d, p, q, pts, nrm, tree, cos_cone, radius: float = 0.006,
         return axis_d
     patch /= np.linalg.norm(patch)
     return patch if patch @ axis_d > cos_cone else axis_d
+
+
+def _swing_first_contact(local: np.ndarray, jaw: SwingingJaw, half_breadth: float,
+                         step: float = 0.04) -> np.ndarray:
+    """(A,) closing coordinate [m] of the nearest-to-the-fixed-jaw point the swinging jaw
+    touches first while closing from its open angle (inf where it closes on nothing).
+
+    local: (A,M,3) points in TCP coordinates (approach, closing, breadth) per approach.
+    """
+    rel_a = local[..., 0] - jaw.pivot[0]
+    rel_d = local[..., 1] - jaw.pivot[1]
+    across = np.abs(local[..., 2]) <= half_breadth
+    first = np.full(local.shape[0], np.inf)
+    pending = np.ones(local.shape[0], bool)
+    for phi in np.arange(jaw.open_angle, -1e-9, -step):
+        c, s = np.cos(phi), np.sin(phi)
+        along = rel_a * c + rel_d * s
+        normal = -rel_a * s + rel_d * c
+        hit = across & (along >= 0) & (along <= jaw.length) & (normal >= jaw.face) & (normal <= jaw.back)
+        now = pending & hit.any(axis=1)
+        if now.any():
+            first[now] = np.where(hit[now], local[now][..., 1], np.inf).min(axis=1)
+            pending &= ~now
+        if not pending.any():
+            break
+    return first
 
 
 def _near_segment(local: np.ndarray, segment, radius: float, half_breadth: float) -> np.ndarray:

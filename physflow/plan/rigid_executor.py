@@ -156,7 +156,10 @@ class RigidExecutor:
         t0 = time.perf_counter()
         points = np.where(flow.visible[..., None], np.nan_to_num(flow.points), 0.0)
         try:
-            fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, seed=st.seed)
+            # A frame with < 10 % of the tracks left (the block sinking into its hole) gives a pose
+            # from a handful of drifting tracks: bridged from its neighbours instead.
+            few = max(6, int(0.1 * flow.visible.sum(axis=1).max()))
+            fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, min_points=few, seed=st.seed)
         except DegenerateFlowError as err:
             raise PlanningError(f"object motion cannot be recovered from the flow: {err}") from err
         motion = fp.poses
@@ -195,9 +198,24 @@ class RigidExecutor:
             f"no feasible plan for the {m.uid} from {len(grasps)} grasp candidates; move the object or the "
             "robot closer, or relax the flow. Per grasp: " + " | ".join(reasons[:6]))
 
-    def _collision_free(self, spheres: RobotSpheres, obstacles: Obstacles):
-        chain, margin = self.model.chain, self.settings.safety_margin
-        return lambda q: bool(signed_distances(spheres.world(chain, q), spheres.radii, obstacles).min() >= margin)
+    def _solve_ik(self, target: np.ndarray, **kw):
+        """IK that keeps a mobile base where ``kw["reference"]`` has it when the arm alone reaches
+        ``target`` (least squares over a free base drives Spot's body into the table edge); else
+        whole-body IK."""
+        names = self.model.chain.joint_names
+        base = [i for i, n in enumerate(names) if n.startswith("root_") or n.startswith("base_")]
+        if base:
+            try:
+                fixed = {i: float(kw["reference"][i]) for i in base}
+                return self.ik.solve(target, **{**kw, "seeds": np.array(kw["seeds"], float)}, fixed_joints=fixed)
+            except IKError:
+                pass
+        return self.ik.solve(target, **kw)
+
+    def _collision_free(self, spheres: RobotSpheres, obstacles: Obstacles, margins=None):
+        chain = self.model.chain
+        margin = self.settings.safety_margin if margins is None else margins
+        return lambda q: bool(np.all(signed_distances(spheres.world(chain, q), spheres.radii, obstacles) >= margin))
 
     def _plan_for_grasp(self, grasp: Grasp, ctx: dict):
         """The phases for one grasp, or a string saying why it is infeasible."""
@@ -211,16 +229,21 @@ class RigidExecutor:
         # A box the flow carries the grasp point into is a goal region (the rack a mug hangs on, the
         # board a block goes in, the cabinet around a drawer handle): not an obstacle near the object.
         obstacles = _boxes_not_containing(obstacles, np.vstack([ee[:, :3, 3], pre[None, :3, 3]]))
+        # As in the approach: a sphere that starts closer than ε (Spot's body sphere over the table
+        # edge) may keep its start distance, not go deeper.
+        arm_d = signed_distances(m.arm_spheres.world(m.chain, q_now), m.arm_spheres.radii, obstacles)
+        arm_margins = np.minimum(st.safety_margin, arm_d - 1e-3)
         try:
-            q_grasp = self.ik.solve(grasp_base, seeds=np.stack([q_now, m.rest]), random_seeds=6, seed=st.seed,
+            q_grasp = self._solve_ik(grasp_base, seeds=np.stack([q_now, m.rest]), random_seeds=6, seed=st.seed,
                                     reference=q_now, random_bounds=(lo, hi),
-                                    accept=self._collision_free(m.arm_spheres, obstacles)).q
-            q_pre = self.ik.solve(pre, seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
-                                  random_bounds=(lo, hi), accept=self._collision_free(m.spheres, ctx["transit_obs"])).q
+                                    accept=self._collision_free(m.arm_spheres, obstacles, arm_margins)).q
+            q_pre = self._solve_ik(pre, seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
+                                  random_bounds=(lo, hi), accept=self._collision_free(m.spheres, ctx["transit_obs"],
+                                                                            ctx["start_margins"])).q
         except IKError as err:
             return str(err)
         try:  # NovaFlow's initialisation: interpolate between the IK solutions at both ends
-            q_last = self.ik.solve(ee[-1], seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
+            q_last = self._solve_ik(ee[-1], seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
                                    random_bounds=(lo, hi), max_solutions=1).q
         except IKError as err:
             return f"the flow's final end-effector pose is unreachable: {err}"
@@ -229,16 +252,18 @@ class RigidExecutor:
         for _ in range(3):
             ee = base_inv @ resample_poses(ctx["motion"] @ grasp.pose, steps)
             follow = self._optimizer(steps, m.arm_spheres).solve(ee, q_grasp, obstacles=obstacles,
+                                                                  sphere_margins=arm_margins,
                                                                   q_init=np.linspace(q_grasp, q_last, steps))
             if self._tracks(follow) or follow.max_velocity_ratio <= 1.0 + 1e-3:
                 break
-            steps = int(np.ceil(steps * max(1.5, follow.max_velocity_ratio)))
+            # a huge ratio is a joint-space flip, not a slow flow: cap the horizon (memory, time)
+            steps = min(int(np.ceil(steps * max(1.5, follow.max_velocity_ratio))), 4 * st.follow_steps)
         if not self._tracks(follow):
             return (f"the flow's end-effector path is not trackable (max error "
                     f"{np.nanmax(follow.position_error) * 1000:.0f} mm / "
                     f"{np.degrees(np.nanmax(follow.rotation_error)):.0f} deg, status {follow.status})")
         grasp_line = self._optimizer(st.grasp_steps, m.arm_spheres).solve(
-            _line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=obstacles,
+            _line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=obstacles, sphere_margins=arm_margins,
             q_init=np.linspace(q_pre, q_grasp, st.grasp_steps))
         # Enough transit steps to stay inside the velocity limits with a 2x reserve.
         need = np.max(np.abs(q_pre - q_now) / (m.chain.velocity * st.control_dt))
@@ -249,7 +274,7 @@ class RigidExecutor:
         retreat_dir = end[:3, :3] @ np.array(m.gripper.approach_axis, float)
         retreat = self._optimizer(st.retreat_steps, m.arm_spheres).solve(
             _line(end, _shift(end, -st.retreat_distance * retreat_dir), st.retreat_steps), follow.q[-1],
-            obstacles=obstacles, q_init=np.tile(follow.q[-1], (st.retreat_steps, 1)))
+            obstacles=obstacles, sphere_margins=arm_margins, q_init=np.tile(follow.q[-1], (st.retreat_steps, 1)))
         bad = [name for name, r in (("approach", approach), ("grasp", grasp_line), ("retreat", retreat))
                if r.max_constraint_violation > 1e-3]
         if bad:
