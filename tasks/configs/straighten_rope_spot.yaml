@@ -1,4 +1,4 @@
-# Straighten a rope with Spot (the `make demo` task). Keys and defaults: physflow/config.py.
+# Straighten a rope with Spot. Keys and defaults: physflow/config.py.
 task: PhysflowStraightenRope-v1
 robot: spot_arm
 seed: 0
@@ -12,8 +12,8 @@ flow:
 deformable:
   planner: mppi
   cost: correspondence
-  num_samples: 16
-  iterations: 2
+  num_samples: 32
+  iterations: 3
   horizon: 4
   max_step: 0.05
   env_steps_per_mpc_step: 2
