@@ -154,7 +154,10 @@ def _weighted_executor(robot: str, cfg):
                     safety_margin=self.settings.safety_margin, q_rest=self.model.rest)
             return self._optimizers[key]
 
-    return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed))
+    # Spot's 6-DoF arm cannot trade a joint for orientation as the 7-DoF Panda does: a pour's
+    # 100 deg tilt is tracked within ~8 deg, not 5.
+    rot_tol = 8.0 if robot == "spot_arm" else RigidExecutorSettings.rotation_tolerance_deg
+    return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed, rotation_tolerance_deg=rot_tol))
 
 
 def _planning_failure(message: str) -> str:
