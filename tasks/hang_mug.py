@@ -33,6 +33,10 @@ class HangMugEnv(RigidTaskEnv):
     TASK_ID = "PhysflowHangMug-v1"
     INSTRUCTION = "hang the mug on the rack"
     OBJECT_NAME = "mug"
+    # Overhead: the mug is lifted 30 cm (over the post) and turned up to 180 deg about z; from above
+    # it stays in the image and the turn is an in-image rotation, so its rim, inside and handle stay
+    # tracked (from the shared front-right view it leaves the image and its seen side turns away).
+    SENSOR_EYE, SENSOR_TARGET = (0.12, 0.08, 1.0), (0.0, 0.05, 0.12)
 
     def _build_objects(self):
         self.obj = build_mug(self.scene, "mug", seed=41)

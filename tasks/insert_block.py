@@ -31,6 +31,9 @@ class InsertBlockEnv(RigidTaskEnv):
     TASK_ID = "PhysflowInsertBlock-v1"
     INSTRUCTION = "insert the block into the hole of the board"
     OBJECT_NAME = "block"
+    # High, from the front-right: the block's top face stays in view while it sinks into the hole
+    # (from the shared lower view the board hides it, and the flow's last poses are 2-5 cm off).
+    SENSOR_EYE, SENSOR_TARGET = (0.30, 0.12, 0.70), (0.0, 0.0, 0.02)
 
     def _build_objects(self):
         self.obj = build_block(self.scene, "block", seed=31)

@@ -31,6 +31,10 @@ class WaterPlantEnv(RigidTaskEnv):
     TASK_ID = "PhysflowWaterPlant-v1"
     INSTRUCTION = "water the plant with the cup"
     OBJECT_NAME = "cup"
+    # From the front-left, high: the pour's tilt axis (horizontal, across the cup-to-pot line) points
+    # roughly at the camera, so the cup's seen side stays in view while it tilts, and the lifted cup
+    # stays in the image over the pot (the shared front-right view loses it behind the pot and the top edge).
+    SENSOR_EYE, SENSOR_TARGET = (0.45, -0.40, 0.50), (0.0, 0.0, 0.15)
 
     def _build_objects(self):
         self.obj = build_cup(self.scene, "cup", seed=51, color=(0.9, 0.9, 0.92), water=True)

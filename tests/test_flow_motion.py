@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from physflow.flow.candidates import IMPLAUSIBLE_KINDS, joint_candidates, rigid_candidates
-from physflow.flow.motion import keyframe_path, pose_matrix, rigid_pick_place_path, speed_profile
+from physflow.flow.motion import (ROTATION_LENGTH, keyframe_path, pose_matrix, rigid_pick_place_path,
+                                  segment_lengths, speed_profile)
 
 
 @pytest.mark.parametrize("kind", ["min-jerk", "smoothstep", "sine", "linear"])
@@ -35,6 +36,21 @@ def test_keyframes_are_passed_in_order_with_even_speed():
     assert np.linalg.norm(poses[10, :3, 3] - keys[1, :3, 3]) < 1e-3
     with pytest.raises(ValueError, match="keyframes"):
         keyframe_path(keys[:1], 10)
+
+
+def test_turning_segments_get_time_in_proportion_to_their_angle():
+    # 0.1 m straight, then a 180 deg turn in place: lengths 0.1 and pi * ROTATION_LENGTH (+1 mm each).
+    keys = np.stack([pose_matrix([0, 0, 0], [1, 0, 0, 0]), pose_matrix([0.1, 0, 0], [1, 0, 0, 0]),
+                     pose_matrix([0.1, 0, 0], [0, 0, 0, 1])])
+    lengths = segment_lengths(keys)
+    np.testing.assert_allclose(lengths, [0.101, np.pi * ROTATION_LENGTH + 0.001], atol=1e-9)
+    poses = keyframe_path(keys, 201, profile="linear")
+    share = lengths[0] / lengths.sum()
+    k = int(round(share * 200))
+    assert np.linalg.norm(poses[k, :3, 3] - keys[1, :3, 3]) < 2e-3  # the turn starts at its share of the time
+    # During the turn, no frame-to-frame step exceeds the even angular speed by more than rounding.
+    angles = [np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1, 1)) for a, b in zip(poses[k:-1], poses[k + 1:])]
+    assert max(angles) < 1.05 * np.pi / (200 - k)
 
 
 def test_rigid_candidates_natural_reach_goal_and_implausible_do_not():

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from physflow.flow.motion import joint_path, keyframe_path, rigid_pick_place_path
+from physflow.flow.motion import joint_path, keyframe_path, rigid_pick_place_path, segment_lengths
 
 IMPLAUSIBLE_KINDS = ("through_table", "jump", "wrong_way")
 NATURAL_PROFILES = ("min-jerk", "smoothstep", "sine")  # all start and stop at rest
@@ -105,7 +105,7 @@ def _rigid_path(start, goal, via, frame_count, profile, raise_by, side, keyframe
         keys[1:-1, 2, 3] += raise_by
     durations = None
     if i > 0:  # timing variation: each segment 0.8x to 1.25x its even-speed share
-        length = np.linalg.norm(np.diff(keys[:, :3, 3], axis=0), axis=1) + 0.02
+        length = segment_lengths(keys) + 0.02
         durations = length * rng.uniform(0.8, 1.25, size=len(length))
     poses = keyframe_path(keys, frame_count, profile=profile, durations=durations)
     if side and len(keys) >= 4:  # bulge the carry (between the first and last via) sideways

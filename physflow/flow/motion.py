@@ -84,21 +84,32 @@ def rigid_pick_place_path(start: np.ndarray, goal: np.ndarray, frame_count: int,
     return out
 
 
+ROTATION_LENGTH = 0.15  # m of path per radian of turn: at most ~5 deg per frame for a tracker
+
+
+def segment_lengths(keyframes: np.ndarray) -> np.ndarray:
+    """(M-1,) lengths of the segments between keyframe poses (M, 4, 4): translation [m] plus
+    ``ROTATION_LENGTH`` m per radian of rotation (+1 mm), so turning segments get time too
+    (a mug turned 180 deg, a cup tipped 100 deg: too fast a turn loses the point tracks)."""
+    keys = np.asarray(keyframes, dtype=np.float64)
+    step = np.linalg.norm(np.diff(keys[:, :3, 3], axis=0), axis=1)
+    rel = [Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude() for a, b in zip(keys[:-1], keys[1:])]
+    return step + ROTATION_LENGTH * np.asarray(rel) + 1e-3
+
+
 def keyframe_path(keyframes: np.ndarray, frame_count: int, profile: str = "min-jerk",
                   durations: np.ndarray | None = None) -> np.ndarray:
     """Object poses (T, 4, 4) through keyframe poses (M, 4, 4), M >= 2.
 
     Each segment between keyframes is traversed with ``profile`` (rotations by slerp) and
-    takes a share of the time proportional to ``durations`` (M-1,); by default to its length
-    (translation [m] + 0.05 m per radian of rotation), so the speed is even along the path.
+    takes a share of the time proportional to ``durations`` (M-1,); by default to its
+    ``segment_lengths``, so the speed is even along the path.
     """
     keys = np.asarray(keyframes, dtype=np.float64)
     if keys.ndim != 3 or keys.shape[1:] != (4, 4) or len(keys) < 2:
         raise ValueError(f"keyframes: expected (M >= 2, 4, 4) poses, got {keys.shape}")
     if durations is None:
-        step = np.linalg.norm(np.diff(keys[:, :3, 3], axis=0), axis=1)
-        rel = [Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude() for a, b in zip(keys[:-1], keys[1:])]
-        durations = step + 0.05 * np.asarray(rel) + 1e-3
+        durations = segment_lengths(keys)
     durations = np.asarray(durations, dtype=np.float64)
     if durations.shape != (len(keys) - 1,) or (durations <= 0).any():
         raise ValueError(f"durations: expected {len(keys) - 1} positive values, got {durations}")

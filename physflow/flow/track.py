@@ -84,8 +84,8 @@ class LucasKanadeTracker:
         depth_half: half-size [px] of the depth patch a track's depth is the median of.
     """
 
-    def __init__(self, grid: int = 32, window: int = 21, levels: int = 3,
-                 fb_threshold: float = 0.5, depth_half: int = 2) -> None:
+    def __init__(self, grid: int = 32, window: int = 15, levels: int = 3,
+                 fb_threshold: float = 1.0, depth_half: int = 2) -> None:
         self.grid, self.window, self.levels = int(grid), int(window), int(levels)
         self.fb_threshold, self.depth_half = float(fb_threshold), int(depth_half)
 

@@ -7,8 +7,8 @@ camera: {width: 640, height: 480}
 flow:
   candidates: 3
   implausible: [wrong_way]
-  frame_count: 41
-  fps: 16.0
+  frame_count: 81
+  fps: 32.0
   track_grid: 48
   min_visible: 0.3
 rigid:

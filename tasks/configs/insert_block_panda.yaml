@@ -3,13 +3,13 @@ task: PhysflowInsertBlock-v1
 robot: panda
 seed: 0
 output_dir: out/runs
-camera: {width: 320, height: 240}
+camera: {width: 640, height: 480}
 flow:
   candidates: 3
   implausible: [wrong_way]
   frame_count: 31
   fps: 12.0
-  track_grid: 24
+  track_grid: 32
 rigid:
   approach_height: 0.10
   steps_per_waypoint: 2

@@ -1,0 +1,38 @@
+"""Each rigid task's sensor camera sees the object along the whole imagined path: the object's
+start, via and goal poses (its origin and a point 8 cm up its axis) project inside the image, in
+front of the camera, for several seeds. The flow can only follow what stays in view."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import physflow.tasks  # noqa: F401  (registers the envs)
+from physflow.tasks.camera import read_camera
+
+pytestmark = [pytest.mark.render, pytest.mark.slow]
+W, H = 160, 120
+MARGIN = 0.03  # fraction of the image size kept clear at each border
+
+
+@pytest.mark.parametrize("task_id", ["PhysflowHangMug-v1", "PhysflowWaterPlant-v1", "PhysflowInsertBlock-v1",
+                                     "PhysflowPlaceCup-v1"])
+def test_object_path_stays_in_the_sensor_view(task_id):
+    env = gym.make(task_id, robot_uids="panda", obs_mode="rgb+depth+segmentation",
+                   sensor_configs=dict(width=W, height=H))
+    u = env.unwrapped
+    try:
+        for seed in (0, 1, 2, 3):
+            obs, _ = env.reset(seed=seed)
+            frame = read_camera(obs, "base_camera")
+            g = u.task_spec().goal
+            pts = []
+            for pose in (g.start, *g.via, g.goal):
+                m = pose.matrix()
+                pts += [m[:3, 3], m[:3, 3] + 0.08 * m[:3, 2]]
+            uv, z = frame.project(np.array(pts))
+            assert (z > 0.1).all(), f"{task_id} seed {seed}: a path point is behind the camera"
+            lo, hi = MARGIN * np.array([W, H]), (1 - MARGIN) * np.array([W, H])
+            inside = np.all((uv >= lo) & (uv <= hi), axis=1)
+            assert inside.all(), f"{task_id} seed {seed}: path points {np.flatnonzero(~inside)} leave the image: {uv[~inside]}"
+    finally:
+        env.close()
