@@ -33,10 +33,11 @@ class HangMugEnv(RigidTaskEnv):
     TASK_ID = "PhysflowHangMug-v1"
     INSTRUCTION = "hang the mug on the rack"
     OBJECT_NAME = "mug"
-    # Overhead: the mug is lifted 30 cm (over the post) and turned up to 180 deg about z; from above
-    # it stays in the image and the turn is an in-image rotation, so its rim, inside and handle stay
-    # tracked (from the shared front-right view it leaves the image and its seen side turns away).
-    SENSOR_EYE, SENSOR_TARGET = (0.12, 0.08, 1.0), (0.0, 0.05, 0.12)
+    # High (~60 deg down) from the front-left: the mug lifted 30 cm over the post stays in the image
+    # and its turn about z is close to an in-image rotation, so rim, inside and handle stay tracked
+    # (from the shared front-right view it leaves the image). From the left the resting arm hides
+    # < 3 % of the mug's first-frame pixels (straight overhead it hid 85-94 %, spoiling the grasp).
+    SENSOR_EYE, SENSOR_TARGET = (0.40, -0.30, 0.95), (0.0, 0.0, 0.12)
 
     def _build_objects(self):
         self.obj = build_mug(self.scene, "mug", seed=41)

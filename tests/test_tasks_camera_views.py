@@ -1,6 +1,8 @@
 """Each rigid task's sensor camera sees the object along the whole imagined path: the object's
 start, via and goal poses (its origin and a point 8 cm up its axis) project inside the image, in
-front of the camera, for several seeds. The flow can only follow what stays in view."""
+front of the camera, for several seeds, and the resting robot hides little of the object on the
+first frame (the grasp is chosen there; at most half: the insert-block view loses 37 % on seed
+0). The flow can only follow what stays in view."""
 
 import gymnasium as gym
 import numpy as np
@@ -34,5 +36,11 @@ def test_object_path_stays_in_the_sensor_view(task_id):
             lo, hi = MARGIN * np.array([W, H]), (1 - MARGIN) * np.array([W, H])
             inside = np.all((uv >= lo) & (uv <= hi), axis=1)
             assert inside.all(), f"{task_id} seed {seed}: path points {np.flatnonzero(~inside)} leave the image: {uv[~inside]}"
+            ids = u.task_spec().segmentation_ids
+            seen = np.isin(frame.segmentation, ids).sum()
+            u.set_robot_visible(False)
+            whole = np.isin(read_camera(env, "base_camera").segmentation, ids).sum()
+            u.set_robot_visible(True)
+            assert seen >= 0.5 * whole > 0, f"{task_id} seed {seed}: the robot hides {1 - seen / whole:.0%} of the object"
     finally:
         env.close()
