@@ -7,17 +7,9 @@ import numpy as np
 import pytest
 
 import physflow.tasks  # noqa: F401
+from render_device import render_device_keeper  # noqa: F401  (autouse: one render device per module)
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module", autouse=True)
-def render_device_keeper():
-    """Keep one env alive for the module: SAPIEN then reuses its render device (and compiled
-    shaders) for every env made here, instead of rebuilding it (~20 s on lavapipe) per env."""
-    env = gym.make("PhysflowPlaceCup-v1", robot_uids="panda", obs_mode="state", sensor_configs=dict(width=32, height=24))
-    yield env
-    env.close()
 
 
 @pytest.mark.parametrize("task_id, settle", [
