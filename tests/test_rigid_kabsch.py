@@ -115,6 +115,19 @@ def test_bridging_interpolates_missing_frame():
     assert _rot_err_deg(result.poses[5, :3, :3], truth[5, :3, :3]) < 1.0
 
 
+def test_bridging_needs_something_to_bridge_from():
+    """A flow that lost its tracks must not turn into "the object stays put" (identity poses)."""
+    pts, vis, _ = _synthetic_flow(7, outlier_frac=0.0)
+    few = vis.copy()
+    few[:, 3:] = False  # 3 tracks: fewer than min_points on frame 0
+    with pytest.raises(DegenerateFlowError, match="frame 0: only 3 points"):
+        poses_from_flow(pts, few, bridge=True)
+    lost = vis.copy()
+    lost[1:] = False  # every later frame empty
+    with pytest.raises(DegenerateFlowError, match="no frame after frame 0"):
+        poses_from_flow(pts, lost, bridge=True)
+
+
 def test_bad_shapes_raise():
     with pytest.raises(ValueError, match=r"\(T,K,3\)"):
         poses_from_flow(np.zeros((4, 3)), np.ones((4, 3), bool))

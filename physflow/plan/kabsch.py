@@ -216,7 +216,8 @@ def poses_from_flow(
     points: (T,K,3) [m] world frame; visible: (T,K) bool. A frame whose points visible in
     both it and frame 0 are too few or degenerate raises DegenerateFlowError naming the frame,
     unless ``bridge`` is set: then it is filled by interpolating the neighbouring good frames
-    (or holding the nearest good one at the ends) and flagged in ``bridged``.
+    (or holding the nearest good one at the ends) and flagged in ``bridged``. Too few points on
+    frame 0, or no good frame after it, always raises: there is nothing to bridge from.
     """
     points = np.asarray(points, dtype=np.float64)
     visible = np.asarray(visible, dtype=bool)
@@ -231,6 +232,9 @@ def poses_from_flow(
     rms = np.zeros(n_frames)
     good = np.zeros(n_frames, dtype=bool)
     counts[0] = int(visible[0].sum())
+    if counts[0] < min_points:
+        # nothing to bridge from: the object's motion is unknown, not "at rest"
+        raise DegenerateFlowError(f"frame 0: only {counts[0]} points visible (need {min_points})")
     good[0] = True
     failures: dict[int, str] = {}
     for t in range(1, n_frames):
@@ -253,6 +257,8 @@ def poses_from_flow(
         poses[t] = fit.matrix
         scales[t], counts[t], rms[t], good[t] = fit.scale, int(fit.inliers.sum()), fit.rms, True
     good_idx = np.flatnonzero(good)
+    if n_frames > 1 and len(good_idx) == 1:
+        raise DegenerateFlowError(f"no frame after frame 0 could be fitted (first failure: {failures[1]})")
     for t in failures:
         before = good_idx[good_idx < t]
         after = good_idx[good_idx > t]
