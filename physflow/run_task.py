@@ -14,7 +14,7 @@ targets, by trajectory optimisation or the EE controller: ``rigid.executor``) an
 A run folder is complete or absent: everything is written into a hidden sibling folder that is
 renamed into place at the very end; an interrupted run leaves only that ``.<name>.partial-*``.
 Failure classes (NovaFlow's four): ``video`` (the selected candidate is an implausible video),
-``tracking`` (no flow could be extracted, or the flow is degenerate), ``grasp`` (the gripper
+``tracking`` (no flow could be extracted, none passed the plausibility checks, or it is degenerate), ``grasp`` (the gripper
 holds nothing, or the object does not follow), ``execution`` (everything else that missed).
 """
 
@@ -123,10 +123,23 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, 
         bar.close()
         for k, v in generator.seconds.items():
             timer.seconds[f"flow_{k}"] = timer.seconds.get(f"flow_{k}", 0.0) + v
+    failure, message = selection_failure(result)
+    if failure == "tracking":
+        return result, None, failure, message
+    return result, result.flow, failure, message
+
+
+def selection_failure(result) -> tuple[str | None, str]:
+    """(failure class or None, message) of a FlowResult's selected candidate: ``video`` for an
+    implausible video (selection was fooled), ``tracking`` when even the best candidate failed the
+    plausibility checks (a natural video whose flow lost the object: too few tracks left, jumps)."""
     chosen = result.candidates[result.selected]
     if chosen.plausible is False:
-        return result, result.flow, "video", f"selected candidate {chosen.label} is an implausible video"
-    return result, result.flow, None, f"selected candidate #{result.selected} ({chosen.label})"
+        return "video", f"selected candidate {chosen.label} is an implausible video"
+    if chosen.score is not None and not chosen.score.plausible:
+        return "tracking", (f"no candidate's flow passed the plausibility checks; selected {chosen.label}: "
+                            + "; ".join(chosen.score.reasons))
+    return None, f"selected candidate #{result.selected} ({chosen.label})"
 
 
 def _scene_cloud(frame, max_points: int = 20000, seed: int = 0):
@@ -241,7 +254,9 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                 "seconds": {k: round(v, 3) for k, v in timer.seconds.items()},
                 "candidates": [] if flow_result is None else [
                     {"label": c.label, "plausible": c.plausible, "error": c.error,
-                     "score": None if c.score is None else float(c.score.cost)} for c in flow_result.candidates],
+                     "score": None if c.score is None else float(c.score.cost),
+                     "checks": None if c.score is None else list(c.score.reasons) or "passed"}
+                    for c in flow_result.candidates],
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
             }
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
