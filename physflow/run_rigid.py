@@ -154,10 +154,7 @@ def _weighted_executor(robot: str, cfg):
                     safety_margin=self.settings.safety_margin, q_rest=self.model.rest)
             return self._optimizers[key]
 
-    # Spot's 6-DoF arm cannot trade a joint for orientation as the 7-DoF Panda does: a pour's
-    # 100 deg tilt is tracked within ~8 deg, not 5.
-    rot_tol = 8.0 if robot == "spot_arm" else RigidExecutorSettings.rotation_tolerance_deg
-    return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed, rotation_tolerance_deg=rot_tol))
+    return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed))
 
 
 def _planning_failure(message: str) -> str:
@@ -218,12 +215,15 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
         if progress is not None and count[0] <= total:
             progress(count[0], total)
 
-    settle = 60  # execute_plan's default: a hung mug nudged by the retreating fingers comes to rest
+    # A released object is given 3 s, then up to 8 s in all until it is at rest (a hung mug nudged
+    # by the retreating fingers swings for a while); success is judged after that.
+    settle, at_rest = 60, getattr(u, "object_at_rest", None)
     if not cfg.rigid.release_at_end:
         plan = _holding_plan(plan, cfg.rigid.settle_steps)
         total = sum(len(s.q) for s in plan.segments)
-        settle = 1  # execute_plan ends with an open-gripper settle phase; keep it to one step
-    done = execute_plan(_SteppedEnv(env, after_step), plan, settle_steps=settle)
+        settle, at_rest = 1, None  # execute_plan ends with an open-gripper settle phase; keep it to one step
+    done = execute_plan(_SteppedEnv(env, after_step), plan, settle_steps=settle, at_rest=at_rest,
+                        max_settle_steps=160)
     moved = float(np.linalg.norm(motion[n_follow // 2, :3, 3]))
     if not done.success and result.object_lag > max(0.03, 0.5 * moved):
         result.failure, result.message = "grasp", f"object lagged the flow by {result.object_lag:.3f} m mid-way"

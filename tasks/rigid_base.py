@@ -62,6 +62,10 @@ class RigidTaskEnv(PhysflowTaskEnv):
         ang = torch.linalg.norm(self.obj.angular_velocity, dim=-1)
         return (lin < self.REST_SPEED) & (ang < 10 * self.REST_SPEED)
 
+    def object_at_rest(self) -> bool:
+        """Whether the task object (of sub-env 0) moves slower than REST_SPEED."""
+        return bool(self._at_rest()[0])
+
     def _privileged_obs(self) -> dict:
         goal = self._goal_pose()
         return dict(obj_pose=self.obj.pose.raw_pose,

@@ -26,7 +26,8 @@ from physflow.plan.trajopt import TrajectoryOptimizer
 
 @dataclass(frozen=True)
 class RigidExecutorSettings:
-    """Phase lengths in control steps of ``control_dt`` [s]; distances [m]; tolerances."""
+    """Phase lengths in control steps of ``control_dt`` [s]; distances [m]; tolerances
+    (rotation_tolerance_deg None: the robot model's)."""
 
     control_dt: float = 0.05
     approach_steps: int = 40
@@ -41,7 +42,7 @@ class RigidExecutorSettings:
     retreat_distance: float = 0.10
     safety_margin: float = 0.01
     position_tolerance: float = 0.01
-    rotation_tolerance_deg: float = 5.0
+    rotation_tolerance_deg: float | None = None
     max_grasps_tried: int = 20
     friction: float = 0.5
     bridge_missing_frames: bool = True
@@ -292,8 +293,9 @@ class RigidExecutor:
 
     def _tracks(self, result) -> bool:
         st = self.settings
+        rot_tol = self.model.rotation_tolerance_deg if st.rotation_tolerance_deg is None else st.rotation_tolerance_deg
         return (np.nanmax(result.position_error) <= st.position_tolerance
-                and np.degrees(np.nanmax(result.rotation_error)) <= st.rotation_tolerance_deg
+                and np.degrees(np.nanmax(result.rotation_error)) <= rot_tol
                 and result.max_limit_violation <= 1e-6 and result.max_velocity_ratio <= 1.0 + 1e-3)
 
     @staticmethod
@@ -356,30 +358,49 @@ def _controller_action(controller, targets: dict, closed: bool, desc) -> np.ndar
     return value
 
 
-def execute_plan(env, plan: Plan, *, settle_steps: int = 60) -> ExecutionResult:
+def execute_plan(env, plan: Plan, *, settle_steps: int = 60, at_rest=None,
+                 max_settle_steps: int | None = None) -> ExecutionResult:
     """Run ``plan`` in a physflow task env made with ``control_mode="pd_joint_pos"``.
 
-    Each plan step is one control step. Returns the env's success after ``settle_steps`` (a hung
-    mug nudged by the retreating fingers needs ~2 s to come to rest).
+    Each plan step is one control step. The plan's last targets are then held (gripper open) for
+    ``settle_steps`` (a hung mug nudged by the retreating fingers needs ~2 s to come to rest);
+    with ``at_rest`` (a callable -> bool), for as long as it says False, up to
+    ``max_settle_steps`` in all (default 3 x settle_steps). Returns the env's success after that.
     """
     import torch
 
     u = getattr(env, "unwrapped", env)
     if u.control_mode != "pd_joint_pos":
         raise ValueError(f"execute_plan needs control_mode='pd_joint_pos'; the env uses {u.control_mode!r}")
+    if max_settle_steps is None:
+        max_settle_steps = 3 * settle_steps
     desc = u.robot_description()
     controllers = list(u.agent.controller.controllers.values())
     steps, max_err = 0, 0.0
     names = list(plan.joint_names)
-    for seg in plan.segments + [PlanSegment("settle", np.tile(plan.segments[-1].q[-1], (settle_steps, 1)),
-                                            np.zeros(settle_steps, bool))]:
-        for q, closed in zip(seg.q, seg.closed):
-            targets = dict(zip(names, q))
-            action = np.concatenate([_controller_action(c, targets, bool(closed), desc) for c in controllers])
-            env.step(torch.as_tensor(action, dtype=torch.float32)[None])
-            steps += 1
+
+    def step(q, closed: bool) -> None:
+        targets = dict(zip(names, q))
+        action = np.concatenate([_controller_action(c, targets, closed, desc) for c in controllers])
+        env.step(torch.as_tensor(action, dtype=torch.float32)[None])
+
+    def joint_error(q_end) -> float:
         qpos = u.agent.robot.get_qpos()[0].cpu().numpy()
         reached = dict(zip(desc.qpos_joint_names, qpos))
-        max_err = max(max_err, float(np.max(np.abs([reached[n] - v for n, v in zip(names, seg.q[-1])]))))
+        return float(np.max(np.abs([reached[n] - v for n, v in zip(names, q_end)])))
+
+    for seg in plan.segments:
+        for q, closed in zip(seg.q, seg.closed):
+            step(q, bool(closed))
+            steps += 1
+        max_err = max(max_err, joint_error(seg.q[-1]))
+    q_last = plan.segments[-1].q[-1]
+    settled = 0
+    while settled < settle_steps or (at_rest is not None and settled < max_settle_steps and not at_rest()):
+        step(q_last, False)
+        steps += 1
+        settled += 1
+    if settled:
+        max_err = max(max_err, joint_error(q_last))
     info = {k: (v.cpu().numpy()[0] if hasattr(v, "cpu") else v) for k, v in u.evaluate().items()}
     return ExecutionResult(bool(info["success"]), info, steps, max_err)
