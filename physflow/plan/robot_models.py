@@ -20,7 +20,8 @@ from physflow.plan.kinematics import KinematicChain
 @dataclass(frozen=True)
 class RobotModel:
     """uid; chain; spheres (all) and arm_spheres (without the hand); gripper; rest (n,) in
-    chain order; gripper_symmetric: a 180° turn about the approach gives the same grasp."""
+    chain order; gripper_symmetric: a 180° turn about the approach gives the same grasp;
+    rotation_tolerance_deg: the largest TCP rotation error [deg] of a trackable flow path."""
 
     uid: str
     chain: KinematicChain
@@ -29,6 +30,7 @@ class RobotModel:
     gripper: GripperModel
     rest: np.ndarray
     gripper_symmetric: bool
+    rotation_tolerance_deg: float = 5.0
 
     def chain_q(self, qpos: dict) -> np.ndarray:
         """Chain-order joint values from {joint name: value}; raises naming a missing joint."""
@@ -62,7 +64,7 @@ def robot_model(uid: str) -> RobotModel:
         chain = KinematicChain.from_urdf(desc.urdf_path, desc.tcp_link, desc.ik_root_link)
         opening = {j: desc.gripper_open for j in desc.gripper_joint_names}
         spheres = spheres_from_urdf(desc.urdf_path, chain, offchain_joint_values=opening)
-        hand, gripper, symmetric = {"panda_hand"}, PANDA_HAND, True
+        hand, gripper, symmetric, rot_tol = {"panda_hand"}, PANDA_HAND, True, 5.0
     elif uid == "spot_arm":
         chain = KinematicChain.from_urdf(desc.urdf_path, desc.tcp_link)
         opening = {j: desc.gripper_open for j in desc.gripper_joint_names}
@@ -70,9 +72,11 @@ def robot_model(uid: str) -> RobotModel:
         legs = tuple(f"{leg}_{part}" for leg in ("fl", "fr", "hl", "hr") for part in ("hip", "uleg", "lleg"))
         spheres = spheres_from_urdf(desc.urdf_path, chain, offchain_joint_values=opening, max_per_link=6,
                                     skip_links=legs)
-        hand, gripper, symmetric = {"arm_link_wr1"}, SPOT_GRIPPER, False
+        # The 6-DoF arm cannot trade a joint for orientation as the 7-DoF Panda does: a pour's
+        # 100 deg tilt is tracked within ~8 deg, not 5.
+        hand, gripper, symmetric, rot_tol = {"arm_link_wr1"}, SPOT_GRIPPER, False, 8.0
     else:
         raise ValueError(f"robot_model: unknown robot {uid!r}; known 'panda', 'spot_arm'")
     home = dict(zip(desc.qpos_joint_names, desc.home_qpos))
     rest = np.array([home.get(n, 0.0) for n in chain.joint_names])
-    return RobotModel(uid, chain, spheres, _subset(spheres, hand), gripper, rest, symmetric)
+    return RobotModel(uid, chain, spheres, _subset(spheres, hand), gripper, rest, symmetric, rot_tol)
