@@ -59,7 +59,9 @@ class FlowConfig(_Strict):
     reject (``through_table``, ``jump``, ``wrong_way``). frame_count, fps: video length
     (NovaFlow: 41 frames at 16 fps). depth_scale_error, depth_noise [m]: the embedded depth
     model's monocular errors. track_grid: LK queries per side. min_visible: fraction of frames a
-    track must be visible to be kept. rope_motion: what the imagined rope video shows:
+    track must be visible to be kept. reseed: 0 (off) or the share of live tracks below which the
+    tracker seeds a new grid on the object (a turning object); re-seeded flows keep tracks seen
+    for >= 1/8 of the frames, and the rigid executor chains their poses. rope_motion: what the imagined rope video shows:
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
     """
@@ -74,6 +76,7 @@ class FlowConfig(_Strict):
     depth_noise: float = Field(0.003, ge=0)
     track_grid: int = Field(32, ge=4, le=128)
     min_visible: float = Field(0.6, gt=0, le=1)
+    reseed: float = Field(0.0, ge=0, lt=1)
     rope_motion: Literal["one_end", "both_ends"] = "one_end"
 
 

@@ -92,7 +92,7 @@ def _execute_ee(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecutio
     spec = u.task_spec()
     try:
         points = np.where(flow.visible[..., None], flow.points, 0.0)  # invisible entries may be NaN
-        motion = poses_from_flow(points, flow.visible, bridge=True, seed=cfg.seed).poses
+        motion = poses_from_flow(points, flow.visible, bridge=True, chain=True, seed=cfg.seed).poses
     except DegenerateFlowError as err:
         return RigidExecution(None, np.zeros((0, 4, 4)), failure="tracking", message=str(err))
     if spec.object_kind == "articulated":  # a drawer translates: mean displacement of the tracked points

@@ -128,6 +128,27 @@ def test_bridging_needs_something_to_bridge_from():
         poses_from_flow(pts, lost, bridge=True)
 
 
+def test_chaining_recovers_a_turn_no_first_frame_track_survives():
+    """Three generations of tracks (frames 0-13, 9-25, 21-end), as a re-seeding tracker gives
+    for an object turning its seen side away: chained fits recover every pose."""
+    pts, vis, truth = _synthetic_flow(3, n_frames=36, outlier_frac=0.0)
+    gen = np.arange(pts.shape[1]) % 3
+    spans = [(0, 14), (9, 26), (21, 36)]
+    vis[:] = False
+    for g, (a, b) in enumerate(spans):
+        vis[a:b, gen == g] = True
+    result = poses_from_flow(pts, vis, bridge=True, chain=True, min_points=10)
+    assert not result.bridged.any()
+    for t in (13, 25, 35):  # 1 mm track noise, ~40 tracks a generation: two hops drift ~1 deg
+        assert _rot_err_deg(result.poses[t, :3, :3], truth[t, :3, :3]) < 2.0
+        centre = pts[0, vis[0]].mean(axis=0)  # where the object is: poses act about the world origin
+        moved = [p[:3, :3] @ centre + p[:3, 3] for p in (result.poses[t], truth[t])]
+        assert np.linalg.norm(moved[0] - moved[1]) < 0.003
+    # Without chaining, the frames after the first generation died are only held/bridged.
+    unchained = poses_from_flow(pts, vis, bridge=True, min_points=10)
+    assert unchained.bridged[14:].all()
+
+
 def test_bad_shapes_raise():
     with pytest.raises(ValueError, match=r"\(T,K,3\)"):
         poses_from_flow(np.zeros((4, 3)), np.ones((4, 3), bool))

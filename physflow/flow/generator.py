@@ -78,18 +78,19 @@ class FlowResult:
 
 class FlowGenerator:
     """Chains the stages. Defaults: embedded depth (scale error + noise), median calibration
-    with IRLS, LK tracking, segmentation grounding, geometric selection."""
+    with IRLS, LK tracking, segmentation grounding, geometric selection. min_visible and
+    min_track_frames: ``ground_tracks``'s min_visible and min_frames."""
 
     def __init__(self, video: VideoSource, *, depth: DepthEstimator | None = None,
                  calibrator: MedianScaleCalibrator | None = None, tracker: PointTracker | None = None,
                  grounder: ObjectGrounder | None = None, min_visible: float = 0.6,
-                 image_dir: str | Path | None = None) -> None:
+                 min_track_frames: int | None = None, image_dir: str | Path | None = None) -> None:
         self.video = video
         self.depth = depth if depth is not None else NoisyRenderedDepth()
         self.calibrator = calibrator if calibrator is not None else MedianScaleCalibrator()
         self.tracker = tracker if tracker is not None else LucasKanadeTracker()
         self.grounder = grounder if grounder is not None else SegmentationGrounder()
-        self.min_visible, self.image_dir = float(min_visible), image_dir
+        self.min_visible, self.min_track_frames, self.image_dir = float(min_visible), min_track_frames, image_dir
         self.seconds: dict[str, float] = defaultdict(float)
 
     @contextmanager
@@ -120,7 +121,8 @@ class FlowGenerator:
             with self.timed("ground"):
                 result.flow, result.grounding = ground_tracks(
                     result.tracks, masks, object_name=request.object_name, object_kind=request.object_kind,
-                    min_visible=self.min_visible, source=f"embedded:{candidate.label}")
+                    min_visible=self.min_visible, min_frames=self.min_track_frames,
+                    source=f"embedded:{candidate.label}")
         except FlowFormatError as err:
             result.error = str(err)
         return result

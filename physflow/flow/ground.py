@@ -1,9 +1,9 @@
 """Grounding stage: keep the tracks that belong to the named object.
 
 Masks come from the renderer's segmentation (embedded default; Grounded-SAM2 stands here in
-NovaFlow) or from a masks ``.npz``. A track is kept if it starts on the object's first-frame
-mask, stays visible long enough, and neither jumps nor breaks local rigidity with its
-first-frame neighbours.
+NovaFlow) or from a masks ``.npz``. A track is kept if it starts on the object's mask (of the
+first frame, or of the frame a re-seeding tracker started it on), stays visible long enough, and
+neither jumps nor breaks local rigidity with the neighbours it started with.
 """
 
 from __future__ import annotations
@@ -102,15 +102,25 @@ def _rigidity_score(points: np.ndarray, visible: np.ndarray, neighbours: int) ->
     return np.median(worst, axis=1)
 
 
+def _starts(visible: np.ndarray) -> np.ndarray:
+    """(N,) first visible frame of each track (T for a track never visible)."""
+    seen = visible.any(axis=0)
+    return np.where(seen, np.argmax(visible, axis=0), visible.shape[0])
+
+
 def ground_tracks(tracks: Tracks3D, masks: np.ndarray, *, object_name: str, object_kind: str,
-                  min_visible: float = 0.6, jump_tolerance: float = 0.02,
+                  min_visible: float = 0.6, min_frames: int | None = None, jump_tolerance: float = 0.02,
                   rigidity_tolerance: float | None = None, neighbours: int = 8,
                   mask_margin_px: int = 2, source: str = "") -> tuple[ObjectFlow, GroundingReport]:
     """Filter scene tracks down to the object's :class:`ObjectFlow`.
 
     Args:
-        tracks: scene tracks (T, N). masks: (T, H, W) bool object masks.
+        tracks: scene tracks (T, N); a track may start after frame 0 (a re-seeding tracker).
+            masks: (T, H, W) bool object masks.
         min_visible: smallest fraction of frames a kept track is visible in.
+        min_frames: if given, a track needs only this many visible frames instead (with
+            re-seeded tracks: a late one ends the flow, an early one dies as the object turns;
+            each links its neighbours in time).
         jump_tolerance: largest deviation [m] of a track's frame step from the median step.
         rigidity_tolerance: largest change [m] of distances to first-frame neighbours; default
             1 cm for rigid and articulated objects, 3 cm for deformable ones.
@@ -127,24 +137,37 @@ def ground_tracks(tracks: Tracks3D, masks: np.ndarray, *, object_name: str, obje
     if rigidity_tolerance is None:
         rigidity_tolerance = 0.03 if object_kind == "deformable" else 0.01
     n_in = tracks.track_count
-    start = tracks.visible[0] & _on_mask(tracks.pixels[0], masks[0])
-    idx = np.nonzero(start)[0]
+    first = _starts(tracks.visible)
+    seen = first < t_count
+    on_start = np.zeros(n_in, bool)
+    for t in np.unique(first[seen]):
+        sel = np.flatnonzero(first == t)
+        on_start[sel] = _on_mask(tracks.pixels[t, sel], masks[t])
+    idx = np.nonzero(on_start)[0]
+    first = first[idx]
     off_mask = n_in - len(idx)
     kernel = np.ones((2 * mask_margin_px + 1,) * 2, np.uint8)
     visible = tracks.visible[:, idx].copy()
     for t in range(1, t_count):
         near = cv2.dilate(masks[t].astype(np.uint8), kernel).astype(bool)
-        visible[t] &= _on_mask(tracks.pixels[t, idx], near)
+        visible[t] &= _on_mask(tracks.pixels[t, idx], near) | (first == t)
     # A track hidden once stays hidden: re-appearing on the mask is not re-identification.
-    visible = np.cumprod(visible, axis=0).astype(bool)
+    for t in range(1, t_count):
+        visible[t] &= visible[t - 1] | (first == t)
     points = tracks.points[:, idx]
-    long_enough = visible.mean(axis=0) >= min_visible
+    if min_frames is None:
+        long_enough = visible.mean(axis=0) >= min_visible
+    else:
+        long_enough = visible.sum(axis=0) >= min_frames
     too_short = int((~long_enough).sum())
-    points, visible, idx = points[:, long_enough], visible[:, long_enough], idx[long_enough]
+    points, visible, idx, first = points[:, long_enough], visible[:, long_enough], idx[long_enough], first[long_enough]
     calm = _jump_score(points, visible) <= jump_tolerance
     jumping = int((~calm).sum())
-    points, visible, idx = points[:, calm], visible[:, calm], idx[calm]
-    rigid = _rigidity_score(points, visible, neighbours) <= rigidity_tolerance
+    points, visible, idx, first = points[:, calm], visible[:, calm], idx[calm], first[calm]
+    rigid = np.zeros(points.shape[1], bool)
+    for t in np.unique(first):  # neighbours of a track: those seeded with it, on its first frame
+        sel = np.flatnonzero(first == t)
+        rigid[sel] = _rigidity_score(points[t:, sel], visible[t:, sel], neighbours) <= rigidity_tolerance
     non_rigid = int((~rigid).sum())
     points, visible, idx = points[:, rigid], visible[:, rigid], idx[rigid]
     report = GroundingReport(n_in, off_mask, too_short, jumping, non_rigid, int(points.shape[1]), idx)

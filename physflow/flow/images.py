@@ -33,9 +33,11 @@ def draw_flow_image(first_frame: np.ndarray, flow: ObjectFlow, intrinsics: np.nd
     pick = np.sort(rng.choice(k, size=min(k, max_tracks), replace=False))
     px, depth = project(flow.points[:, pick], intrinsics, world_to_camera)
     ok = flow.visible[:, pick] & (depth > 0) & np.isfinite(px).all(axis=2)
-    start = px[0]
-    span = np.ptp(start, axis=0) + 1e-9
-    hue = ((start[:, 0] - start[:, 0].min()) / span[0] * 150).astype(np.uint8)
+    drawn = ok.any(axis=0)
+    first = px[np.argmax(ok, axis=0), np.arange(len(pick))]  # re-seeded tracks start after frame 0
+    x = np.where(drawn, first[:, 0], 0.0)
+    lo, hi = (x[drawn].min(), x[drawn].max()) if drawn.any() else (0.0, 1.0)
+    hue = ((x - lo) / (hi - lo + 1e-9) * 150).clip(0, 150).astype(np.uint8)
     colours = cv2.cvtColor(np.stack([hue, np.full_like(hue, 255), np.full_like(hue, 255)], -1)[None],
                            cv2.COLOR_HSV2BGR)[0]
     thick = max(1, round(w / 400))

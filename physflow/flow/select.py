@@ -58,6 +58,15 @@ def _kabsch(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float
     return r, qm - r @ pm, residual
 
 
+def _reference_frame(vis: np.ndarray, t: int) -> int:
+    """The frame before ``t`` to test frame ``t``'s rigidity against: frame 0 while it shares at
+    least half the tracks the best-sharing earlier frame does (a re-seeded flow's late tracks
+    never met frame 0; a median over a few survivors is noise), else that best frame."""
+    shared = (vis[:t] & vis[t]).sum(axis=1)
+    best = int(np.argmax(shared))
+    return 0 if shared[0] >= 0.5 * shared[best] else best
+
+
 class GeometricSelector:
     """Scores flows by physical plausibility and picks the cheapest plausible one.
 
@@ -100,9 +109,12 @@ class GeometricSelector:
                 ok = vis[0] & vis[t]
                 if ok.sum() >= 3:
                     r, shift, rms = _kabsch(pts[0, ok], pts[t, ok])
-                    rigidity = max(rigidity, rms)
                     if self.object_points is not None:
                         lowest.append(np.percentile(self.object_points @ r[2] + shift[2], 2))
+                ref = _reference_frame(vis, t)  # frame 0 unless the tracks it shares died out
+                ok = vis[ref] & vis[t]
+                if ok.sum() >= 3:
+                    rigidity = max(rigidity, _kabsch(pts[ref, ok], pts[t, ok])[2])
         penetration = max(0.0, self.table_height - float(min(lowest)))
         target = 0.0
         if self.target is not None:

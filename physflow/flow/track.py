@@ -82,17 +82,25 @@ class LucasKanadeTracker:
         fb_threshold: largest forward-backward error [px] for a point to stay visible; once
             lost, a track stays lost.
         depth_half: half-size [px] of the depth patch a track's depth is the median of.
+        reseed: 0 (off) or a fraction in (0, 1): when fewer than this share of the tracks alive
+            after the last seeding survive (a turning object shows its other side), a new grid
+            is seeded on that frame's object mask. Re-seeded tracks start late (not visible
+            before); ``physflow.plan.kabsch.poses_from_flow`` chains them to frame 0.
     """
 
     def __init__(self, grid: int = 32, window: int = 15, levels: int = 3,
-                 fb_threshold: float = 1.0, depth_half: int = 2) -> None:
+                 fb_threshold: float = 1.0, depth_half: int = 2, reseed: float = 0.0) -> None:
+        if not 0.0 <= reseed < 1.0:
+            raise ValueError(f"LucasKanadeTracker: reseed must be in [0, 1), got {reseed}")
         self.grid, self.window, self.levels = int(grid), int(window), int(levels)
-        self.fb_threshold, self.depth_half = float(fb_threshold), int(depth_half)
+        self.fb_threshold, self.depth_half, self.reseed = float(fb_threshold), int(depth_half), float(reseed)
 
-    def track_2d(self, rgb: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Track pixel queries (N, 2) through frames (T, H, W, 3) uint8.
+    def track_2d(self, rgb: np.ndarray, queries: np.ndarray,
+                 masks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Track pixel queries (N, 2) through frames (T, H, W, 3) uint8; with ``reseed`` and
+        ``masks`` (T, H, W) bool, new grids are seeded on the masks as the tracks die out.
 
-        Returns pixels (T, N, 2) float32 (x, y) and visible (T, N) bool.
+        Returns pixels (T, N', 2) float32 (x, y) and visible (T, N') bool (N' >= N).
         """
         import cv2
 
@@ -104,7 +112,16 @@ class LucasKanadeTracker:
         pixels = np.zeros((t_count, n, 2), np.float32)
         visible = np.zeros((t_count, n), bool)
         pixels[0], visible[0] = queries, True
+        seeded = n
         for t in range(1, t_count):
+            if self.reseed > 0 and masks is not None:
+                alive = int(visible[t - 1].sum())
+                if alive < self.reseed * seeded and masks[t - 1].any():
+                    new = grid_queries(masks[t - 1], self.grid)
+                    pixels = np.concatenate([pixels, np.broadcast_to(new, (t_count,) + new.shape)], axis=1)
+                    visible = np.concatenate([visible, np.zeros((t_count, len(new)), bool)], axis=1)
+                    visible[t - 1, -len(new):] = True
+                    seeded = alive + len(new)
             alive = np.nonzero(visible[t - 1])[0]
             pixels[t] = pixels[t - 1]
             if len(alive) == 0:
@@ -130,7 +147,7 @@ class LucasKanadeTracker:
         if support_masks is not None and np.shape(support_masks) != depth.shape:
             raise FlowFormatError(f"track: support_masks has shape {np.shape(support_masks)}, depth {depth.shape}")
         queries = grid_queries(query_mask, self.grid)
-        pixels, visible = self.track_2d(video.rgb, queries)
+        pixels, visible = self.track_2d(video.rgb, queries, support_masks)
         return lift_tracks(pixels, visible, depth, video.intrinsics, video.camera_to_world(),
                            support_masks=support_masks, half=self.depth_half, fps=video.fps)
 

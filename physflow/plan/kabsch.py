@@ -200,6 +200,18 @@ def _interpolate_pose(a: np.ndarray, b: np.ndarray, alpha: float) -> np.ndarray:
     return out
 
 
+def _anchor(visible: np.ndarray, good: np.ndarray, t: int, min_points: int) -> int:
+    """The fitted frame before ``t`` to fit frame ``t`` to: frame 0 while they share
+    ``min_points`` tracks, else the earliest fitted frame sharing at least half as many as the
+    best one does (early: fewer poses composed, less drift; many: a well-posed fit)."""
+    shared = (visible[:t] & visible[t]).sum(axis=1)
+    shared[~good[:t]] = 0
+    if shared[0] >= min_points:
+        return 0
+    best = int(shared.max())
+    return int(np.flatnonzero(shared >= max(min_points, best / 2))[0]) if best >= min_points else 0
+
+
 def poses_from_flow(
     points: np.ndarray,
     visible: np.ndarray,
@@ -209,6 +221,7 @@ def poses_from_flow(
     iterations: int = 500,
     min_points: int = 6,
     bridge: bool = False,
+    chain: bool = False,
     seed: int = 0,
 ) -> FlowPoses:
     """Object motion from frame 0 to every frame of a flow.
@@ -218,6 +231,9 @@ def poses_from_flow(
     unless ``bridge`` is set: then it is filled by interpolating the neighbouring good frames
     (or holding the nearest good one at the ends) and flagged in ``bridged``. Too few points on
     frame 0, or no good frame after it, always raises: there is nothing to bridge from.
+    With ``chain``, a frame sharing fewer than ``min_points`` tracks with frame 0 (the object
+    turned its seen side away; a re-seeding tracker's later tracks) is fitted to an earlier
+    fitted frame instead and composed with that frame's pose (see ``_anchor``).
     """
     points = np.asarray(points, dtype=np.float64)
     visible = np.asarray(visible, dtype=bool)
@@ -238,23 +254,24 @@ def poses_from_flow(
     good[0] = True
     failures: dict[int, str] = {}
     for t in range(1, n_frames):
-        both = (visible[0] & visible[t]).astype(np.float64)
+        anchor = _anchor(visible, good, t, min_points) if chain else 0
+        both = (visible[anchor] & visible[t]).astype(np.float64)
         label = f"frame {t}: "
         try:
             if robust:
-                fit = ransac_kabsch(points[0], points[t], both, threshold=threshold,
+                fit = ransac_kabsch(points[anchor], points[t], both, threshold=threshold,
                                     iterations=iterations, min_inliers=min_points,
                                     seed=seed + t, label=label)
             else:
                 if both.sum() < min_points:
                     raise DegenerateFlowError(f"{label}only {int(both.sum())} points visible in frames 0 and {t}")
-                fit = kabsch(points[0], points[t], both, label=label)
+                fit = kabsch(points[anchor], points[t], both, label=label)
         except DegenerateFlowError as err:
             if not bridge:
                 raise
             failures[t] = str(err)
             continue
-        poses[t] = fit.matrix
+        poses[t] = fit.matrix @ poses[anchor]
         scales[t], counts[t], rms[t], good[t] = fit.scale, int(fit.inliers.sum()), fit.rms, True
     good_idx = np.flatnonzero(good)
     if n_frames > 1 and len(good_idx) == 1:
