@@ -160,7 +160,8 @@ class RigidExecutor:
             # A frame with < 10 % of the tracks left (the block sinking into its hole) gives a pose
             # from a handful of drifting tracks: bridged from its neighbours instead.
             few = max(6, int(0.1 * flow.visible.sum(axis=1).max()))
-            fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, min_points=few, seed=st.seed)
+            fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, chain=True, min_points=few,
+                                 seed=st.seed)
         except DegenerateFlowError as err:
             raise PlanningError(f"object motion cannot be recovered from the flow: {err}") from err
         motion = fp.poses
@@ -244,8 +245,7 @@ class RigidExecutor:
         except IKError as err:
             return str(err)
         try:  # NovaFlow's initialisation: interpolate between the IK solutions at both ends
-            q_last = self._solve_ik(ee[-1], seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
-                                   random_bounds=(lo, hi), max_solutions=1).q
+            q_last = self._final_ik(ee, q_grasp, (lo, hi))
         except IKError as err:
             return f"the flow's final end-effector pose is unreachable: {err}"
         # Follow the flow; slow down (longer horizon) where the joint velocity limits bind.
@@ -290,6 +290,22 @@ class RigidExecutor:
             PlanSegment("release", np.tile(follow.q[-1], (st.release_steps, 1)), np.zeros(st.release_steps, bool)),
             PlanSegment("retreat", retreat.q, np.zeros(st.retreat_steps, bool), retreat),
         ]
+
+    def _final_ik(self, ee: np.ndarray, q_grasp: np.ndarray, bounds) -> np.ndarray:
+        """IK of the flow's last TCP pose ee[-1] near q_grasp; failing that, continued along the
+        path (each quarter seeded by the one before): a pour's 100 deg tilt ends far from the
+        grasp in joint space, beyond where a few random seeds land."""
+        kw = dict(random_seeds=4, seed=self.settings.seed, random_bounds=bounds, max_solutions=1)
+        try:
+            return self._solve_ik(ee[-1], seeds=q_grasp[None], reference=q_grasp, **kw).q
+        except IKError as direct:
+            q = q_grasp
+            try:
+                for k in np.linspace(0, len(ee) - 1, 5)[1:].round().astype(int):
+                    q = self._solve_ik(ee[k], seeds=q[None], reference=q, **kw).q
+            except IKError:
+                raise direct from None
+            return q
 
     def _tracks(self, result) -> bool:
         st = self.settings
