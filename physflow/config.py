@@ -61,7 +61,7 @@ class FlowConfig(_Strict):
     model's monocular errors. track_grid: LK queries per side. min_visible: fraction of frames a
     track must be visible to be kept. reseed: 0 (off) or the share of live tracks below which the
     tracker seeds a new grid on the object (a turning object); re-seeded flows keep tracks seen
-    for >= 1/8 of the frames, and the rigid executor chains their poses. rope_motion: what the imagined rope video shows:
+    for >= 1/16 of the frames, and the rigid executor chains their poses. rope_motion: what the imagined rope video shows:
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
     """

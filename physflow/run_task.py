@@ -115,7 +115,7 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, 
                                                                seed=cfg.seed),
                               tracker=LucasKanadeTracker(grid=cfg.flow.track_grid, reseed=cfg.flow.reseed),
                               min_visible=cfg.flow.min_visible,
-                              min_track_frames=max(5, cfg.flow.frame_count // 8) if cfg.flow.reseed > 0 else None,
+                              min_track_frames=max(3, cfg.flow.frame_count // 16) if cfg.flow.reseed > 0 else None,
                               image_dir=image_dir)
     try:
         result = generator.generate(task_request(env, frame))

@@ -157,9 +157,11 @@ class RigidExecutor:
         t0 = time.perf_counter()
         points = np.where(flow.visible[..., None], np.nan_to_num(flow.points), 0.0)
         try:
-            # A frame with < 10 % of the tracks left (the block sinking into its hole) gives a pose
-            # from a handful of drifting tracks: bridged from its neighbours instead.
-            few = max(6, int(0.1 * flow.visible.sum(axis=1).max()))
+            # A frame with < 10 % of the usual track count (the block sinking into its hole) gives a
+            # pose from a handful of drifting tracks: bridged from its neighbours instead. (Median, not
+            # max: a re-seeded flow's count peaks where two generations overlap.)
+            counts = flow.visible.sum(axis=1)
+            few = max(6, int(0.1 * np.median(counts[counts > 0])))
             fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, chain=True, min_points=few,
                                  seed=st.seed)
         except DegenerateFlowError as err:
