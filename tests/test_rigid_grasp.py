@@ -189,7 +189,7 @@ def test_chosen_grasp_closes_on_object_and_lifts_it(shape):
 
 
 def test_swinging_jaw_first_contact_is_the_farthest_point_on_its_arc():
-    from physflow.plan.grasp import _swing_first_contact
+    from physflow.plan.grasp_collision import swing_first_contact as _swing_first_contact
 
     jaw = SPOT_GRIPPER.swing
     # (approach, closing, breadth) in TCP coordinates: two points on the jaw's sweep at one depth;
@@ -203,18 +203,34 @@ def test_swinging_jaw_first_contact_is_the_farthest_point_on_its_arc():
     assert np.isinf(_swing_first_contact(out, jaw, 0.02)[0])
 
 
-def test_spot_grasps_on_an_open_cup_enclose_it_not_its_rim():
-    """Spot's opening (0.085 m at the jaw tip) takes the whole 68 mm cup; a rim grasp would close the
-    fixed jaw on one wall while the swinging jaw sweeps onto the far one."""
+def _open_cup(r_out: float, r_in: float):
     import trimesh
 
-    outer = trimesh.creation.cylinder(radius=0.034, height=0.085, sections=48)
-    inner = trimesh.creation.cylinder(radius=0.029, height=0.085, sections=48)
+    outer = trimesh.creation.cylinder(radius=r_out, height=0.085, sections=48)
+    inner = trimesh.creation.cylinder(radius=r_in, height=0.085, sections=48)
     inner.apply_translation([0, 0, 0.008])
-    cup = outer.difference(inner) if trimesh.boolean.engines_available else None
-    if cup is None:
+    if not trimesh.boolean.engines_available:
         pytest.skip("no trimesh boolean engine")
+    cup = outer.difference(inner)
     cup.apply_translation([0.5, 0.0, 0.0425])
-    pts, nrm = _observed_cloud(cup)
+    return cup
+
+
+def test_spot_grasps_enclose_a_cup_it_spans_and_take_the_rim_of_one_it_cannot():
+    """Spot's opening (0.085 m at the jaw tip) takes the whole 68 mm cup: those grasps rank first.
+    The 80 mm mug is too wide: its grasps are on the rim, the fixed jaw inside (the swinging one
+    outside, where it sweeps over nothing), standing off the concave inner wall so that the flat
+    jaw's edges clear it (a 4 cm jaw in a 34 mm radius: 6.5 mm sagitta)."""
+    pts, nrm = _observed_cloud(_open_cup(0.034, 0.029))
     grasps = sample_grasps(pts, nrm, SPOT_GRIPPER, table_height=0.0, seed=0)
-    assert all(g.width > 0.06 for g in grasps), [round(g.width, 3) for g in grasps]
+    assert all(g.width > 0.06 for g in grasps[:5]), [round(g.width, 3) for g in grasps]
+    pts, nrm = _observed_cloud(_open_cup(0.040, 0.034))
+    grasps = sample_grasps(pts, nrm, SPOT_GRIPPER, table_height=0.0, seed=0)
+    assert grasps and all(g.width < 0.01 for g in grasps), [round(g.width, 3) for g in grasps]
+    for g in grasps:
+        radii = np.linalg.norm(g.contacts[:, :2] - [0.5, 0.0], axis=1)
+        assert radii[0] == pytest.approx(0.034, abs=0.003) and radii[1] == pytest.approx(0.040, abs=0.003)
+        tcp_radius = np.linalg.norm(g.pose[:2, 3] - [0.5, 0.0])
+        assert tcp_radius < 0.034 - 0.006  # the fixed jaw stands off the inner wall
+        approach = g.pose[:3, :3] @ np.array(SPOT_GRIPPER.approach_axis, float)
+        assert approach[2] < -0.9  # from above, over the rim

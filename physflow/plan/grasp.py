@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from physflow.plan.grasp_collision import JawBoxes, feasible_approaches
+
 
 class NoGraspError(RuntimeError):
     """No candidate passed the checks; the message says which check rejected most."""
@@ -161,10 +163,6 @@ def _perpendicular(d: np.ndarray) -> np.ndarray:
     return p / np.linalg.norm(p)
 
 
-def _in_box(local: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    return np.all((local >= lo) & (local <= hi), axis=-1)
-
-
 def sample_grasps(
     points: np.ndarray,
     normals: np.ndarray,
@@ -203,16 +201,7 @@ def sample_grasps(
     extent = np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))
     g = gripper
     w_open = g.max_width
-    mid = g.opening_centre  # all boxes in TCP coordinates (approach, closing, breadth)
-    finger_lo = np.array([-g.finger_depth, mid + w_open / 2, -g.finger_breadth / 2])
-    finger_hi = np.array([g.finger_tip, mid + w_open / 2 + g.finger_thickness, g.finger_breadth / 2])
-    finger2_lo = np.array([-g.finger_depth, mid - w_open / 2 - g.finger_thickness, -g.finger_breadth / 2])
-    finger2_hi = np.array([g.finger_tip, mid - w_open / 2, g.finger_breadth / 2])
-    palm_lo = np.array([-g.finger_depth - g.palm_depth, -g.palm_half_width, -g.palm_half_breadth])
-    palm_hi = np.array([-g.finger_depth, g.palm_half_width, g.palm_half_breadth])
-    reach = float(np.linalg.norm(np.maximum(np.maximum(np.abs(palm_lo), np.abs(finger_hi)), np.abs(finger2_lo))))
-    between_lo = np.array([-g.finger_depth, mid - w_open / 2, -g.finger_breadth / 2])
-    between_hi = np.array([g.finger_tip, mid + w_open / 2, g.finger_breadth / 2])
+    jaws = JawBoxes.of(g)
     rejects = {"no antipodal contact": 0, "too wide": 0, "finger collision": 0, "palm collision": 0,
                "table collision": 0, "too few points between fingers": 0, "swinging jaw hits elsewhere": 0}
     found: list[Grasp] = []
@@ -239,54 +228,34 @@ def sample_grasps(
                 rejects["too wide"] += 1
                 continue
             axis_d = _refined_axis((q - p) / np.linalg.norm(q - p), p, q, pts, nrm, tree, cos_cone)
-            # The TCP; a fixed jaw's face sits 4 mm off its contact so it does not scrape the surface.
-            center = p - 0.004 * axis_d if g.fixed_jaw else 0.5 * (p + q)
             antipodal = min(-(n @ axis_d), nrm[near][j] @ axis_d)
             b0 = _perpendicular(axis_d)
             b1 = np.cross(axis_d, b0)
-            # Only points within the gripper's reach of the centre can collide with it.
-            local_pts = pts[tree.query_ball_point(center, r=reach)] - center
             angles = np.linspace(0, 2 * np.pi, approach_samples, endpoint=False)
             approaches = np.cos(angles)[:, None] * b0 + np.sin(angles)[:, None] * b1  # (A,3)
             frames = np.stack([approaches, np.broadcast_to(axis_d, approaches.shape),
                                np.cross(approaches, axis_d)], axis=2)  # (A,3,3), columns a, d, b
-            local = np.einsum("mk,akc->amc", local_pts, frames)  # (A,M,3)
-            if g.open_jaw_segment is None:
-                moving_hit = _in_box(local, finger_lo, finger_hi)
-            else:
-                moving_hit = _near_segment(local, g.open_jaw_segment, g.open_jaw_radius, g.finger_breadth / 2)
-            finger_hit = (moving_hit | _in_box(local, finger2_lo, finger2_hi)).any(axis=1)
-            palm_hit = _in_box(local, palm_lo, palm_hi).any(axis=1)
-            between = _in_box(local, between_lo, between_hi).sum(axis=1)
-            if g.swing is not None:
-                # The swinging jaw must first touch the far contact's side, not a wall it sweeps over.
-                first = _swing_first_contact(local, g.swing, g.finger_breadth / 2)
-                swing_ok = np.abs(first - (q - center) @ axis_d) <= 0.01
-            else:
-                swing_ok = np.ones(len(approaches), bool)
-            for ai, a in enumerate(approaches):
-                if finger_hit[ai]:
-                    rejects["finger collision"] += 1
-                    continue
-                if palm_hit[ai]:
-                    rejects["palm collision"] += 1
-                    continue
-                if table_height is not None and _lowest_point(center, frames[ai], g) < table_height + table_clearance:
-                    rejects["table collision"] += 1
-                    continue
-                if between[ai] < min_points_between:
-                    rejects["too few points between fingers"] += 1
-                    continue
-                if not swing_ok[ai]:
-                    rejects["swinging jaw hits elsewhere"] += 1
-                    continue
-                score = (1.0 * float(a @ pref) + 0.5 * antipodal
-                         - 2.0 * np.linalg.norm(0.5 * (p + q) - centroid) / max(extent, 1e-6)
-                         + 0.2 * (1 - width / w_open))
-                pose = g.tcp_pose(center, a, axis_d)
-                obj = np.eye(4)
-                obj[:3, 3] = centroid
-                found.append(Grasp(pose, np.linalg.inv(obj) @ pose, width, float(score), np.stack([p, q])))
+            # The TCP. A fixed jaw's face sits 4 mm off its contact so it does not scrape the
+            # surface; on a concave contact (inside a mug's rim) a flat jaw rests on the patch's
+            # edges, further off: 7 and 10 mm are tried when 4 mm collides.
+            for standoff in (0.004, 0.007, 0.010) if g.fixed_jaw else (None,):
+                center = p - standoff * axis_d if g.fixed_jaw else 0.5 * (p + q)
+                # Only points within the gripper's reach of the centre can collide with it.
+                local_pts = pts[tree.query_ball_point(center, r=jaws.reach)] - center
+                ok = feasible_approaches(jaws, np.einsum("mk,akc->amc", local_pts, frames), center, frames,
+                                         far_contact=(q - center) @ axis_d, table_height=table_height,
+                                         table_clearance=table_clearance, min_points_between=min_points_between,
+                                         rejects=rejects)
+                for a in approaches[ok]:
+                    score = (1.0 * float(a @ pref) + 0.5 * antipodal
+                             - 2.0 * np.linalg.norm(0.5 * (p + q) - centroid) / max(extent, 1e-6)
+                             + 0.2 * (1 - width / w_open))
+                    pose = g.tcp_pose(center, a, axis_d)
+                    obj = np.eye(4)
+                    obj[:3, 3] = centroid
+                    found.append(Grasp(pose, np.linalg.inv(obj) @ pose, width, float(score), np.stack([p, q])))
+                if ok.any():
+                    break
     if not found:
         worst = max(rejects, key=rejects.get)
         raise NoGraspError(f"no grasp for the {g.name} (max width {g.max_width} m) on {len(pts)} points; "
@@ -315,58 +284,6 @@ def _refined_axis(axis_d, p, q, pts, nrm, tree, cos_cone, radius: float = 0.006,
         return axis_d
     patch /= np.linalg.norm(patch)
     return patch if patch @ axis_d > cos_cone else axis_d
-
-
-def _swing_first_contact(local: np.ndarray, jaw: SwingingJaw, half_breadth: float,
-                         step: float = 0.04) -> np.ndarray:
-    """(A,) closing coordinate [m] of the nearest-to-the-fixed-jaw point the swinging jaw
-    touches first while closing from its open angle (inf where it closes on nothing).
-
-    local: (A,M,3) points in TCP coordinates (approach, closing, breadth) per approach.
-    """
-    rel_a = local[..., 0] - jaw.pivot[0]
-    rel_d = local[..., 1] - jaw.pivot[1]
-    across = np.abs(local[..., 2]) <= half_breadth
-    first = np.full(local.shape[0], np.inf)
-    pending = np.ones(local.shape[0], bool)
-    for phi in np.arange(jaw.open_angle, -1e-9, -step):
-        c, s = np.cos(phi), np.sin(phi)
-        along = rel_a * c + rel_d * s
-        normal = -rel_a * s + rel_d * c
-        hit = across & (along >= 0) & (along <= jaw.length) & (normal >= jaw.face) & (normal <= jaw.back)
-        now = pending & hit.any(axis=1)
-        if now.any():
-            first[now] = np.where(hit[now], local[now][..., 1], np.inf).min(axis=1)
-            pending &= ~now
-        if not pending.any():
-            break
-    return first
-
-
-def _near_segment(local: np.ndarray, segment, radius: float, half_breadth: float) -> np.ndarray:
-    """(…,M) bool: points within ``radius`` of a segment in the (approach, closing) plane."""
-    (a0, d0), (a1, d1) = segment
-    start, span = np.array([a0, d0]), np.array([a1 - a0, d1 - d0])
-    rel = local[..., :2] - start
-    t = np.clip(rel @ span / (span @ span), 0.0, 1.0)
-    dist = np.linalg.norm(rel - t[..., None] * span, axis=-1)
-    return (dist <= radius) & (np.abs(local[..., 2]) <= half_breadth)
-
-
-def _lowest_point(center: np.ndarray, frame: np.ndarray, g: GripperModel) -> float:
-    # center: the TCP
-    """Lowest world z of the open fingers' and palm's boxes."""
-    w, mid = g.max_width, g.opening_centre
-    corners = []
-    for lo, hi in [((-g.finger_depth, mid - w / 2 - g.finger_thickness, -g.finger_breadth / 2),
-                    (g.finger_tip, mid + w / 2 + g.finger_thickness, g.finger_breadth / 2)),
-                   ((-g.finger_depth - g.palm_depth, -g.palm_half_width, -g.palm_half_breadth),
-                    (-g.finger_depth, g.palm_half_width, g.palm_half_breadth))]:
-        for x in (lo[0], hi[0]):
-            for y in (lo[1], hi[1]):
-                for z in (lo[2], hi[2]):
-                    corners.append(center + frame @ np.array([x, y, z]))
-    return float(np.min(np.array(corners)[:, 2]))
 
 
 def _non_duplicate(grasps: list[Grasp], count: int) -> list[Grasp]:
