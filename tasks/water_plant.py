@@ -1,7 +1,8 @@
 """Water a plant: pour from a cup of water into the plant's pot.
 
-Randomisation (per seed): cup xy in (-0.06, -0.12) +- (0.04, 0.04) m, yaw in [-pi, pi];
-pot xy in (0.07, 0.12) +- (0.03, 0.03) m. Water is a visual surface inside the cup (not simulated).
+Randomisation (per seed): cup xy in (-0.11, -0.12) +- (0.04, 0.04) m, yaw in [-pi, pi];
+pot xy in (0.02, 0.12) +- (0.03, 0.03) m (5 cm nearer the robot than the other tasks: the pour's
+final grip lies beyond the pot, and at 0.70-0.72 m from the Panda's base it was out of reach). Water is a visual surface inside the cup (not simulated).
 Goal: the cup tilted 100 deg towards the pot, its lip 6 cm above the pot's centre.
 Success: cup axis tilted past 70 deg (pouring) with the lowest rim point inside the pot's
 opening (xy within the inner radius) and above the pot's rim.
@@ -20,8 +21,8 @@ from .objects import CUP, POT, build_cup, build_pot
 from .rigid_base import RigidTaskEnv, quat_mul, up_axis
 from .spec import Box, Pose
 
-CUP_REGION = ((-0.06, -0.12), (0.04, 0.04))
-POT_REGION = ((0.07, 0.12), (0.03, 0.03))
+CUP_REGION = ((-0.11, -0.12), (0.04, 0.04))
+POT_REGION = ((0.02, 0.12), (0.03, 0.03))
 GOAL_TILT, POUR_TILT = np.deg2rad(100.0), np.deg2rad(70.0)
 LIP_ABOVE_POT = 0.06
 
@@ -34,7 +35,7 @@ class WaterPlantEnv(RigidTaskEnv):
     # From the front-left, high: the pour's tilt axis (horizontal, across the cup-to-pot line) points
     # roughly at the camera, so the cup's seen side stays in view while it tilts, and the lifted cup
     # stays in the image over the pot (the shared front-right view loses it behind the pot and the top edge).
-    SENSOR_EYE, SENSOR_TARGET = (0.45, -0.40, 0.50), (0.0, 0.0, 0.15)
+    SENSOR_EYE, SENSOR_TARGET = (0.40, -0.40, 0.50), (-0.05, 0.0, 0.15)
 
     def _build_objects(self):
         self.obj = build_cup(self.scene, "cup", seed=51, color=(0.9, 0.9, 0.92), water=True)

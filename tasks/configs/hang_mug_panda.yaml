@@ -11,6 +11,7 @@ flow:
   fps: 32.0
   track_grid: 48
   min_visible: 0.3
+  reseed: 0.5
 rigid:
   approach_height: 0.10
   steps_per_waypoint: 2

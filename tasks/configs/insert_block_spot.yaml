@@ -7,8 +7,8 @@ camera: {width: 640, height: 480}
 flow:
   candidates: 3
   implausible: [wrong_way]
-  frame_count: 31
-  fps: 12.0
+  frame_count: 61
+  fps: 24.0
   track_grid: 32
 rigid:
   approach_height: 0.10
