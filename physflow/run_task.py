@@ -14,8 +14,9 @@ targets, by trajectory optimisation or the EE controller: ``rigid.executor``) an
 A run folder is complete or absent: everything is written into a hidden sibling folder that is
 renamed into place at the very end; an interrupted run leaves only that ``.<name>.partial-*``.
 Failure classes (NovaFlow's four): ``video`` (the selected candidate is an implausible video),
-``tracking`` (no flow could be extracted, none passed the plausibility checks, or it is degenerate), ``grasp`` (the gripper
-holds nothing, or the object does not follow), ``execution`` (everything else that missed).
+``tracking`` (no flow could be extracted, the selected one lost the object, or it is degenerate),
+``grasp`` (the gripper holds nothing, or the object does not follow), ``execution`` (everything
+else that missed).
 """
 
 from __future__ import annotations
@@ -133,13 +134,15 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, 
 
 def selection_failure(result) -> tuple[str | None, str]:
     """(failure class or None, message) of a FlowResult's selected candidate: ``video`` for an
-    implausible video (selection was fooled), ``tracking`` when even the best candidate failed the
-    plausibility checks (a natural video whose flow lost the object: too few tracks left, jumps)."""
+    implausible video (selection was fooled), ``tracking`` when the selected natural video's flow
+    lost the object (it kept too few of the tracks the other candidates kept). A candidate that
+    only misses another check (e.g. its end is off the target region) is still executed: the
+    selector picked the least implausible one."""
     chosen = result.candidates[result.selected]
     if chosen.plausible is False:
         return "video", f"selected candidate {chosen.label} is an implausible video"
-    if chosen.score is not None and not chosen.score.plausible:
-        return "tracking", (f"no candidate's flow passed the plausibility checks; selected {chosen.label}: "
+    if chosen.score is not None and chosen.score.lost_tracks:
+        return "tracking", (f"every natural candidate's flow lost the object; selected {chosen.label}: "
                             + "; ".join(chosen.score.reasons))
     return None, f"selected candidate #{result.selected} ({chosen.label})"
 

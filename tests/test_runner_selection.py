@@ -38,7 +38,15 @@ def test_a_flow_that_lost_its_tracks_is_a_tracking_failure_not_executed():
                      [("natural-0", True), ("teleport", False)])
     assert result.selected == 0 and not result.candidates[0].score.plausible
     failure, message = selection_failure(result)
-    assert failure == "tracking" and "kept 2 tracks" in message
+    assert failure == "tracking" and "kept 2 tracks" in message and result.candidates[0].score.lost_tracks
+
+
+def test_a_flow_missing_only_another_check_is_still_executed():
+    # Both flows teleport (acceleration check) but keep their tracks: the cheaper one is executed.
+    result = _result([_lifted_block(200, 0, jump=0.2), _lifted_block(200, 1, jump=0.3)],
+                     [("natural-0", True), ("natural-1", True)])
+    assert not result.candidates[result.selected].score.plausible
+    assert selection_failure(result)[0] is None
 
 
 def test_selected_implausible_video_is_a_video_failure():
