@@ -115,13 +115,13 @@ class LucasKanadeTracker:
         seeded = n
         for t in range(1, t_count):
             if self.reseed > 0 and masks is not None:
-                alive = int(visible[t - 1].sum())
-                if alive < self.reseed * seeded and masks[t - 1].any():
+                n_alive = int(visible[t - 1].sum())
+                if n_alive < self.reseed * seeded and masks[t - 1].any():
                     new = grid_queries(masks[t - 1], self.grid)
                     pixels = np.concatenate([pixels, np.broadcast_to(new, (t_count,) + new.shape)], axis=1)
                     visible = np.concatenate([visible, np.zeros((t_count, len(new)), bool)], axis=1)
                     visible[t - 1, -len(new):] = True
-                    seeded = alive + len(new)
+                    seeded = n_alive + len(new)
             alive = np.nonzero(visible[t - 1])[0]
             pixels[t] = pixels[t - 1]
             if len(alive) == 0:
