@@ -14,7 +14,7 @@ targets, by trajectory optimisation or the EE controller: ``rigid.executor``) an
 A run folder is complete or absent: everything is written into a hidden sibling folder that is
 renamed into place at the very end; an interrupted run leaves only that ``.<name>.partial-*``.
 Failure classes (NovaFlow's four): ``video`` (the selected candidate is an implausible video),
-``tracking`` (no flow could be extracted, the selected one lost the object, or it is degenerate),
+``tracking`` (no flow could be extracted, or the selected one is too sparse or degenerate),
 ``grasp`` (the gripper holds nothing, or the object does not follow), ``execution`` (everything
 else that missed).
 """
@@ -127,23 +127,18 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, 
         for k, v in generator.seconds.items():
             timer.seconds[f"flow_{k}"] = timer.seconds.get(f"flow_{k}", 0.0) + v
     failure, message = selection_failure(result)
-    if failure == "tracking":
-        return result, None, failure, message
     return result, result.flow, failure, message
 
 
 def selection_failure(result) -> tuple[str | None, str]:
     """(failure class or None, message) of a FlowResult's selected candidate: ``video`` for an
-    implausible video (selection was fooled), ``tracking`` when the selected natural video's flow
-    lost the object (it kept too few of the tracks the other candidates kept). A candidate that
-    only misses another check (e.g. its end is off the target region) is still executed: the
-    selector picked the least implausible one."""
+    implausible video (selection was fooled). A natural candidate that misses a plausibility
+    check is still executed: the selector picked the least implausible one (a rope flow that kept
+    fewer tracks still guides the MPC; a rigid flow too sparse for Kabsch fails as ``tracking``
+    in the executor)."""
     chosen = result.candidates[result.selected]
     if chosen.plausible is False:
         return "video", f"selected candidate {chosen.label} is an implausible video"
-    if chosen.score is not None and chosen.score.lost_tracks:
-        return "tracking", (f"every natural candidate's flow lost the object; selected {chosen.label}: "
-                            + "; ".join(chosen.score.reasons))
     return None, f"selected candidate #{result.selected} ({chosen.label})"
 
 

@@ -31,21 +31,17 @@ def test_natural_candidate_passing_the_checks_is_no_failure():
     assert selection_failure(result)[0] is None
 
 
-def test_a_flow_that_lost_its_tracks_is_a_tracking_failure_not_executed():
-    # The natural video kept 2 of the tracks the teleporting one kept: both fail the checks, the
-    # cheaper natural one is selected, and the runner must call it a tracking failure.
-    result = _result([_lifted_block(2, 0), _lifted_block(300, 1, jump=0.2)],
-                     [("natural-0", True), ("teleport", False)])
-    assert result.selected == 0 and not result.candidates[0].score.plausible
-    failure, message = selection_failure(result)
-    assert failure == "tracking" and "kept 2 tracks" in message and result.candidates[0].score.lost_tracks
-
-
-def test_a_flow_missing_only_another_check_is_still_executed():
-    # Both flows teleport (acceleration check) but keep their tracks: the cheaper one is executed.
+def test_a_natural_flow_missing_a_check_is_still_executed():
+    # Both natural flows teleport (acceleration check): the cheaper one is executed.
     result = _result([_lifted_block(200, 0, jump=0.2), _lifted_block(200, 1, jump=0.3)],
                      [("natural-0", True), ("natural-1", True)])
-    assert not result.candidates[result.selected].score.plausible
+    assert result.selected == 0 and not result.candidates[0].score.plausible
+    assert selection_failure(result) == (None, "selected candidate #0 (natural-0)")
+    # One that kept 2 of the 300 tracks another kept is flagged, and still the cheapest natural
+    # one: executed (a rigid executor then fails it as tracking: too few points for Kabsch).
+    result = _result([_lifted_block(2, 0), _lifted_block(300, 1, jump=0.2)],
+                     [("natural-0", True), ("teleport", False)])
+    assert result.selected == 0 and "kept 2 tracks" in "; ".join(result.candidates[0].score.reasons)
     assert selection_failure(result)[0] is None
 
 

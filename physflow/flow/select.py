@@ -35,8 +35,7 @@ class TargetRegion:
 
 @dataclass(frozen=True)
 class PlausibilityScore:
-    """Components in metres (acceleration in m/s^2) and the combined cost (dimensionless);
-    lost_tracks: the flow kept too few of the candidates' shared first-frame tracks."""
+    """Components in metres (acceleration in m/s^2) and the combined cost (dimensionless)."""
 
     acceleration: float
     rigidity: float
@@ -45,7 +44,6 @@ class PlausibilityScore:
     cost: float
     plausible: bool
     reasons: tuple[str, ...]
-    lost_tracks: bool = False
 
 
 def _kabsch(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -152,7 +150,7 @@ class GeometricSelector:
         for i, f in enumerate(flows):
             if f.point_count < self.min_track_share * most:
                 why = f"kept {f.point_count} tracks < {self.min_track_share:.0%} of {most}"
-                scores[i] = replace(scores[i], plausible=False, reasons=scores[i].reasons + (why,), lost_tracks=True)
+                scores[i] = replace(scores[i], plausible=False, reasons=scores[i].reasons + (why,))
         order = sorted(range(len(flows)), key=lambda i: (not scores[i].plausible, scores[i].cost))
         return order[0], scores
 
