@@ -152,8 +152,8 @@ def ground_tracks(tracks: Tracks3D, masks: np.ndarray, *, object_name: str, obje
         near = cv2.dilate(masks[t].astype(np.uint8), kernel).astype(bool)
         visible[t] &= _on_mask(tracks.pixels[t, idx], near) | (first == t)
     # A track hidden once stays hidden: re-appearing on the mask is not re-identification.
-    for t in range(1, t_count):
-        visible[t] &= visible[t - 1] | (first == t)
+    started = np.arange(t_count)[:, None] >= first[None]
+    visible = np.cumprod(visible | ~started, axis=0).astype(bool) & started
     points = tracks.points[:, idx]
     if min_frames is None:
         long_enough = visible.mean(axis=0) >= min_visible
