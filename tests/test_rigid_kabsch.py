@@ -154,3 +154,50 @@ def test_bad_shapes_raise():
         poses_from_flow(np.zeros((4, 3)), np.ones((4, 3), bool))
     with pytest.raises(ValueError, match="visible"):
         poses_from_flow(np.zeros((4, 5, 3)), np.ones((4, 4), bool))
+
+
+def test_noise_factor_drops_drifted_tracks_within_the_consensus_threshold():
+    # 1 mm noise on 150 tracks; 25 % drifted by 6-12 mm, all inside RANSAC's 15 mm threshold,
+    # biased one way: a plain refit keeps them and is pulled, the noise-scaled one drops them.
+    rng = np.random.default_rng(7)
+    src = rng.uniform(-0.03, 0.03, size=(150, 3))
+    rot = Rotation.from_rotvec([0.0, 0.0, 0.5]).as_matrix()
+    tgt = src @ rot.T + np.array([0.1, 0.2, 0.0]) + rng.normal(scale=0.001, size=src.shape)
+    drifted = rng.random(150) < 0.25
+    tgt[drifted] += np.array([1.0, 0.0, 0.0]) * rng.uniform(0.006, 0.012, size=(drifted.sum(), 1))
+    clean = kabsch(src[~drifted], tgt[~drifted])
+    plain = ransac_kabsch(src, tgt, seed=0)
+    scaled = ransac_kabsch(src, tgt, noise_factor=2.5, seed=0)
+    assert plain.inliers[drifted].mean() > 0.9  # the loose threshold keeps the drifted tracks
+    assert scaled.inliers[drifted].mean() < 0.1 and scaled.inliers[~drifted].mean() > 0.9
+    assert np.linalg.norm(scaled.translation - clean.translation) < 2e-4
+    assert np.linalg.norm(plain.translation - clean.translation) > 1e-3
+
+
+def test_hold_rotation_below_translates_frames_that_lost_most_tracks():
+    # A box turns 30 deg about z while lifted (frames 0-8), then sinks 5 cm straight down
+    # (frames 8-14) while 80 % of its tracks vanish; the survivors carry 2 mm noise.
+    rng = np.random.default_rng(3)
+    base = rng.uniform(-0.02, 0.02, size=(300, 3)) + np.array([0.4, 0.0, 0.05])
+    n = 15
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    centre = base.mean(axis=0)
+    for t in range(n):
+        a = np.radians(30) * min(t, 8) / 8
+        rot = Rotation.from_rotvec([0, 0, a]).as_matrix()
+        poses[t, :3, :3] = rot
+        poses[t, :3, 3] = centre - rot @ centre + [0, 0, 0.05 * min(t, 8) / 8 - 0.05 * max(t - 8, 0) / 6]
+    pts = np.einsum("tij,kj->tki", poses[:, :3, :3], base) + poses[:, None, :3, 3]
+    pts[9:] += rng.normal(scale=0.002, size=pts[9:].shape)
+    visible = np.ones((n, 300), bool)
+    visible[9:, 60:] = False
+    held = poses_from_flow(pts, visible, hold_rotation_below=0.5)
+    # Frames 9.. keep frame 8's (exact) rotation; the median step is the true descent.
+    for t in range(9, n):
+        assert np.allclose(held.poses[t][:3, :3], held.poses[8][:3, :3], atol=1e-12)
+    assert _rot_err_deg(held.poses[8][:3, :3], poses[8][:3, :3]) < 1e-6
+    assert np.linalg.norm(held.poses[-1][:3, 3] - poses[-1][:3, 3]) < 1.5e-3
+    assert np.array_equal(held.inlier_counts[9:], np.full(n - 9, 60))
+    fitted = poses_from_flow(pts, visible)  # off: every frame fitted from its few noisy points
+    assert _rot_err_deg(fitted.poses[-1][:3, :3], poses[-1][:3, :3]) > _rot_err_deg(
+        held.poses[-1][:3, :3], poses[-1][:3, :3])

@@ -124,13 +124,18 @@ def ransac_kabsch(
     threshold: float = 0.015,
     iterations: int = 500,
     min_inliers: int = 6,
+    noise_factor: float | None = None,
+    min_threshold: float = 0.002,
     seed: int = 0,
     label: str = "",
 ) -> RigidFit:
     """Kabsch robust to outlier tracks: 3-point RANSAC, then a weighted refit on the inliers.
 
-    threshold: inlier distance [m]. The refit is repeated once on its own inliers so the
-    final inlier set is consistent with the returned motion.
+    threshold: inlier distance [m] for the consensus. The refit is repeated on its own inliers
+    so the final inlier set is consistent with the returned motion; with ``noise_factor`` the
+    refits' threshold shrinks to ``noise_factor`` x the median inlier residual (never below
+    ``min_threshold``): the consensus threshold must be loose enough for any flow, but tracks
+    that drifted a few times the noise level still tilt a least-squares pose.
     """
     source, target, weights = _check_pair(source, target, weights)
     valid = np.flatnonzero(weights > 0)
@@ -163,10 +168,13 @@ def ransac_kabsch(
         )
     inliers = np.zeros(len(source), dtype=bool)
     inliers[valid[best_mask]] = True
-    for _ in range(2):
+    limit = threshold
+    for _ in range(4 if noise_factor else 2):
         fit = kabsch(source, target, np.where(inliers, weights, 0.0), label=label)
         err = np.linalg.norm(source @ fit.rotation.T + fit.translation - target, axis=1)
-        refined = (err < threshold) & (weights > 0)
+        if noise_factor:
+            limit = float(np.clip(noise_factor * np.median(err[inliers]), min_threshold, limit))
+        refined = (err < limit) & (weights > 0)
         if refined.sum() < min_inliers or np.array_equal(refined, inliers):
             break
         inliers = refined
@@ -222,6 +230,8 @@ def poses_from_flow(
     min_points: int = 6,
     bridge: bool = False,
     chain: bool = False,
+    noise_factor: float | None = None,
+    hold_rotation_below: float = 0.0,
     seed: int = 0,
 ) -> FlowPoses:
     """Object motion from frame 0 to every frame of a flow.
@@ -234,6 +244,11 @@ def poses_from_flow(
     With ``chain``, a frame sharing fewer than ``min_points`` tracks with frame 0 (the object
     turned its seen side away; a re-seeding tracker's later tracks) is fitted to an earlier
     fitted frame instead and composed with that frame's pose (see ``_anchor``).
+    ``noise_factor``: see :func:`ransac_kabsch` (robust fits only).
+    ``hold_rotation_below``: a frame that sees fewer than this share of frame 0's tracks (the
+    object sinking behind an occluder: a block into its hole) keeps the rotation of the fitted
+    frame before it and gets only a translation, the median displacement of their shared tracks:
+    the few points left on one face pin the position, not the tilt.
     """
     points = np.asarray(points, dtype=np.float64)
     visible = np.asarray(visible, dtype=bool)
@@ -254,6 +269,14 @@ def poses_from_flow(
     good[0] = True
     failures: dict[int, str] = {}
     for t in range(1, n_frames):
+        if visible[t].sum() < hold_rotation_below * counts[0]:
+            prev = int(np.flatnonzero(good[:t])[-1])
+            shared = visible[prev] & visible[t]
+            if shared.sum() >= min_points:
+                step = np.eye(4)
+                step[:3, 3] = np.median(points[t, shared] - points[prev, shared], axis=0)
+                poses[t], counts[t], good[t] = step @ poses[prev], int(shared.sum()), True
+                continue
         anchor = _anchor(visible, good, t, min_points) if chain else 0
         both = (visible[anchor] & visible[t]).astype(np.float64)
         label = f"frame {t}: "
@@ -261,7 +284,7 @@ def poses_from_flow(
             if robust:
                 fit = ransac_kabsch(points[anchor], points[t], both, threshold=threshold,
                                     iterations=iterations, min_inliers=min_points,
-                                    seed=seed + t, label=label)
+                                    noise_factor=noise_factor, seed=seed + t, label=label)
             else:
                 if both.sum() < min_points:
                     raise DegenerateFlowError(f"{label}only {int(both.sum())} points visible in frames 0 and {t}")
