@@ -47,13 +47,14 @@ class ExecutorObservation:
             raise ValueError(f"object_kind must be 'rigid' or 'articulated'; got {self.object_kind!r}")
 
     @classmethod
-    def from_env(cls, env) -> "ExecutorObservation":
-        """Read a physflow task env now: camera (robot hidden), task spec, robot state."""
+    def from_env(cls, env, hide_robot: bool = True) -> "ExecutorObservation":
+        """Read a physflow task env now: camera (robot hidden unless ``hide_robot`` is False:
+        then it occludes what it covers), task spec, robot state."""
         from physflow.tasks.camera import read_camera
 
         u = getattr(env, "unwrapped", env)
         spec = u.task_spec()
-        u.set_robot_visible(False)
+        u.set_robot_visible(not hide_robot)
         try:
             frame = read_camera(env, spec.camera_name)
         finally:
@@ -87,7 +88,8 @@ class Plan:
 
     grasp: the chosen ``physflow.plan.grasp.Grasp``; object_poses (T,4,4): object motion from
     frame 0 (Kabsch); ee_targets (T,4,4): T_ee(t) = T_obj(t)·T_grasp in the world frame;
-    timings [s] per stage.
+    timings [s] per stage; context: what ``RigidExecutor.replan_after_grasp`` needs (the
+    planner's obstacles and margins), None for a plan made elsewhere.
     """
 
     robot_uid: str
@@ -97,6 +99,7 @@ class Plan:
     object_poses: np.ndarray
     ee_targets: np.ndarray
     timings: dict = field(default_factory=dict)
+    context: dict | None = field(default=None, repr=False, compare=False)
 
     def stacked(self) -> tuple[np.ndarray, np.ndarray]:
         """All phases concatenated: q (N,n), closed (N,)."""

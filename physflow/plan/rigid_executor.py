@@ -46,6 +46,8 @@ class RigidExecutorSettings:
     max_grasps_tried: int = 20
     friction: float = 0.5
     bridge_missing_frames: bool = True
+    pose_noise_factor: float | None = None
+    pose_hold_rotation_below: float = 0.0
     seed: int = 0
 
 
@@ -163,6 +165,7 @@ class RigidExecutor:
             counts = flow.visible.sum(axis=1)
             few = max(6, int(0.1 * np.median(counts[counts > 0])))
             fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, chain=True, min_points=few,
+                                 noise_factor=st.pose_noise_factor, hold_rotation_below=st.pose_hold_rotation_below,
                                  seed=st.seed)
         except DegenerateFlowError as err:
             raise PlanningError(f"object motion cannot be recovered from the flow: {err}") from err
@@ -197,7 +200,8 @@ class RigidExecutor:
                 reasons.append(f"grasp {k} (score {grasp.score:.2f}): {segments}")
                 continue
             timings["trajopt"] = time.perf_counter() - t0
-            return Plan(m.uid, m.chain.joint_names, segments, grasp, motion, motion @ grasp.pose, timings)
+            return Plan(m.uid, m.chain.joint_names, segments, grasp, motion, motion @ grasp.pose, timings,
+                        context=ctx)
         raise PlanningError(
             f"no feasible plan for the {m.uid} from {len(grasps)} grasp candidates; move the object or the "
             "robot closer, or relax the flow. Per grasp: " + " | ".join(reasons[:6]))
@@ -250,10 +254,63 @@ class RigidExecutor:
             q_last = self._final_ik(ee, q_grasp, (lo, hi))
         except IKError as err:
             return f"the flow's final end-effector pose is unreachable: {err}"
+        after = self._follow_phases(ctx["motion"] @ grasp.pose, q_grasp, q_last, obstacles, arm_margins, base_inv)
+        if isinstance(after, str):
+            return after
+        ctx["follow"] = dict(obstacles=obstacles, arm_margins=arm_margins)
+        grasp_line = self._optimizer(st.grasp_steps, m.arm_spheres).solve(
+            _line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=obstacles, sphere_margins=arm_margins,
+            q_init=np.linspace(q_pre, q_grasp, st.grasp_steps))
+        # Enough transit steps to stay inside the velocity limits with a 2x reserve.
+        need = np.max(np.abs(q_pre - q_now) / (m.chain.velocity * st.control_dt))
+        n_app = max(st.approach_steps, int(np.ceil(2 * need)))
+        approach = self._optimizer(n_app, m.spheres).solve(
+            None, q_now, q_end=q_pre, obstacles=ctx["transit_obs"], sphere_margins=ctx["start_margins"])
+        bad = [name for name, r in (("approach", approach), ("grasp", grasp_line))
+               if r.max_constraint_violation > 1e-3]
+        if bad:
+            return f"no collision-free, in-limit path for the {', '.join(bad)} phase(s)"
+        closed_hold = np.r_[np.zeros(st.settle_steps, bool), np.ones(st.close_steps, bool)]
+        return [
+            PlanSegment("approach", approach.q, np.zeros(n_app, bool), approach),
+            PlanSegment("grasp", grasp_line.q, np.zeros(st.grasp_steps, bool), grasp_line),
+            PlanSegment("close", np.tile(q_grasp, (len(closed_hold), 1)), closed_hold),
+        ] + after
+
+    def replan_after_grasp(self, plan: Plan, object_shift: np.ndarray) -> Plan:
+        """``plan`` with its follow, release and retreat phases planned anew for an object that
+        moved by ``object_shift`` (4,4) world while the gripper closed (a fixed jaw pushes it).
+
+        The flow's motion M(t) is of the object's pose before the grasp, so the gripper now
+        follows T_ee(t) = M(t) @ shift^-1 @ G (G: the planned grasp) from the commanded grasp
+        configuration. The arm's own offset after closing (Spot's TCP sits ~5 mm off its
+        target, holding the object) is left out on purpose: it persists in the hand's frame and
+        so shifts the commanded and the reached paths alike. Raises PlanningError when the new
+        follow is infeasible (the old plan then still stands).
+        """
+        from dataclasses import replace
+
+        ctx = plan.context
+        if ctx is None or "follow" not in ctx:
+            raise PlanningError("replan_after_grasp: the plan carries no planning context (not from plan())")
+        ee_world = plan.object_poses @ np.linalg.inv(np.asarray(object_shift, float)) @ plan.grasp.pose
+        names = [sg.name for sg in plan.segments]
+        q_grasp, q_last = plan.segment("close").q[-1], plan.segment("follow").q[-1]
+        after = self._follow_phases(ee_world, q_grasp, q_last, ctx["follow"]["obstacles"],
+                                    ctx["follow"]["arm_margins"], ctx["base_inv"])
+        if isinstance(after, str):
+            raise PlanningError(f"replan_after_grasp: {after}")
+        return replace(plan, segments=plan.segments[: names.index("follow")] + after, ee_targets=ee_world)
+
+    def _follow_phases(self, ee_world: np.ndarray, q_grasp: np.ndarray, q_last: np.ndarray, obstacles: Obstacles,
+                       arm_margins, base_inv: np.ndarray):
+        """The follow, release and retreat segments from the grasp configuration ``q_grasp``
+        along the world TCP targets ``ee_world`` (T,4,4), or a string saying why infeasible."""
+        st, m = self.settings, self.model
         # Follow the flow; slow down (longer horizon) where the joint velocity limits bind.
         steps = st.follow_steps
         for _ in range(3):
-            ee = base_inv @ resample_poses(ctx["motion"] @ grasp.pose, steps)
+            ee = base_inv @ resample_poses(ee_world, steps)
             follow = self._optimizer(steps, m.arm_spheres).solve(ee, q_grasp, obstacles=obstacles,
                                                                   sphere_margins=arm_margins,
                                                                   q_init=np.linspace(q_grasp, q_last, steps))
@@ -265,28 +322,14 @@ class RigidExecutor:
             return (f"the flow's end-effector path is not trackable (max error "
                     f"{np.nanmax(follow.position_error) * 1000:.0f} mm / "
                     f"{np.degrees(np.nanmax(follow.rotation_error)):.0f} deg, status {follow.status})")
-        grasp_line = self._optimizer(st.grasp_steps, m.arm_spheres).solve(
-            _line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=obstacles, sphere_margins=arm_margins,
-            q_init=np.linspace(q_pre, q_grasp, st.grasp_steps))
-        # Enough transit steps to stay inside the velocity limits with a 2x reserve.
-        need = np.max(np.abs(q_pre - q_now) / (m.chain.velocity * st.control_dt))
-        n_app = max(st.approach_steps, int(np.ceil(2 * need)))
-        approach = self._optimizer(n_app, m.spheres).solve(
-            None, q_now, q_end=q_pre, obstacles=ctx["transit_obs"], sphere_margins=ctx["start_margins"])
         end = m.chain.fk(follow.q[-1])
         retreat_dir = end[:3, :3] @ np.array(m.gripper.approach_axis, float)
         retreat = self._optimizer(st.retreat_steps, m.arm_spheres).solve(
             _line(end, _shift(end, -st.retreat_distance * retreat_dir), st.retreat_steps), follow.q[-1],
             obstacles=obstacles, sphere_margins=arm_margins, q_init=np.tile(follow.q[-1], (st.retreat_steps, 1)))
-        bad = [name for name, r in (("approach", approach), ("grasp", grasp_line), ("retreat", retreat))
-               if r.max_constraint_violation > 1e-3]
-        if bad:
-            return f"no collision-free, in-limit path for the {', '.join(bad)} phase(s)"
-        closed_hold = np.r_[np.zeros(st.settle_steps, bool), np.ones(st.close_steps, bool)]
+        if retreat.max_constraint_violation > 1e-3:
+            return "no collision-free, in-limit path for the retreat phase(s)"
         return [
-            PlanSegment("approach", approach.q, np.zeros(n_app, bool), approach),
-            PlanSegment("grasp", grasp_line.q, np.zeros(st.grasp_steps, bool), grasp_line),
-            PlanSegment("close", np.tile(q_grasp, (len(closed_hold), 1)), closed_hold),
             PlanSegment("follow", np.vstack([follow.q, np.tile(follow.q[-1], (st.hold_steps, 1))]),
                         np.ones(steps + st.hold_steps, bool), follow),
             PlanSegment("release", np.tile(follow.q[-1], (st.release_steps, 1)), np.zeros(st.release_steps, bool)),
@@ -377,8 +420,11 @@ def _controller_action(controller, targets: dict, closed: bool, desc) -> np.ndar
 
 
 def execute_plan(env, plan: Plan, *, settle_steps: int = 60, at_rest=None,
-                 max_settle_steps: int | None = None) -> ExecutionResult:
+                 max_settle_steps: int | None = None, on_closed=None) -> ExecutionResult:
     """Run ``plan`` in a physflow task env made with ``control_mode="pd_joint_pos"``.
+
+    ``on_closed`` (plan -> Plan or None), when given, is called once the "close" phase has run;
+    a plan it returns replaces the phases after it (see ``RigidExecutor.replan_after_grasp``).
 
     Each plan step is one control step. The plan's last targets are then held (gripper open) for
     ``settle_steps`` (a hung mug nudged by the retreating fingers needs ~2 s to come to rest);
@@ -407,12 +453,19 @@ def execute_plan(env, plan: Plan, *, settle_steps: int = 60, at_rest=None,
         reached = dict(zip(desc.qpos_joint_names, qpos))
         return float(np.max(np.abs([reached[n] - v for n, v in zip(names, q_end)])))
 
-    for seg in plan.segments:
+    segments, k = list(plan.segments), 0
+    while k < len(segments):
+        seg = segments[k]
         for q, closed in zip(seg.q, seg.closed):
             step(q, bool(closed))
             steps += 1
         max_err = max(max_err, joint_error(seg.q[-1]))
-    q_last = plan.segments[-1].q[-1]
+        if seg.name == "close" and on_closed is not None:
+            new = on_closed(plan)
+            if new is not None:
+                segments = segments[: k + 1] + list(new.segments[k + 1:])
+        k += 1
+    q_last = segments[-1].q[-1]
     settled = 0
     while settled < settle_steps or (at_rest is not None and settled < max_settle_steps and not at_rest()):
         step(q_last, False)

@@ -1,0 +1,75 @@
+"""After the jaws close: the object's observed shift (ICP) and the follow re-planned for it."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from test_rigid_executor import _box_observation, _lift_flow
+
+from physflow.plan.in_hand import register_clouds
+from physflow.plan.plan_types import PlanningError
+from physflow.plan.rigid_executor import RigidExecutor, resample_poses
+
+
+def _one_sided_box(rng, n=3000):
+    """Points on the three faces of a 5 x 6 x 8 cm box a camera at +x +y +z sees."""
+    half = np.array([0.025, 0.03, 0.04])
+    pts = rng.uniform(-half, half, size=(n, 3))
+    face = rng.integers(0, 3, n)
+    pts[np.arange(n), face] = half[face]
+    return pts + [0.0, -0.05, 0.04]
+
+
+def test_register_clouds_recovers_a_push_from_a_partly_hidden_view():
+    rng = np.random.default_rng(0)
+    before = _one_sided_box(rng)
+    shift = np.eye(4)
+    shift[:3, :3] = Rotation.from_rotvec([0.0, 0.04, 0.02]).as_matrix()  # tipped 2.6 deg
+    shift[:3, 3] = [0.004, -0.002, 0.0015]
+    after = _one_sided_box(rng) @ shift[:3, :3].T + shift[:3, 3]  # resampled, not the same points
+    after = after[~((after[:, 2] > 0.06) & (after[:, 1] > -0.05))]  # a finger hides a corner
+    pose, rms = register_clouds(before, after)
+    c = before.mean(axis=0)
+    assert np.linalg.norm((pose[:3, :3] @ c + pose[:3, 3]) - (shift[:3, :3] @ c + shift[:3, 3])) < 5e-4
+    assert np.degrees(Rotation.from_matrix(pose[:3, :3].T @ shift[:3, :3]).magnitude()) < 0.5
+    assert rms < 1e-3
+
+
+def test_register_clouds_rejects_tiny_clouds():
+    with pytest.raises(ValueError, match="target must be"):
+        register_clouds(np.zeros((50, 3)), np.zeros((4, 3)))
+
+
+@pytest.fixture(scope="module")
+def panda_plan():
+    obs, mesh = _box_observation()
+    executor = RigidExecutor("panda")
+    return executor, obs, executor.plan(obs, _lift_flow(mesh, 0.10))
+
+
+def test_replan_after_grasp_follows_the_flow_from_the_pushed_object(panda_plan):
+    executor, obs, plan = panda_plan
+    shift = np.eye(4)
+    shift[:3, 3] = [0.004, -0.003, 0.0]  # the jaws pushed the box 5 mm
+    new = executor.replan_after_grasp(plan, shift)
+    names = [s.name for s in new.segments]
+    assert names == ["approach", "grasp", "close", "follow", "release", "retreat"]
+    for name in ("approach", "grasp", "close"):
+        assert new.segment(name).q is plan.segment(name).q
+    # T_ee(t) = M(t) @ shift^-1 @ G: the box is carried from where it was, not where it is now.
+    assert np.allclose(new.ee_targets, plan.object_poses @ np.linalg.inv(shift) @ plan.grasp.pose)
+    follow = new.segment("follow")
+    assert np.allclose(follow.q[0], plan.segment("close").q[-1], atol=0.05)
+    n = follow.result.q.shape[0]
+    targets = np.linalg.inv(obs.robot_base) @ resample_poses(new.ee_targets, n)
+    for k in (n // 2, n - 1):  # step 0 is the grasp configuration itself
+        reached = executor.model.chain.fk(follow.result.q[k])
+        assert np.linalg.norm(reached[:3, 3] - targets[k, :3, 3]) < 0.003
+    assert np.linalg.norm(new.ee_targets[-1, :3, 3] - plan.ee_targets[-1, :3, 3]) == pytest.approx(0.005, abs=1e-9)
+
+
+def test_replan_after_grasp_needs_the_planning_context(panda_plan):
+    executor, _, plan = panda_plan
+    from dataclasses import replace
+
+    with pytest.raises(PlanningError, match="no planning context"):
+        executor.replan_after_grasp(replace(plan, context=None), np.eye(4))
