@@ -97,6 +97,13 @@ class RigidConfig(_Strict):
     control steps per flow frame. settle_steps: steps held after release.
     mirror_cloud: complete the camera's one-sided object cloud by mirroring it through the
     vertical axis of its top face (exact for upright boxes and cylinders; off for others).
+    pose_noise_factor, pose_hold_rotation_below (both executors): how the object's motion is
+    fitted to the flow (``physflow.plan.kabsch.poses_from_flow``'s ``noise_factor``: refit on
+    the tracks within this many median residuals, off by default; ``hold_rotation_below``: a
+    frame seeing less than this share of the first frame's tracks only translates, 0 = off).
+    replan_after_grasp (``trajopt``, release_at_end): once the jaws have closed, re-plan the
+    follow from the measured TCP and the object's shift seen by the camera (a fixed jaw pushes
+    the object or pulls the arm by a few mm; ``physflow.run_rigid._replan_after_grasp``).
     """
 
     executor: Literal["trajopt", "ee"] = "trajopt"
@@ -112,6 +119,9 @@ class RigidConfig(_Strict):
     settle_steps: int = Field(10, ge=0, le=200)
     release_at_end: bool = True
     mirror_cloud: bool = True
+    replan_after_grasp: bool = False
+    pose_noise_factor: float | None = Field(None, gt=1)
+    pose_hold_rotation_below: float = Field(0.0, ge=0, lt=1)
 
 
 class DeformableConfig(_Strict):

@@ -92,7 +92,8 @@ def _execute_ee(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecutio
     spec = u.task_spec()
     try:
         points = np.where(flow.visible[..., None], flow.points, 0.0)  # invisible entries may be NaN
-        motion = poses_from_flow(points, flow.visible, bridge=True, chain=True, seed=cfg.seed).poses
+        motion = poses_from_flow(points, flow.visible, bridge=True, chain=True, noise_factor=cfg.rigid.pose_noise_factor,
+                                 hold_rotation_below=cfg.rigid.pose_hold_rotation_below, seed=cfg.seed).poses
     except DegenerateFlowError as err:
         return RigidExecution(None, np.zeros((0, 4, 4)), failure="tracking", message=str(err))
     if spec.object_kind == "articulated":  # a drawer translates: mean displacement of the tracked points
@@ -154,7 +155,8 @@ def _weighted_executor(robot: str, cfg):
                     safety_margin=self.settings.safety_margin, q_rest=self.model.rest)
             return self._optimizers[key]
 
-    return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed))
+    return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed, pose_noise_factor=r.pose_noise_factor,
+                                                  pose_hold_rotation_below=r.pose_hold_rotation_below))
 
 
 def _planning_failure(message: str) -> str:
@@ -186,51 +188,89 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
 
     u = env.unwrapped
     executor = _weighted_executor(u.robot_uids, cfg)
+    seen = ExecutorObservation.from_env(env)
     try:
-        plan = executor.plan(ExecutorObservation.from_env(env), flow)
+        plan = executor.plan(seen, flow)
     except PlanningError as err:
         return RigidExecution(None, np.zeros((0, 4, 4)), failure=_planning_failure(str(err)), message=str(err))
     before = sum(len(s.q) for s in plan.segments[:[s.name for s in plan.segments].index("follow")])
-    follow = plan.segment("follow")
-    n_follow = len(follow.result.q)
-    targets = resample_poses(plan.ee_targets, n_follow)  # world TCP target per follow step
-    motion = resample_poses(plan.object_poses, n_follow)
-    total = sum(len(s.q) for s in plan.segments)
     result = RigidExecution(np.asarray(plan.grasp.pose, float), plan.ee_targets)
     ref0 = object_reference(u.task_spec())
     count = [0]
+    track = {}
+
+    def follow_of(p):  # world TCP target and object motion per follow step
+        n = len(p.segment("follow").result.q)
+        track.update(n=n, targets=resample_poses(p.ee_targets, n), motion=resample_poses(p.object_poses, n),
+                     total=sum(len(s.q) for s in p.segments))
+
+    follow_of(plan)
 
     def after_step():
-        k = count[0] - before
-        if 0 <= k < n_follow:
+        k, n = count[0] - before, track["n"]
+        if 0 <= k < n:
             tcp = u.agent.tcp.pose.to_transformation_matrix()
             tcp = (tcp.cpu().numpy() if hasattr(tcp, "cpu") else np.asarray(tcp))[0]
-            result.tracking_error.append(float(np.linalg.norm(tcp[:3, 3] - targets[k, :3, 3])))
-            if k == n_follow // 2:
+            result.tracking_error.append(float(np.linalg.norm(tcp[:3, 3] - track["targets"][k, :3, 3])))
+            if k == n // 2:
+                motion = track["motion"]
                 expected = motion[k, :3, :3] @ ref0 + motion[k, :3, 3]
                 result.object_lag = float(np.linalg.norm(object_reference(u.task_spec()) - expected))
         count[0] += 1
         if on_step is not None:
             on_step(env)
-        if progress is not None and count[0] <= total:
-            progress(count[0], total)
+        if progress is not None and count[0] <= track["total"]:
+            progress(count[0], track["total"])
+
+    def on_closed(p):
+        new = _replan_after_grasp(env, executor, p, seen)
+        if new is not None:
+            follow_of(new)
+            result.ee_targets = new.ee_targets
+        return new
 
     # A released object is given 3 s, then up to 8 s in all until it is at rest (a hung mug nudged
     # by the retreating fingers swings for a while); success is judged after that.
     settle, at_rest = 60, getattr(u, "object_at_rest", None)
     if not cfg.rigid.release_at_end:
         plan = _holding_plan(plan, cfg.rigid.settle_steps)
-        total = sum(len(s.q) for s in plan.segments)
+        track["total"] = sum(len(s.q) for s in plan.segments)
         settle, at_rest = 1, None  # execute_plan ends with an open-gripper settle phase; keep it to one step
     done = execute_plan(_SteppedEnv(env, after_step), plan, settle_steps=settle, at_rest=at_rest,
-                        max_settle_steps=160)
-    moved = float(np.linalg.norm(motion[n_follow // 2, :3, 3]))
+                        max_settle_steps=160,
+                        on_closed=on_closed if cfg.rigid.replan_after_grasp and cfg.rigid.release_at_end else None)
+    moved = float(np.linalg.norm(track["motion"][track["n"] // 2, :3, 3]))
     if not done.success and result.object_lag > max(0.03, 0.5 * moved):
         result.failure, result.message = "grasp", f"object lagged the flow by {result.object_lag:.3f} m mid-way"
     else:
         result.message = (f"trajopt plan executed: {done.steps} control steps, max joint error "
                           f"{done.max_joint_error:.3f}, planning {sum(plan.timings.values()):.1f} s")
     return result
+
+
+def _replan_after_grasp(env, executor, plan, seen, *, min_shift: float = 0.001, max_shift: float = 0.02,
+                        max_rms: float = 0.003):
+    """The plan's follow re-planned for the object's shift while the jaws closed, seen by the
+    camera (``RigidExecutor.replan_after_grasp``); None to keep the plan: the object moved less
+    than ``min_shift`` [m], the registration is implausible (shift over ``max_shift``, residual
+    over ``max_rms``) or the new follow is infeasible."""
+    from physflow.plan.grasp import object_points_from_depth
+    from physflow.plan.in_hand import register_clouds
+    from physflow.plan.plan_types import ExecutorObservation, PlanningError
+
+    now = ExecutorObservation.from_env(env)
+    try:
+        shift, rms = register_clouds(object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world),
+                                     object_points_from_depth(now.depth, now.object_mask, now.K, now.cam_to_world))
+    except ValueError:
+        return None
+    moved = np.linalg.norm(shift[:3, 3])
+    if not min_shift <= moved <= max_shift or rms > max_rms:
+        return None
+    try:
+        return executor.replan_after_grasp(plan, shift)
+    except PlanningError:
+        return None
 
 
 def _holding_plan(plan, hold_steps: int):

@@ -11,6 +11,10 @@ flow:
   fps: 24.0
   track_grid: 32
 rigid:
+  # the block's last frames: drifted tracks dropped, only a translation while it sinks into the hole
+  pose_noise_factor: 2.5
+  pose_hold_rotation_below: 0.6
+  replan_after_grasp: true   # the jaws push the block a few mm
   approach_height: 0.10
   steps_per_waypoint: 2
   settle_steps: 10
