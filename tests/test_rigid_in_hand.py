@@ -73,3 +73,47 @@ def test_replan_after_grasp_needs_the_planning_context(panda_plan):
 
     with pytest.raises(PlanningError, match="no planning context"):
         executor.replan_after_grasp(replace(plan, context=None), np.eye(4))
+
+
+@pytest.mark.slow
+def test_spot_jaw_push_is_seen_and_the_follow_replanned():
+    # Spot's fixed jaw pushes the block on the table while closing; the runner's ICP must see
+    # that push (vs the simulator's true pose) and re-plan the follow for it.
+    import gymnasium as gym
+
+    import physflow.tasks  # noqa: F401  (registers the envs)
+    from physflow.plan.grasp import object_points_from_depth
+    from physflow.plan.plan_types import ExecutorObservation
+    from physflow.plan.reference_flow import reference_flow
+    from physflow.plan.rigid_executor import execute_plan
+    from physflow.run_rigid import _replan_after_grasp
+
+    env = gym.make("PhysflowInsertBlock-v1", robot_uids="spot_arm", obs_mode="none", control_mode="pd_joint_pos",
+                   sensor_configs=dict(width=640, height=480))
+    u = env.unwrapped
+    try:
+        env.reset(seed=0)
+        seen = ExecutorObservation.from_env(env)
+        pts = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world)
+        executor = RigidExecutor("spot_arm")
+        plan = executor.plan(seen, reference_flow(u.task_spec(), pts, seed=0))
+        start = u.obj.pose.to_transformation_matrix()[0].numpy()
+        record = {}
+
+        def on_closed(p):
+            now = u.obj.pose.to_transformation_matrix()[0].numpy()
+            record["true"] = now @ np.linalg.inv(start)
+            record["plan"] = _replan_after_grasp(env, executor, p, seen)
+            return record["plan"]
+
+        execute_plan(env, plan, settle_steps=1, on_closed=on_closed)
+    finally:
+        env.close()
+    new = record["plan"]
+    assert new is not None, "the push went unseen or the re-planned follow was infeasible"
+    shift = np.linalg.inv(plan.object_poses[:1]) @ np.linalg.inv(new.ee_targets[:1] @ np.linalg.inv(plan.grasp.pose))
+    c = pts.mean(axis=0)
+    seen_shift = shift[0][:3, :3] @ c + shift[0][:3, 3] - c
+    true_shift = record["true"][:3, :3] @ c + record["true"][:3, 3] - c
+    assert np.linalg.norm(true_shift) > 1e-3  # the jaw did push it
+    assert np.linalg.norm(seen_shift - true_shift) < 1e-3

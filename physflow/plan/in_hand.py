@@ -10,19 +10,29 @@ from __future__ import annotations
 
 import numpy as np
 
-from physflow.plan.kabsch import kabsch
 
 
-def register_clouds(source: np.ndarray, target: np.ndarray, *, iterations: int = 40, keep: float = 0.8,
-                    max_points: int = 4000, tol: float = 1e-5, seed: int = 0) -> tuple[np.ndarray, float]:
-    """Trimmed point-to-point ICP: the (4,4) rigid transform T with T @ source ≈ target.
+def _normals(points: np.ndarray, tree, k: int = 12) -> np.ndarray:
+    """(N,3) unit normals: the least-spread direction of each point's k nearest neighbours."""
+    _, idx = tree.query(points, k=min(k, len(points)))
+    nb = points[idx] - points[idx].mean(axis=1, keepdims=True)
+    _, _, vt = np.linalg.svd(np.einsum("nki,nkj->nij", nb, nb))
+    return vt[:, 2]
+
+
+def register_clouds(source: np.ndarray, target: np.ndarray, *, iterations: int = 50, keep: float = 0.8,
+                    max_points: int = 4000, tol: float = 1e-6, seed: int = 0) -> tuple[np.ndarray, float]:
+    """Trimmed point-to-plane ICP: the (4,4) rigid transform T with T @ source ≈ target.
 
     source (N,3), target (M,3) [m], world frame, starting from the identity (small motions).
-    Every target point is matched to its nearest transformed source point; the ``keep`` share
-    with the smallest distances is fitted (a partly hidden target has no partner for the rest).
-    Returns T and the trimmed RMS residual [m]. Raises ValueError on clouds under 10 points.
+    Every target point is matched to its nearest transformed source point and the residual is
+    measured along the source's local normal (point-to-point stalls when a box slides along its
+    own faces: resampled faces pair up anywhere on them); the ``keep`` share with the smallest
+    distances is fitted (a partly hidden target has no partner for the rest). Returns T and
+    the trimmed RMS point-to-plane residual [m]. Raises ValueError on clouds under 10 points.
     """
     from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
 
     source = np.asarray(source, float)
     target = np.asarray(target, float)
@@ -32,19 +42,25 @@ def register_clouds(source: np.ndarray, target: np.ndarray, *, iterations: int =
     rng = np.random.default_rng(seed)
     if len(target) > max_points:
         target = target[rng.choice(len(target), max_points, replace=False)]
-    pose = np.eye(4)
+    src_tree = cKDTree(source)
+    src_normals = _normals(source, src_tree)
+    inv = np.eye(4)  # source-frame view of the target: inv = T^-1
+    n_keep = max(6, int(keep * len(target)))
     rms = np.inf
-    n_keep = max(3, int(keep * len(target)))
     for _ in range(iterations):
-        moved = source @ pose[:3, :3].T + pose[:3, 3]
-        dist, idx = cKDTree(moved).query(target)
+        moved = target @ inv[:3, :3].T + inv[:3, 3]
+        dist, idx = src_tree.query(moved)
         order = np.argsort(dist)[:n_keep]
-        fit = kabsch(moved[idx[order]], target[order])
-        step = fit.matrix
-        pose = step @ pose
-        new_rms = float(np.sqrt(np.mean(dist[order] ** 2)))
-        if abs(rms - new_rms) < tol and np.linalg.norm(step[:3, 3]) < tol:
-            rms = new_rms
+        p, q, n = moved[order], source[idx[order]], src_normals[idx[order]]
+        # linearised: (p + w x p + t - q) . n = 0  ->  [p x n, n] [w; t] = (q - p) . n
+        a = np.hstack([np.cross(p, n), n])
+        b = np.einsum("ij,ij->i", q - p, n)
+        x = np.linalg.lstsq(a, b, rcond=None)[0]
+        step = np.eye(4)
+        step[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix()
+        step[:3, 3] = x[3:]
+        inv = step @ inv
+        rms = float(np.sqrt(np.mean((a @ x - b) ** 2)))
+        if np.linalg.norm(x) < tol:
             break
-        rms = new_rms
-    return pose, rms
+    return np.linalg.inv(inv), rms
