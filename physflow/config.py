@@ -104,6 +104,11 @@ class RigidConfig(_Strict):
     replan_after_grasp (``trajopt``, release_at_end): once the jaws have closed, re-plan the
     follow from the measured TCP and the object's shift seen by the camera (a fixed jaw pushes
     the object or pulls the arm by a few mm; ``physflow.run_rigid._replan_after_grasp``).
+    checkpoint_at (``trajopt``, release_at_end): a fraction of the follow at which the arm
+    pauses, the camera measures the held object's offset from the flow's pose and the rest is
+    re-planned for it (``physflow.run_rigid._replan_rest``; None = open loop).
+    side_grasp_fallback (``trajopt``): when no top-down grasp gives a feasible plan, try grasps
+    approaching horizontally from the robot (a pour's end pose out of a top grip's reach).
     """
 
     executor: Literal["trajopt", "ee"] = "trajopt"
@@ -120,6 +125,8 @@ class RigidConfig(_Strict):
     release_at_end: bool = True
     mirror_cloud: bool = True
     replan_after_grasp: bool = False
+    side_grasp_fallback: bool = False
+    checkpoint_at: float | None = Field(None, gt=0, lt=1)
     pose_noise_factor: float | None = Field(None, gt=1)
     pose_hold_rotation_below: float = Field(0.0, ge=0, lt=1)
 

@@ -156,7 +156,8 @@ def _weighted_executor(robot: str, cfg):
             return self._optimizers[key]
 
     return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed, pose_noise_factor=r.pose_noise_factor,
-                                                  pose_hold_rotation_below=r.pose_hold_rotation_below))
+                                                  pose_hold_rotation_below=r.pose_hold_rotation_below,
+                                                  side_grasp_fallback=r.side_grasp_fallback))
 
 
 def _planning_failure(message: str) -> str:
@@ -222,12 +223,25 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
         if progress is not None and count[0] <= track["total"]:
             progress(count[0], track["total"])
 
-    def on_closed(p):
-        new = _replan_after_grasp(env, executor, p, seen)
+    r = cfg.rigid
+    checkpoint = r.checkpoint_at if r.release_at_end else None
+
+    def on_phase_end(p, name):
+        new = None
+        if name == "close" and r.replan_after_grasp:
+            new = _replan_after_grasp(env, executor, p, seen)
+            if new is not None and checkpoint is not None:
+                new = executor.split_follow(new, checkpoint)
+        elif name == "follow" and checkpoint is not None:
+            new = _replan_rest(env, executor, p, seen)
         if new is not None:
             follow_of(new)
             result.ee_targets = new.ee_targets
         return new
+
+    if checkpoint is not None:
+        plan = executor.split_follow(plan, checkpoint)
+        follow_of(plan)
 
     # A released object is given 3 s, then up to 8 s in all until it is at rest (a hung mug nudged
     # by the retreating fingers swings for a while); success is judged after that.
@@ -237,8 +251,7 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
         track["total"] = sum(len(s.q) for s in plan.segments)
         settle, at_rest = 1, None  # execute_plan ends with an open-gripper settle phase; keep it to one step
     done = execute_plan(_SteppedEnv(env, after_step), plan, settle_steps=settle, at_rest=at_rest,
-                        max_settle_steps=160,
-                        on_closed=on_closed if cfg.rigid.replan_after_grasp and cfg.rigid.release_at_end else None)
+                        max_settle_steps=160, on_phase_end=on_phase_end if r.release_at_end else None)
     moved = float(np.linalg.norm(track["motion"][track["n"] // 2, :3, 3]))
     if not done.success and result.object_lag > max(0.03, 0.5 * moved):
         result.failure, result.message = "grasp", f"object lagged the flow by {result.object_lag:.3f} m mid-way"
@@ -254,23 +267,56 @@ def _replan_after_grasp(env, executor, plan, seen, *, min_shift: float = 0.001, 
     camera (``RigidExecutor.replan_after_grasp``); None to keep the plan: the object moved less
     than ``min_shift`` [m], the registration is implausible (shift over ``max_shift``, residual
     over ``max_rms``) or the new follow is infeasible."""
-    from physflow.plan.grasp import object_points_from_depth
-    from physflow.plan.in_hand import register_clouds
-    from physflow.plan.plan_types import ExecutorObservation, PlanningError
+    from physflow.plan.plan_types import PlanningError
 
-    now = ExecutorObservation.from_env(env)
-    try:
-        shift, rms = register_clouds(object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world),
-                                     object_points_from_depth(now.depth, now.object_mask, now.K, now.cam_to_world))
-    except ValueError:
-        return None
-    moved = np.linalg.norm(shift[:3, 3])
-    if not min_shift <= moved <= max_shift or rms > max_rms:
+    shift = _observed_error(env, seen, np.eye(4), min_shift, max_shift, max_rms)
+    if shift is None:
         return None
     try:
         return executor.replan_after_grasp(plan, shift)
     except PlanningError:
         return None
+
+
+def _replan_rest(env, executor, plan, seen, *, min_error: float = 0.001, max_error: float = 0.02,
+                 max_rms: float = 0.003):
+    """At the follow's checkpoint (``rigid.checkpoint_at``): the rest re-planned for the object's
+    offset from the flow's pose there, seen by the camera (``RigidExecutor.replan_rest``); None
+    to keep the plan (same gates as ``_replan_after_grasp``)."""
+    from physflow.plan.plan_types import PlanningError
+    from physflow.plan.rigid_executor import resample_poses
+
+    head = plan.segment("follow")
+    cut = len(head.q) - executor.settings.hold_steps
+    expected = resample_poses(plan.object_poses, len(head.result.q))[cut - 1]
+    error = _observed_error(env, seen, expected, min_error, max_error, max_rms)
+    if error is None:
+        return None
+    try:
+        return executor.replan_rest(plan, error)
+    except PlanningError:
+        return None
+
+
+def _observed_error(env, seen, expected: np.ndarray, min_error: float, max_error: float, max_rms: float):
+    """(4,4) world transform E taking the object's first-seen cloud, moved by ``expected``, onto
+    the cloud the camera sees now (ICP); None if it moved the cloud's centre less than
+    ``min_error`` or more than ``max_error`` [m], or the fit's residual exceeds ``max_rms``."""
+    from physflow.plan.grasp import object_points_from_depth
+    from physflow.plan.in_hand import register_clouds
+    from physflow.plan.plan_types import ExecutorObservation
+
+    now = ExecutorObservation.from_env(env)
+    first = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world)
+    first = first @ expected[:3, :3].T + expected[:3, 3]
+    try:
+        error, rms = register_clouds(first, object_points_from_depth(now.depth, now.object_mask, now.K,
+                                                                     now.cam_to_world))
+    except ValueError:
+        return None
+    c = first.mean(axis=0)
+    moved = np.linalg.norm(error[:3, :3] @ c + error[:3, 3] - c)
+    return error if min_error <= moved <= max_error and rms <= max_rms else None
 
 
 def _holding_plan(plan, hold_steps: int):

@@ -67,6 +67,32 @@ def test_replan_after_grasp_follows_the_flow_from_the_pushed_object(panda_plan):
     assert np.linalg.norm(new.ee_targets[-1, :3, 3] - plan.ee_targets[-1, :3, 3]) == pytest.approx(0.005, abs=1e-9)
 
 
+def test_split_follow_pauses_at_the_cut_and_replan_rest_corrects_the_remainder(panda_plan):
+    executor, obs, plan = panda_plan
+    split = executor.split_follow(plan, 0.75)
+    names = [s.name for s in split.segments]
+    assert names == ["approach", "grasp", "close", "follow", "follow_end", "release", "retreat"]
+    head, tail, whole = split.segment("follow"), split.segment("follow_end"), plan.segment("follow")
+    hold = executor.settings.hold_steps
+    n = len(whole.result.q)
+    cut = int(round(0.75 * n))
+    assert np.array_equal(head.q[:cut], whole.q[:cut]) and np.allclose(head.q[cut:], whole.q[cut - 1])
+    assert len(head.q) == cut + hold and np.array_equal(tail.q, whole.q[cut:])
+    error = np.eye(4)
+    error[:3, 3] = [0.003, -0.002, 0.001]  # the held box sits 3.7 mm off the flow's pose
+    new = executor.replan_rest(split, error)
+    assert [s.name for s in new.segments] == names
+    assert new.segment("follow") is head
+    end = new.segment("follow_end").q[-1]
+    reached = np.linalg.inv(obs.robot_base) @ np.linalg.inv(error) @ plan.ee_targets[-1]
+    assert np.linalg.norm(executor.model.chain.fk(end)[:3, 3] - reached[:3, 3]) < 0.003
+    # continuous with what ran: the first new step stays within one step's velocity limit
+    step = np.abs(new.segment("follow_end").q[0] - head.q[-1])
+    assert np.all(step <= executor.model.chain.velocity * executor.settings.control_dt * 1.001)
+    with pytest.raises(PlanningError, match="not split"):
+        executor.replan_rest(plan, error)
+
+
 def test_replan_after_grasp_needs_the_planning_context(panda_plan):
     executor, _, plan = panda_plan
     from dataclasses import replace
@@ -100,13 +126,15 @@ def test_spot_jaw_push_is_seen_and_the_follow_replanned():
         start = u.obj.pose.to_transformation_matrix()[0].numpy()
         record = {}
 
-        def on_closed(p):
+        def on_phase_end(p, name):
+            if name != "close":
+                return None
             now = u.obj.pose.to_transformation_matrix()[0].numpy()
             record["true"] = now @ np.linalg.inv(start)
             record["plan"] = _replan_after_grasp(env, executor, p, seen)
             return record["plan"]
 
-        execute_plan(env, plan, settle_steps=1, on_closed=on_closed)
+        execute_plan(env, plan, settle_steps=1, on_phase_end=on_phase_end)
     finally:
         env.close()
     new = record["plan"]

@@ -68,3 +68,15 @@ def test_holding_plan_keeps_the_gripper_closed_after_the_follow_phase():
     assert [s.name for s in held.segments] == ["approach", "follow", "hold"]
     hold = held.segment("hold")
     assert hold.closed.all() and hold.q.shape == (5, 3) and np.array_equal(hold.q, np.tile(q[-1] + 1, (5, 1)))
+
+
+def test_closed_loop_and_pose_fit_keys_reach_the_executor():
+    executor = _weighted_executor("spot_arm", _cfg(pose_noise_factor=2.5, pose_hold_rotation_below=0.6,
+                                                   side_grasp_fallback=True))
+    st = executor.settings
+    assert (st.pose_noise_factor, st.pose_hold_rotation_below, st.side_grasp_fallback) == (2.5, 0.6, True)
+    default = _weighted_executor("panda", _cfg()).settings
+    assert (default.pose_noise_factor, default.pose_hold_rotation_below, default.side_grasp_fallback) == (None, 0.0, False)
+    for bad in (dict(checkpoint_at=1.0), dict(pose_noise_factor=0.5), dict(pose_hold_rotation_below=1.0)):
+        with pytest.raises(ValueError):
+            _cfg(**bad)

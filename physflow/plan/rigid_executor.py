@@ -48,6 +48,7 @@ class RigidExecutorSettings:
     bridge_missing_frames: bool = True
     pose_noise_factor: float | None = None
     pose_hold_rotation_below: float = 0.0
+    side_grasp_fallback: bool = False
     seed: int = 0
 
 
@@ -126,8 +127,10 @@ class RigidExecutor:
         return self._optimizers[key]
 
     # --- perception ---------------------------------------------------------------------------
-    def propose_grasps(self, obs: ExecutorObservation, motion: np.ndarray) -> list[Grasp]:
-        """Grasps on the observed object, best first (world frame)."""
+    def propose_grasps(self, obs: ExecutorObservation, motion: np.ndarray,
+                       approach: np.ndarray | None = None) -> list[Grasp]:
+        """Grasps on the observed object, best first (world frame); rigid objects: approaching
+        along ``approach`` (world, default top-down) preferred."""
         pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
         pts, nrm = estimate_normals(pts, obs.cam_to_world[:3, 3])
         if obs.object_kind == "articulated":
@@ -139,7 +142,7 @@ class RigidExecutor:
             preferred = -direction
         else:
             pts, nrm, _ = complete_by_symmetry(pts, nrm)
-            preferred = np.array([0.0, 0.0, -1.0])
+            preferred = np.array([0.0, 0.0, -1.0]) if approach is None else np.asarray(approach, float)
         grasps = sample_grasps(pts, nrm, self.model.gripper, table_height=obs.table_height,
                                friction=self.settings.friction, preferred_approach=preferred,
                                seed=self.settings.seed)
@@ -194,17 +197,35 @@ class RigidExecutor:
                    base_inv=base_inv, motion=motion, bounds=m.ik_bounds(q_now))
         t0 = time.perf_counter()
         reasons = []
-        for k, grasp in enumerate(grasps[: 2 * st.max_grasps_tried]):
+        tried = grasps[: 2 * st.max_grasps_tried]
+        fallback = st.side_grasp_fallback and observation.object_kind == "rigid"
+        for k, grasp in enumerate(tried):  # (the list may grow while it is walked)
             segments = self._plan_for_grasp(grasp, ctx)
             if isinstance(segments, str):
                 reasons.append(f"grasp {k} (score {grasp.score:.2f}): {segments}")
+                if k == len(tried) - 1 and fallback:
+                    fallback = False
+                    tried += self._side_grasps(observation, motion)[: 2 * st.max_grasps_tried]
                 continue
             timings["trajopt"] = time.perf_counter() - t0
             return Plan(m.uid, m.chain.joint_names, segments, grasp, motion, motion @ grasp.pose, timings,
                         context=ctx)
         raise PlanningError(
-            f"no feasible plan for the {m.uid} from {len(grasps)} grasp candidates; move the object or the "
-            "robot closer, or relax the flow. Per grasp: " + " | ".join(reasons[:6]))
+            f"no feasible plan for the {m.uid} from {len(tried)} grasp candidates; move the object or the "
+            "robot closer, or relax the flow. Per grasp: "
+            + " | ".join(reasons[:6] if len(reasons) <= 8 else reasons[:4] + ["..."] + reasons[-3:]))
+
+    def _side_grasps(self, observation: ExecutorObservation, motion: np.ndarray) -> list[Grasp]:
+        """Grasps approaching horizontally from the robot's base towards the object: a top-down
+        grip turned with a pour (100 deg) points the wrist away from the arm, out of reach; a
+        side grip turns about its own approach axis instead."""
+        pts = object_points_from_depth(observation.depth, observation.object_mask, observation.K,
+                                       observation.cam_to_world)
+        away = pts.mean(axis=0)[:2] - observation.robot_base[:2, 3]
+        try:
+            return self.propose_grasps(observation, motion, approach=np.r_[away / np.linalg.norm(away), 0.0])
+        except NoGraspError:
+            return []
 
     def _solve_ik(self, target: np.ndarray, **kw):
         """IK that keeps a mobile base where ``kw["reference"]`` has it when the arm alone reaches
@@ -295,20 +316,66 @@ class RigidExecutor:
             raise PlanningError("replan_after_grasp: the plan carries no planning context (not from plan())")
         ee_world = plan.object_poses @ np.linalg.inv(np.asarray(object_shift, float)) @ plan.grasp.pose
         names = [sg.name for sg in plan.segments]
-        q_grasp, q_last = plan.segment("close").q[-1], plan.segment("follow").q[-1]
+        q_grasp = plan.segment("close").q[-1]
+        q_last = plan.segment("follow_end" if "follow_end" in names else "follow").q[-1]
         after = self._follow_phases(ee_world, q_grasp, q_last, ctx["follow"]["obstacles"],
                                     ctx["follow"]["arm_margins"], ctx["base_inv"])
         if isinstance(after, str):
             raise PlanningError(f"replan_after_grasp: {after}")
         return replace(plan, segments=plan.segments[: names.index("follow")] + after, ee_targets=ee_world)
 
+    def split_follow(self, plan: Plan, fraction: float) -> Plan:
+        """``plan`` with its follow phase cut after ``fraction`` of its steps into "follow" and
+        "follow_end" (the re-planning point of ``replan_rest``); the cut pose is held for
+        ``hold_steps`` so the arm has caught up with it when the object is looked at there."""
+        from dataclasses import replace
+
+        if not 0.0 < fraction < 1.0:
+            raise ValueError(f"split_follow: fraction must be in (0, 1), got {fraction}")
+        names = [sg.name for sg in plan.segments]
+        i = names.index("follow")
+        seg = plan.segments[i]
+        cut = max(1, int(round(fraction * len(seg.result.q))))
+        hold = self.settings.hold_steps
+        head = PlanSegment("follow", np.vstack([seg.q[:cut], np.tile(seg.q[cut - 1], (hold, 1))]),
+                           np.r_[seg.closed[:cut], np.ones(hold, bool)], seg.result)
+        tail = PlanSegment("follow_end", seg.q[cut:], seg.closed[cut:], seg.result)
+        return replace(plan, segments=plan.segments[:i] + [head, tail] + plan.segments[i + 1:])
+
+    def replan_rest(self, plan: Plan, object_error: np.ndarray) -> Plan:
+        """A split plan (``split_follow``) with "follow_end", release and retreat planned anew
+        for an object found ``object_error`` (4,4) world off the flow's pose at the cut: the
+        gripper follows error^-1 @ T_ee(t) for the rest, so the object ends where the flow does
+        (an in-hand offset the arm's tracking adds). Raises PlanningError when infeasible."""
+        from dataclasses import replace
+
+        ctx = plan.context
+        if ctx is None or "follow" not in ctx:
+            raise PlanningError("replan_rest: the plan carries no planning context (not from plan())")
+        names = [sg.name for sg in plan.segments]
+        if "follow_end" not in names:
+            raise PlanningError("replan_rest: the plan's follow is not split (see split_follow)")
+        head = plan.segment("follow")
+        n = len(head.result.q)
+        cut = len(head.q) - self.settings.hold_steps
+        targets = resample_poses(plan.ee_targets, n)[cut - 1:]
+        after = self._follow_phases(np.linalg.inv(np.asarray(object_error, float)) @ targets, head.q[-1],
+                                    plan.segment("follow_end").q[-1], ctx["follow"]["obstacles"],
+                                    ctx["follow"]["arm_margins"], ctx["base_inv"], steps=len(targets))
+        if isinstance(after, str):
+            raise PlanningError(f"replan_rest: {after}")
+        after[0] = PlanSegment("follow_end", after[0].q[1:], after[0].closed[1:], after[0].result)
+        return replace(plan, segments=plan.segments[: names.index("follow_end")] + after)
+
     def _follow_phases(self, ee_world: np.ndarray, q_grasp: np.ndarray, q_last: np.ndarray, obstacles: Obstacles,
-                       arm_margins, base_inv: np.ndarray):
+                       arm_margins, base_inv: np.ndarray, steps: int | None = None):
         """The follow, release and retreat segments from the grasp configuration ``q_grasp``
-        along the world TCP targets ``ee_world`` (T,4,4), or a string saying why infeasible."""
+        along the world TCP targets ``ee_world`` (T,4,4) in ``steps`` control steps (default
+        ``follow_steps``), or a string saying why infeasible."""
         st, m = self.settings, self.model
         # Follow the flow; slow down (longer horizon) where the joint velocity limits bind.
-        steps = st.follow_steps
+        steps = st.follow_steps if steps is None else int(steps)
+        base_steps = steps
         for _ in range(3):
             ee = base_inv @ resample_poses(ee_world, steps)
             follow = self._optimizer(steps, m.arm_spheres).solve(ee, q_grasp, obstacles=obstacles,
@@ -317,7 +384,7 @@ class RigidExecutor:
             if self._tracks(follow) or follow.max_velocity_ratio <= 1.0 + 1e-3:
                 break
             # a huge ratio is a joint-space flip, not a slow flow: cap the horizon (memory, time)
-            steps = min(int(np.ceil(steps * max(1.5, follow.max_velocity_ratio))), 4 * st.follow_steps)
+            steps = min(int(np.ceil(steps * max(1.5, follow.max_velocity_ratio))), 4 * base_steps)
         if not self._tracks(follow):
             return (f"the flow's end-effector path is not trackable (max error "
                     f"{np.nanmax(follow.position_error) * 1000:.0f} mm / "
@@ -420,11 +487,12 @@ def _controller_action(controller, targets: dict, closed: bool, desc) -> np.ndar
 
 
 def execute_plan(env, plan: Plan, *, settle_steps: int = 60, at_rest=None,
-                 max_settle_steps: int | None = None, on_closed=None) -> ExecutionResult:
+                 max_settle_steps: int | None = None, on_phase_end=None) -> ExecutionResult:
     """Run ``plan`` in a physflow task env made with ``control_mode="pd_joint_pos"``.
 
-    ``on_closed`` (plan -> Plan or None), when given, is called once the "close" phase has run;
-    a plan it returns replaces the phases after it (see ``RigidExecutor.replan_after_grasp``).
+    ``on_phase_end`` (plan, phase name -> Plan or None), when given, is called after each phase;
+    a plan it returns (the same phases up to this one) replaces the phases after it (closed
+    loop: ``RigidExecutor.replan_after_grasp``, ``RigidExecutor.replan_rest``).
 
     Each plan step is one control step. The plan's last targets are then held (gripper open) for
     ``settle_steps`` (a hung mug nudged by the retreating fingers needs ~2 s to come to rest);
@@ -460,10 +528,12 @@ def execute_plan(env, plan: Plan, *, settle_steps: int = 60, at_rest=None,
             step(q, bool(closed))
             steps += 1
         max_err = max(max_err, joint_error(seg.q[-1]))
-        if seg.name == "close" and on_closed is not None:
-            new = on_closed(plan)
+        if on_phase_end is not None:
+            new = on_phase_end(plan, seg.name)
             if new is not None:
-                segments = segments[: k + 1] + list(new.segments[k + 1:])
+                if [sg.name for sg in new.segments[: k + 1]] != [sg.name for sg in segments[: k + 1]]:
+                    raise ValueError(f"on_phase_end after {seg.name!r} changed the phases already run")
+                plan, segments = new, list(new.segments)
         k += 1
     q_last = segments[-1].q[-1]
     settled = 0
