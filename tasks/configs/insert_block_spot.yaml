@@ -15,6 +15,7 @@ rigid:
   pose_noise_factor: 2.5
   pose_hold_rotation_below: 0.6
   replan_after_grasp: true   # the jaws push the block a few mm
+  checkpoint_at: 0.75        # above the hole: look at the held block, correct the descent
   approach_height: 0.10
   steps_per_waypoint: 2
   settle_steps: 10

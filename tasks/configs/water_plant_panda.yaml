@@ -11,6 +11,7 @@ flow:
   fps: 24.0
   track_grid: 32
 rigid:
+  side_grasp_fallback: true   # a top grip's 100 deg pour pose can be out of the arm's reach
   approach_height: 0.10
   steps_per_waypoint: 2
   settle_steps: 10
