@@ -145,3 +145,15 @@ def test_spot_jaw_push_is_seen_and_the_follow_replanned():
     true_shift = record["true"][:3, :3] @ c + record["true"][:3, 3] - c
     assert np.linalg.norm(true_shift) > 1e-3  # the jaw did push it
     assert np.linalg.norm(seen_shift - true_shift) < 1e-3
+
+
+def test_side_grasps_approach_horizontally_from_the_robot(panda_plan):
+    executor, obs, plan = panda_plan
+    side = executor._side_grasps(obs, plan.object_poses)
+    assert side, "the box has side grasps"
+    away = np.array([0.615, -0.05, 0.0])  # from the base (x = -0.615) to the box centre
+    away /= np.linalg.norm(away)
+    approach = side[0].pose[:3, :3] @ np.array(executor.model.gripper.approach_axis, float)
+    assert approach @ away > 0.9 and abs(approach[2]) < 0.3
+    top = executor.propose_grasps(obs, plan.object_poses)[0]
+    assert (top.pose[:3, :3] @ np.array(executor.model.gripper.approach_axis, float))[2] < -0.9
