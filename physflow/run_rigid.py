@@ -26,12 +26,14 @@ import numpy as np
 class RigidExecution:
     """What happened: grasp pose (4,4) or None, planned TCP targets (T,4,4), per-frame tracking
     error [m] of the TCP to its target, the object's deviation from the flow's motion at the
-    middle frame [m] (grasp check), and the failure class if any."""
+    middle frame [m] (grasp check), the closed-loop re-plans made (phase names), and the
+    failure class if any."""
 
     grasp: np.ndarray | None
     ee_targets: np.ndarray
     tracking_error: list = field(default_factory=list)
     object_lag: float = float("nan")
+    replans: list = field(default_factory=list)
     failure: str | None = None
     message: str = ""
 
@@ -200,15 +202,21 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
     count = [0]
     track = {}
 
+    hold = executor.settings.hold_steps
+
     def follow_of(p):  # world TCP target and object motion per follow step
         n = len(p.segment("follow").result.q)
+        split = "follow_end" in [s.name for s in p.segments]  # the pause at the checkpoint
         track.update(n=n, targets=resample_poses(p.ee_targets, n), motion=resample_poses(p.object_poses, n),
-                     total=sum(len(s.q) for s in p.segments))
+                     total=sum(len(s.q) for s in p.segments),
+                     cut=len(p.segment("follow").q) - hold if split else None)
 
     follow_of(plan)
 
     def after_step():
-        k, n = count[0] - before, track["n"]
+        k, n, cut = count[0] - before, track["n"], track["cut"]
+        if cut is not None and k >= cut:
+            k = max(cut - 1, k - hold)  # held at the cut, then on along the follow
         if 0 <= k < n:
             tcp = u.agent.tcp.pose.to_transformation_matrix()
             tcp = (tcp.cpu().numpy() if hasattr(tcp, "cpu") else np.asarray(tcp))[0]
@@ -237,6 +245,7 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
         if new is not None:
             follow_of(new)
             result.ee_targets = new.ee_targets
+            result.replans.append(name)
         return new
 
     if checkpoint is not None:

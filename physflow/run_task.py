@@ -185,7 +185,8 @@ def _execute(env, flow, cfg, recorder, timer, show):
                            progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
     bar.close()
     detail = {"grasp_found": ex.grasp is not None, "object_lag_m": None if np.isnan(ex.object_lag) else ex.object_lag,
-              "mean_tracking_error_m": float(np.mean(ex.tracking_error)) if ex.tracking_error else None}
+              "mean_tracking_error_m": float(np.mean(ex.tracking_error)) if ex.tracking_error else None,
+              "replanned_after": list(ex.replans)}
     plots = {"tracking_error": {"TCP to target [m]": (np.arange(len(ex.tracking_error)), ex.tracking_error)}}
     if ex.grasp is not None:
         detail["ee_targets"] = ex.ee_targets

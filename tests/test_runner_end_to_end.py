@@ -85,3 +85,24 @@ def test_run_rigid_task_end_to_end(tmp_path):
         assert within  # success implies the task's geometric criterion (plus being at rest)
     assert not (out / "video.mp4").exists()
     assert len(list((out / "flows").glob("candidate_*.npz"))) == 1
+
+
+TINY_BLOCK_SPOT = """
+task: PhysflowInsertBlock-v1
+robot: spot_arm
+seed: 0
+camera: {width: 640, height: 480}
+flow: {candidates: 1, frame_count: 61, fps: 24.0, track_grid: 24}
+rigid: {replan_after_grasp: true, checkpoint_at: 0.75, pose_noise_factor: 2.5, settle_steps: 4}
+execution: {video: false}
+"""
+
+
+@pytest.mark.slow
+def test_run_closed_loop_rigid_task_end_to_end(tmp_path):
+    # Spot's jaw pushes the block (seed 0: ~2 mm): the follow is re-planned after closing; the
+    # checkpoint re-plans only for an offset over 1 mm (not reached with this flow).
+    results, out = _run(tmp_path, TINY_BLOCK_SPOT)
+    assert results["execution"]["grasp_found"]
+    replans = results["execution"]["replanned_after"]
+    assert replans[:1] == ["close"] and set(replans) <= {"close", "follow"}
