@@ -101,7 +101,7 @@ execution: {video: false}
 @pytest.mark.slow
 def test_run_closed_loop_rigid_task_end_to_end(tmp_path):
     # Spot's jaw pushes the block (seed 0: ~2 mm): the follow is re-planned after closing; the
-    # checkpoint re-plans only for an offset over 1 mm (not reached with this flow).
+    # checkpoint re-plans only for an offset over 1 mm, which this flow may not leave.
     results, out = _run(tmp_path, TINY_BLOCK_SPOT)
     assert results["execution"]["grasp_found"]
     replans = results["execution"]["replanned_after"]
