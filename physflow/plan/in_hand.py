@@ -1,15 +1,14 @@
-"""Where the object went while the gripper closed: a rigid registration of two observed clouds.
+"""Where the object is now against where it was seen: a rigid registration of two clouds.
 
-The rigid executor assumes the object stays put while the jaws close. A fixed-jaw gripper
-(Spot's) pushes it a few millimetres; the flow's motion then carries that error to the goal.
-Registering the object's cloud before the grasp onto the one seen after closing (the fingers
-hide part of it) gives the shift to re-plan with.
+The rigid executor assumes the object stays put while the jaws close and then moves rigidly
+with the hand. A fixed-jaw gripper (Spot's) pushes it a few millimetres, and an arm trailing
+its targets carries it off the flow; registering the first-seen cloud (moved by the flow's pose)
+onto the one the camera sees now gives the offset to re-plan with (``physflow.run_rigid``).
 """
 
 from __future__ import annotations
 
 import numpy as np
-
 
 
 def _normals(points: np.ndarray, tree, k: int = 12) -> np.ndarray:

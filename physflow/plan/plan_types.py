@@ -47,14 +47,13 @@ class ExecutorObservation:
             raise ValueError(f"object_kind must be 'rigid' or 'articulated'; got {self.object_kind!r}")
 
     @classmethod
-    def from_env(cls, env, hide_robot: bool = True) -> "ExecutorObservation":
-        """Read a physflow task env now: camera (robot hidden unless ``hide_robot`` is False:
-        then it occludes what it covers), task spec, robot state."""
+    def from_env(cls, env) -> "ExecutorObservation":
+        """Read a physflow task env now: camera (robot hidden), task spec, robot state."""
         from physflow.tasks.camera import read_camera
 
         u = getattr(env, "unwrapped", env)
         spec = u.task_spec()
-        u.set_robot_visible(not hide_robot)
+        u.set_robot_visible(False)
         try:
             frame = read_camera(env, spec.camera_name)
         finally:
