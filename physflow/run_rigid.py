@@ -204,12 +204,10 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
 
     hold = executor.settings.hold_steps
 
-    def follow_of(p):  # world TCP target and object motion per follow step
+    def follow_of(p):  # world TCP target and object motion per follow step; the checkpoint's pause
         n = len(p.segment("follow").result.q)
-        split = "follow_end" in [s.name for s in p.segments]  # the pause at the checkpoint
         track.update(n=n, targets=resample_poses(p.ee_targets, n), motion=resample_poses(p.object_poses, n),
-                     total=sum(len(s.q) for s in p.segments),
-                     cut=len(p.segment("follow").q) - hold if split else None)
+                     total=sum(len(s.q) for s in p.segments), cut=executor.follow_cut(p))
 
     follow_of(plan)
 
@@ -270,39 +268,35 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
     return result
 
 
-def _replan_after_grasp(env, executor, plan, seen, *, min_shift: float = 0.001, max_shift: float = 0.02,
-                        max_rms: float = 0.003):
+def _replan_after_grasp(env, executor, plan, seen):
     """The plan's follow re-planned for the object's shift while the jaws closed, seen by the
-    camera (``RigidExecutor.replan_after_grasp``); None to keep the plan: the object moved less
-    than ``min_shift`` [m], the registration is implausible (shift over ``max_shift``, residual
-    over ``max_rms``) or the new follow is infeasible."""
-    from physflow.plan.plan_types import PlanningError
-
-    shift = _observed_error(env, seen, np.eye(4), min_shift, max_shift, max_rms)
-    if shift is None:
-        return None
-    try:
-        return executor.replan_after_grasp(plan, shift)
-    except PlanningError:
-        return None
+    camera (``RigidExecutor.replan_after_grasp``); None to keep the plan (see ``_replan``)."""
+    return _replan(env, seen, np.eye(4), lambda shift: executor.replan_after_grasp(plan, shift))
 
 
-def _replan_rest(env, executor, plan, seen, *, min_error: float = 0.001, max_error: float = 0.02,
-                 max_rms: float = 0.003):
+def _replan_rest(env, executor, plan, seen):
     """At the follow's checkpoint (``rigid.checkpoint_at``): the rest re-planned for the object's
     offset from the flow's pose there, seen by the camera (``RigidExecutor.replan_rest``); None
-    to keep the plan (same gates as ``_replan_after_grasp``)."""
-    from physflow.plan.plan_types import PlanningError
+    to keep the plan (see ``_replan``)."""
     from physflow.plan.rigid_executor import resample_poses
 
-    head = plan.segment("follow")
-    cut = len(head.q) - executor.settings.hold_steps
-    expected = resample_poses(plan.object_poses, len(head.result.q))[cut - 1]
+    cut = executor.follow_cut(plan)
+    expected = resample_poses(plan.object_poses, len(plan.segment("follow").result.q))[cut - 1]
+    return _replan(env, seen, expected, lambda error: executor.replan_rest(plan, error))
+
+
+def _replan(env, seen, expected: np.ndarray, replan, *, min_error: float = 0.001, max_error: float = 0.02,
+            max_rms: float = 0.003):
+    """``replan(error)`` for the object's observed offset from ``expected`` (``_observed_error``),
+    or None to keep the plan: the object is within ``min_error`` [m] of it, the registration is
+    implausible (over ``max_error``, residual over ``max_rms``) or the re-plan is infeasible."""
+    from physflow.plan.plan_types import PlanningError
+
     error = _observed_error(env, seen, expected, min_error, max_error, max_rms)
     if error is None:
         return None
     try:
-        return executor.replan_rest(plan, error)
+        return replan(error)
     except PlanningError:
         return None
 

@@ -311,9 +311,7 @@ class RigidExecutor:
         """
         from dataclasses import replace
 
-        ctx = plan.context
-        if ctx is None or "follow" not in ctx:
-            raise PlanningError("replan_after_grasp: the plan carries no planning context (not from plan())")
+        ctx = _follow_context(plan, "replan_after_grasp")
         ee_world = plan.object_poses @ np.linalg.inv(np.asarray(object_shift, float)) @ plan.grasp.pose
         names = [sg.name for sg in plan.segments]
         q_grasp = plan.segment("close").q[-1]
@@ -342,6 +340,13 @@ class RigidExecutor:
         tail = PlanSegment("follow_end", seg.q[cut:], seg.closed[cut:], seg.result)
         return replace(plan, segments=plan.segments[:i] + [head, tail] + plan.segments[i + 1:])
 
+    def follow_cut(self, plan: Plan) -> int | None:
+        """The follow step a ``split_follow`` plan pauses after (its "follow" phase runs steps
+        0..cut-1, then holds), None for a plan that is not split."""
+        if "follow_end" not in [sg.name for sg in plan.segments]:
+            return None
+        return len(plan.segment("follow").q) - self.settings.hold_steps
+
     def replan_rest(self, plan: Plan, object_error: np.ndarray) -> Plan:
         """A split plan (``split_follow``) with "follow_end", release and retreat planned anew
         for an object found ``object_error`` (4,4) world off the flow's pose at the cut: the
@@ -349,16 +354,13 @@ class RigidExecutor:
         (an in-hand offset the arm's tracking adds). Raises PlanningError when infeasible."""
         from dataclasses import replace
 
-        ctx = plan.context
-        if ctx is None or "follow" not in ctx:
-            raise PlanningError("replan_rest: the plan carries no planning context (not from plan())")
-        names = [sg.name for sg in plan.segments]
-        if "follow_end" not in names:
+        ctx = _follow_context(plan, "replan_rest")
+        cut = self.follow_cut(plan)
+        if cut is None:
             raise PlanningError("replan_rest: the plan's follow is not split (see split_follow)")
         head = plan.segment("follow")
-        n = len(head.result.q)
-        cut = len(head.q) - self.settings.hold_steps
-        targets = resample_poses(plan.ee_targets, n)[cut - 1:]
+        names = [sg.name for sg in plan.segments]
+        targets = resample_poses(plan.ee_targets, len(head.result.q))[cut - 1:]
         after = self._follow_phases(np.linalg.inv(np.asarray(object_error, float)) @ targets, head.q[-1],
                                     plan.segment("follow_end").q[-1], ctx["follow"]["obstacles"],
                                     ctx["follow"]["arm_margins"], ctx["base_inv"], steps=len(targets))
@@ -435,6 +437,13 @@ class RigidExecutor:
         centre = base_inv[:3, :3] @ (0.5 * (lo + hi)) + base_inv[:3, 3]
         half = np.maximum(0.5 * (hi - lo), 0.005)
         return centre, base_inv[:3, :3], half
+
+
+def _follow_context(plan: Plan, caller: str) -> dict:
+    """The planning context a re-plan of ``plan``'s follow needs; PlanningError without one."""
+    if plan.context is None or "follow" not in plan.context:
+        raise PlanningError(f"{caller}: the plan carries no planning context (not from plan())")
+    return plan.context
 
 
 def _boxes_not_containing(obstacles: Obstacles, points: np.ndarray) -> Obstacles:
