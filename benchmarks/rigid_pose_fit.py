@@ -27,12 +27,9 @@ SETTINGS = {  # name: (noise_factor, hold_rotation_below)
 
 def first_flow(cfg, seed: int):
     """(ObjectFlow, true object poses (T,4,4)) of the config's first natural candidate."""
-    from physflow.flow.depth import NoisyRenderedDepth
-    from physflow.flow.generator import FlowGenerator
     from physflow.flow.task_video import task_request
-    from physflow.flow.track import LucasKanadeTracker
     from physflow.run_rope import video_source
-    from physflow.run_task import make_env
+    from physflow.run_task import flow_generator, make_env
     from physflow.tasks.camera import read_camera
 
     cfg = cfg.with_overrides(seed=seed)
@@ -41,10 +38,7 @@ def first_flow(cfg, seed: int):
         env.reset(seed=seed)
         frame = read_camera(env, env.unwrapped.task_spec().camera_name)
         src = video_source(env, cfg)
-        f = cfg.flow
-        gen = FlowGenerator(src, depth=NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=seed),
-                            tracker=LucasKanadeTracker(grid=f.track_grid, reseed=f.reseed), min_visible=f.min_visible,
-                            min_track_frames=max(3, f.frame_count // 16) if f.reseed > 0 else None)
+        gen = flow_generator(cfg, src)
         cand = next(iter(src.candidates()))
         return gen.extract(cand, task_request(env, frame)).flow, cand.video.object_poses
     finally:

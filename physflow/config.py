@@ -61,7 +61,9 @@ class FlowConfig(_Strict):
     model's monocular errors. track_grid: LK queries per side. min_visible: fraction of frames a
     track must be visible to be kept. reseed: 0 (off) or the share of live tracks below which the
     tracker seeds a new grid on the object (a turning object); re-seeded flows keep tracks seen
-    for >= 1/16 of the frames, and the rigid executor chains their poses. rope_motion: what the imagined rope video shows:
+    for >= 1/16 of the frames, and the rigid executor chains their poses. track_mask_motion: start
+    each frame's LK search where the object's mask moved (a small object moving fast over a
+    textured background; ``LucasKanadeTracker``'s ``mask_motion``). rope_motion: what the imagined rope video shows:
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
     """
@@ -77,6 +79,7 @@ class FlowConfig(_Strict):
     track_grid: int = Field(32, ge=4, le=128)
     min_visible: float = Field(0.6, gt=0, le=1)
     reseed: float = Field(0.0, ge=0, lt=1)
+    track_mask_motion: bool = False
     rope_motion: Literal["one_end", "both_ends"] = "one_end"
 
 

@@ -86,12 +86,23 @@ def _bar(enabled: bool, total: int, desc: str):
     return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
 
 
-def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
-    """(FlowResult or None, selected flow or None, failure class or None, message)."""
+def flow_generator(cfg, source, image_dir: Path | None = None):
+    """The config's :class:`physflow.flow.generator.FlowGenerator` over a video ``source``."""
     from physflow.flow.depth import NoisyRenderedDepth
     from physflow.flow.generator import FlowGenerator
-    from physflow.flow.task_video import task_request
     from physflow.flow.track import LucasKanadeTracker
+
+    f = cfg.flow
+    return FlowGenerator(source, depth=NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed),
+                         tracker=LucasKanadeTracker(grid=f.track_grid, reseed=f.reseed, mask_motion=f.track_mask_motion),
+                         min_visible=f.min_visible,
+                         min_track_frames=max(3, f.frame_count // 16) if f.reseed > 0 else None,
+                         image_dir=image_dir)
+
+
+def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
+    """(FlowResult or None, selected flow or None, failure class or None, message)."""
+    from physflow.flow.task_video import task_request
     from physflow.flow.types import FlowFormatError, ObjectFlow
     from physflow.run_rope import video_source
 
@@ -112,12 +123,7 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, 
             bar.update(1)
 
     source.candidates = counted
-    generator = FlowGenerator(source, depth=NoisyRenderedDepth(cfg.flow.depth_scale_error, cfg.flow.depth_noise,
-                                                               seed=cfg.seed),
-                              tracker=LucasKanadeTracker(grid=cfg.flow.track_grid, reseed=cfg.flow.reseed),
-                              min_visible=cfg.flow.min_visible,
-                              min_track_frames=max(3, cfg.flow.frame_count // 16) if cfg.flow.reseed > 0 else None,
-                              image_dir=image_dir)
+    generator = flow_generator(cfg, source, image_dir)
     try:
         result = generator.generate(task_request(env, frame))
     except FlowFormatError as err:

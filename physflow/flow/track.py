@@ -86,14 +86,22 @@ class LucasKanadeTracker:
             after the last seeding survive (a turning object shows its other side), a new grid
             is seeded on that frame's object mask. Re-seeded tracks start late (not visible
             before); ``physflow.plan.kabsch.poses_from_flow`` chains them to frame 0.
+        mask_motion: with masks, each frame's search starts where the object's mask centroid
+            moved, over ``guided_levels`` pyramid levels instead of ``levels``. A small object
+            moving 10-20 px a frame over a textured background: the coarse levels of an unguided
+            search lock onto the background (the hang mug's last frames lost 95 % of its tracks).
     """
 
     def __init__(self, grid: int = 32, window: int = 15, levels: int = 3,
-                 fb_threshold: float = 1.0, depth_half: int = 2, reseed: float = 0.0) -> None:
+                 fb_threshold: float = 1.0, depth_half: int = 2, reseed: float = 0.0,
+                 mask_motion: bool = False, guided_levels: int = 1) -> None:
         if not 0.0 <= reseed < 1.0:
             raise ValueError(f"LucasKanadeTracker: reseed must be in [0, 1), got {reseed}")
+        if not 0 <= guided_levels <= levels:
+            raise ValueError(f"LucasKanadeTracker: guided_levels must be in [0, levels={levels}], got {guided_levels}")
         self.grid, self.window, self.levels = int(grid), int(window), int(levels)
         self.fb_threshold, self.depth_half, self.reseed = float(fb_threshold), int(depth_half), float(reseed)
+        self.mask_motion, self.guided_levels = bool(mask_motion), int(guided_levels)
 
     def track_2d(self, rgb: np.ndarray, queries: np.ndarray,
                  masks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -127,8 +135,14 @@ class LucasKanadeTracker:
             if len(alive) == 0:
                 continue
             prev = pixels[t - 1, alive].reshape(-1, 1, 2)
-            nxt, st_f, _ = cv2.calcOpticalFlowPyrLK(gray[t - 1], gray[t], prev, None, **params)
-            back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray[t], gray[t - 1], nxt, None, **params)
+            shift = _mask_shift(masks[t - 1], masks[t]) if self.mask_motion and masks is not None else None
+            if shift is None:
+                nxt, st_f, _ = cv2.calcOpticalFlowPyrLK(gray[t - 1], gray[t], prev, None, **params)
+                back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray[t], gray[t - 1], nxt, None, **params)
+            else:
+                guided = dict(params, maxLevel=self.guided_levels, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+                nxt, st_f, _ = cv2.calcOpticalFlowPyrLK(gray[t - 1], gray[t], prev, prev + shift, **guided)
+                back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray[t], gray[t - 1], nxt, nxt - shift, **guided)
             fb = np.linalg.norm(back.reshape(-1, 2) - prev.reshape(-1, 2), axis=1)
             nxt = nxt.reshape(-1, 2)
             ok = (st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb < self.fb_threshold)
@@ -150,6 +164,15 @@ class LucasKanadeTracker:
         pixels, visible = self.track_2d(video.rgb, queries, support_masks)
         return lift_tracks(pixels, visible, depth, video.intrinsics, video.camera_to_world(),
                            support_masks=support_masks, half=self.depth_half, fps=video.fps)
+
+
+def _mask_shift(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """(2,) float32 shift [px] (x, y) of the mask centroid from ``a`` to ``b``; None if either is empty."""
+    ya, xa = np.nonzero(a)
+    yb, xb = np.nonzero(b)
+    if len(xa) == 0 or len(xb) == 0:
+        return None
+    return np.array([xb.mean() - xa.mean(), yb.mean() - ya.mean()], np.float32)
 
 
 def lift_tracks(pixels: np.ndarray, visible: np.ndarray, depth: np.ndarray, intrinsics: np.ndarray,

@@ -12,6 +12,7 @@ flow:
   track_grid: 48
   min_visible: 0.3
   reseed: 0.5
+  track_mask_motion: true
 rigid:
   approach_height: 0.10
   steps_per_waypoint: 2
