@@ -1,5 +1,7 @@
 """Mask-guided LK: a small object moving 10-20 px a frame over a textured background."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -53,3 +55,15 @@ def test_mask_motion_without_masks_is_the_plain_search_and_bad_levels_are_refuse
     np.testing.assert_array_equal(a[0], b[0])
     with pytest.raises(ValueError, match="guided_levels"):
         LucasKanadeTracker(levels=2, guided_levels=3)
+
+
+def test_the_config_key_reaches_the_runners_tracker():
+    from physflow.config import TaskConfig, load_config
+    from physflow.run_task import flow_generator
+
+    cfg = TaskConfig.model_validate({"task": "PhysflowHangMug-v1", "flow": {"track_mask_motion": True, "reseed": 0.5}})
+    tracker = flow_generator(cfg, source=None).tracker
+    assert tracker.mask_motion and tracker.reseed == 0.5
+    assert not flow_generator(TaskConfig.model_validate({"task": "PhysflowHangMug-v1"}), None).tracker.mask_motion
+    configs = Path(__file__).resolve().parents[1] / "tasks" / "configs"
+    assert all(load_config(configs / f"hang_mug_{r}.yaml").flow.track_mask_motion for r in ("panda", "spot"))
