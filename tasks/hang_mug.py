@@ -33,6 +33,7 @@ class HangMugEnv(RigidTaskEnv):
     TASK_ID = "PhysflowHangMug-v1"
     INSTRUCTION = "hang the mug on the rack"
     OBJECT_NAME = "mug"
+    INSERTION = True  # the ring threads the peg from the last via on
     # High (~60 deg down) from the front-left: the mug lifted 30 cm over the post stays in the image
     # and its turn about z is close to an in-image rotation, so rim, inside and handle stay tracked
     # (from the shared front-right view it leaves the image). From the left the resting arm hides

@@ -33,6 +33,7 @@ class RigidTaskEnv(PhysflowTaskEnv):
 
     OBJECT_KIND = "rigid"
     REST_SPEED = 0.03  # m/s (and rad/s): "at rest" below this
+    INSERTION = False  # the last via is a pre-insertion pose (see RigidGoal)
 
     def set_object_pose(self, position, quaternion_wxyz) -> None:
         """Place the task object kinematically (zero velocity, no physics step); world frame, wxyz."""
@@ -42,7 +43,8 @@ class RigidTaskEnv(PhysflowTaskEnv):
         return self.actor_seg_ids(self.obj)
 
     def _goal(self) -> RigidGoal:
-        return RigidGoal(start=self.actor_pose(self.obj), goal=self._goal_pose(), via=tuple(self._via_poses()))
+        return RigidGoal(start=self.actor_pose(self.obj), goal=self._goal_pose(), via=tuple(self._via_poses()),
+                         insertion=self.INSERTION)
 
     def _goal_pose(self) -> Pose:
         raise NotImplementedError

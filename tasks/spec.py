@@ -88,11 +88,16 @@ class Box:
 
 @dataclass(frozen=True)
 class RigidGoal:
-    """Rigid object: current pose, goal pose, and via poses the motion should pass (in order)."""
+    """Rigid object: current pose, goal pose, and via poses the motion should pass (in order).
+
+    ``insertion``: the path from the last via to the goal threads the object onto something (the
+    mug's ring onto the peg), so that via is a precise pre-insertion pose, not a waypoint to vary.
+    """
 
     start: Pose
     goal: Pose
     via: tuple[Pose, ...] = ()
+    insertion: bool = False
 
 
 @dataclass(frozen=True)

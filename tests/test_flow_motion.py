@@ -73,6 +73,25 @@ def test_rigid_candidates_natural_reach_goal_and_implausible_do_not():
         rigid_candidates(start, goal, via, 41, count=1, implausible=("melt",))
 
 
+def test_rigid_candidates_keep_an_insertions_last_via_and_end_at_the_goal():
+    """The hang mug's geometry: carried over the peg's tip, lowered in front of it, then slid back
+    onto it (against the carry's direction, where the sideways bulge once reached the goal)."""
+    start = pose_matrix([0.0, -0.1, 0.0], [1, 0, 0, 0])
+    goal = pose_matrix([0.08, 0.06, 0.20], [1, 0, 0, 0])
+    pre = pose_matrix([0.08, 0.14, 0.23], [1, 0, 0, 0])
+    via = [pose_matrix([0.0, -0.1, 0.36], [1, 0, 0, 0]), pose_matrix([0.08, 0.14, 0.36], [1, 0, 0, 0]), pre]
+    for insertion in (False, True):
+        cands = rigid_candidates(start, goal, via, 81, count=4, insertion=insertion, seed=2)
+        misses = []
+        for c in cands:
+            np.testing.assert_allclose(c.object_poses[-1][:3, 3], goal[:3, 3], atol=1e-9)
+            misses.append(np.linalg.norm(c.object_poses[:, :3, 3] - pre[:3, 3], axis=1).min())
+        if insertion:  # every candidate passes the pre-insertion pose (to a frame's step)
+            assert max(misses) < 0.01
+        else:  # raised by up to 3 cm
+            assert max(misses) > 0.01
+
+
 def test_drawer_candidates():
     cands = joint_candidates(0.0, 0.15, 41, count=2, implausible=IMPLAUSIBLE_KINDS, seed=1)
     assert [c.label for c in cands] == ["natural-0", "natural-1", "jump", "wrong_way"]

@@ -53,7 +53,8 @@ def skip_ahead(values: np.ndarray, rng: np.random.Generator, skip_fraction: floa
 
 def rigid_candidates(start: np.ndarray, goal: np.ndarray, via: list[np.ndarray], frame_count: int, *,
                      count: int, implausible: tuple[str, ...] = (), table_height: float = 0.0,
-                     keyframes: np.ndarray | None = None, seed: int = 0) -> list[CandidateMotion]:
+                     keyframes: np.ndarray | None = None, insertion: bool = False,
+                     seed: int = 0) -> list[CandidateMotion]:
     """``count`` natural variations of start -> via... -> goal, then one per ``implausible`` kind.
 
     Args:
@@ -61,6 +62,12 @@ def rigid_candidates(start: np.ndarray, goal: np.ndarray, via: list[np.ndarray],
             the path lifts, carries and lowers). keyframes: (M, 4, 4) poses that replace the
             generated path entirely (the task config's keyframes); variations then only retime.
         table_height: table top z [m] (``through_table`` sinks the object below it).
+        insertion: the path from the last via to the goal threads the object onto something
+            (a mug's ring onto a peg): the variations leave that via where it is (raised, the
+            ring would meet the peg's knob instead of passing it).
+
+    The variations' sideways bulge is confined to the carry, between the first and the last via
+    (so every natural candidate ends exactly at the goal).
     """
     _check_kinds(implausible)
     rng = np.random.default_rng(seed)
@@ -69,7 +76,7 @@ def rigid_candidates(start: np.ndarray, goal: np.ndarray, via: list[np.ndarray],
         profile = "min-jerk" if i == 0 else str(rng.choice(NATURAL_PROFILES))
         raise_by = 0.0 if i == 0 else float(rng.uniform(0.0, 0.03))
         side = 0.0 if i == 0 else float(rng.uniform(-0.04, 0.04))
-        poses = _rigid_path(start, goal, via, frame_count, profile, raise_by, side, keyframes, rng, i)
+        poses = _rigid_path(start, goal, via, frame_count, profile, raise_by, side, keyframes, rng, i, insertion)
         out.append(CandidateMotion(f"natural-{i}", True, object_poses=poses))
     base = _rigid_path(start, goal, via, frame_count, "min-jerk", 0.0, 0.0, keyframes, rng, 0)
     for kind in implausible:
@@ -94,7 +101,7 @@ def _mirror_xy(pose: np.ndarray, about: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rigid_path(start, goal, via, frame_count, profile, raise_by, side, keyframes, rng, i):
+def _rigid_path(start, goal, via, frame_count, profile, raise_by, side, keyframes, rng, i, insertion=False):
     if keyframes is not None:
         keys = np.asarray(keyframes, dtype=np.float64)
     elif len(via) == 0:
@@ -102,20 +109,22 @@ def _rigid_path(start, goal, via, frame_count, profile, raise_by, side, keyframe
                                      profile=profile)
     else:
         keys = np.stack([start] + [v.copy() for v in via] + [goal])
-        keys[1:-1, 2, 3] += raise_by
-    durations = None
+        keys[1:-2 if insertion else -1, 2, 3] += raise_by
+    durations = segment_lengths(keys)
     if i > 0:  # timing variation: each segment 0.8x to 1.25x its even-speed share
-        length = segment_lengths(keys) + 0.02
-        durations = length * rng.uniform(0.8, 1.25, size=len(length))
+        durations = (durations + 0.02) * rng.uniform(0.8, 1.25, size=len(durations))
     poses = keyframe_path(keys, frame_count, profile=profile, durations=durations)
     if side and len(keys) >= 4:  # bulge the carry (between the first and last via) sideways
         a, b = keys[1][:2, 3], keys[-2][:2, 3]
         travel = b - a
         length = np.linalg.norm(travel)
         if length > 1e-6:
+            bounds = np.cumsum(durations) / durations.sum()
+            s = np.linspace(0.0, 1.0, frame_count)
+            carry = (s >= bounds[0]) & (s <= bounds[-2])  # from reaching the first via to the last
             u = np.clip((poses[:, :2, 3] - a) @ travel / length**2, 0.0, 1.0)
             normal = np.array([-travel[1], travel[0]]) / length
-            poses[:, :2, 3] += side * np.sin(np.pi * u)[:, None] * normal
+            poses[:, :2, 3] += (side * np.sin(np.pi * u) * carry)[:, None] * normal
     return poses
 
 

@@ -59,7 +59,8 @@ class ImaginedTaskVideoSource:
         if spec.object_kind == "rigid":
             return rigid_candidates(goal.start.matrix(), goal.goal.matrix(), [v.matrix() for v in goal.via],
                                     self.frame_count, count=self.count, implausible=self.implausible,
-                                    table_height=spec.table_height, keyframes=self.keyframes, seed=self.seed)
+                                    table_height=spec.table_height, keyframes=self.keyframes,
+                                    insertion=goal.insertion, seed=self.seed)
         if spec.object_kind == "articulated":
             return joint_candidates(goal.start_opening, goal.goal_opening, self.frame_count, count=self.count,
                                     implausible=self.implausible, seed=self.seed)
