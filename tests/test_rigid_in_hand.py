@@ -7,7 +7,7 @@ from test_rigid_executor import _box_observation, _lift_flow
 
 from physflow.plan.in_hand import register_clouds
 from physflow.plan.plan_types import PlanningError
-from physflow.plan.rigid_executor import RigidExecutor, resample_poses
+from physflow.plan.rigid_executor import RigidExecutor, RigidExecutorSettings, resample_poses
 
 
 def _one_sided_box(rng, n=3000):
@@ -157,3 +157,27 @@ def test_side_grasps_approach_horizontally_from_the_robot(panda_plan):
     assert approach @ away > 0.9 and abs(approach[2]) < 0.3
     top = executor.propose_grasps(obs, plan.object_poses)[0]
     assert (top.pose[:3, :3] @ np.array(executor.model.gripper.approach_axis, float))[2] < -0.9
+
+
+def test_grasp_sampling_draws_more_contacts_while_none_survives(monkeypatch):
+    import physflow.plan.rigid_executor as rigid_executor
+    from physflow.plan.grasp import NoGraspError
+
+    obs, _ = _box_observation()
+    real, drawn = rigid_executor.sample_grasps, []
+
+    def scarce(*args, contact_samples, seed, **kw):  # nothing survives below 800 contacts
+        drawn.append((contact_samples, seed))
+        if contact_samples < 800:
+            raise NoGraspError("no grasp: finger collision")
+        return real(*args, contact_samples=contact_samples, seed=seed, **kw)
+
+    monkeypatch.setattr(rigid_executor, "sample_grasps", scarce)
+    motion = np.tile(np.eye(4), (3, 1, 1))
+    assert RigidExecutor("panda").propose_grasps(obs, motion)
+    assert drawn == [(200, 0), (400, 1), (800, 2)]
+    drawn.clear()
+    executor = RigidExecutor("panda", RigidExecutorSettings(grasp_resamples=1))
+    with pytest.raises(NoGraspError, match="finger collision"):
+        executor.propose_grasps(obs, motion)
+    assert drawn == [(200, 0), (400, 1)]

@@ -27,7 +27,9 @@ from physflow.plan.trajopt import TrajectoryOptimizer
 @dataclass(frozen=True)
 class RigidExecutorSettings:
     """Phase lengths in control steps of ``control_dt`` [s]; distances [m]; tolerances
-    (rotation_tolerance_deg None: the robot model's)."""
+    (rotation_tolerance_deg None: the robot model's). Grasp sampling draws
+    ``grasp_contact_samples`` contacts and, while none survives, doubles them up to
+    ``grasp_resamples`` times (Spot's jaw on a 6 mm mug rim: 0 grasps on 3 of 10 seeds at 200)."""
 
     control_dt: float = 0.05
     approach_steps: int = 40
@@ -45,6 +47,8 @@ class RigidExecutorSettings:
     rotation_tolerance_deg: float | None = None
     max_grasps_tried: int = 20
     friction: float = 0.5
+    grasp_contact_samples: int = 200
+    grasp_resamples: int = 2
     bridge_missing_frames: bool = True
     pose_noise_factor: float | None = None
     pose_hold_rotation_below: float = 0.0
@@ -143,9 +147,16 @@ class RigidExecutor:
         else:
             pts, nrm, _ = complete_by_symmetry(pts, nrm)
             preferred = np.array([0.0, 0.0, -1.0]) if approach is None else np.asarray(approach, float)
-        grasps = sample_grasps(pts, nrm, self.model.gripper, table_height=obs.table_height,
-                               friction=self.settings.friction, preferred_approach=preferred,
-                               seed=self.settings.seed)
+        st = self.settings
+        for attempt in range(st.grasp_resamples + 1):
+            try:
+                grasps = sample_grasps(pts, nrm, self.model.gripper, table_height=obs.table_height,
+                                       friction=st.friction, preferred_approach=preferred,
+                                       contact_samples=st.grasp_contact_samples * 2**attempt, seed=st.seed + attempt)
+                break
+            except NoGraspError:
+                if attempt == st.grasp_resamples:
+                    raise
         if not self.model.gripper_symmetric:
             return grasps
         flipped = []
