@@ -25,6 +25,7 @@ from .spec import Box, Pose
 MUG_REGION = ((-0.06, -0.12), (0.04, 0.04))
 RACK_REGION = ((0.08, 0.10), (0.03, 0.03))
 PEG_SLOT = 0.06  # goal position of the ring along the peg [m]
+BEYOND_TIP = 0.05  # the pre-insertion pose: the ring this far beyond the peg's tip [m]
 MIN_BASE_HEIGHT = 0.03
 
 
@@ -67,14 +68,16 @@ class HangMugEnv(RigidTaskEnv):
         return self._mug_pose_for_ring(start + PEG_SLOT * direction - np.array([0, 0, drop]))
 
     def _via_poses(self):
-        """Lifted (30 cm, and 4 cm over the post); over the peg's tip; the ring 3 cm beyond the tip, 6 mm above the peg axis.
-        The straight slide from there to the goal keeps the ring (inner radius 20 mm) within 4 mm
-        of centred on the axis where it passes the knob (r = 13 mm); no segment crosses the rack."""
+        """Lifted (30 cm, and 4 cm over the post); over the peg's tip; the ring 5 cm beyond the tip, 6 mm above the peg axis.
+        The straight slide from there to the goal keeps the ring (inner radius 20 mm) within 3 mm
+        of centred on the axis where it passes the knob (r = 13 mm); no segment crosses the rack.
+        At 3 cm beyond the tip, Spot's arm, trailing its targets by ~8 mm, set the mug down on the
+        knob while lowering it there."""
         start = self.actor_pose(self.obj)
         peg0, direction = peg_frame(self._rack_sapien_pose())
         clear = 0.02 + RACK["post_height"] + 0.04  # the mug's base 4 cm over the post's top
         lift = Pose(np.r_[start.position[:2], max(start.position[2] + 0.30, clear)], start.quaternion_wxyz)
-        before_tip = self._mug_pose_for_ring(peg0 + (RACK["peg_length"] + 0.03) * direction + [0, 0, 0.006])
+        before_tip = self._mug_pose_for_ring(peg0 + (RACK["peg_length"] + BEYOND_TIP) * direction + [0, 0, 0.006])
         above_tip = Pose(np.r_[before_tip.position[:2], max(lift.position[2], before_tip.position[2] + 0.06)],
                          before_tip.quaternion_wxyz)
         return [lift, above_tip, before_tip]
