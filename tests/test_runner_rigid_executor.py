@@ -72,11 +72,13 @@ def test_holding_plan_keeps_the_gripper_closed_after_the_follow_phase():
 
 def test_closed_loop_and_pose_fit_keys_reach_the_executor():
     executor = _weighted_executor("spot_arm", _cfg(pose_noise_factor=2.5, pose_hold_rotation_below=0.6,
-                                                   side_grasp_fallback=True))
+                                                   side_grasp_fallback=True, follow_steps=200))
     st = executor.settings
-    assert (st.pose_noise_factor, st.pose_hold_rotation_below, st.side_grasp_fallback) == (2.5, 0.6, True)
+    assert (st.pose_noise_factor, st.pose_hold_rotation_below, st.side_grasp_fallback, st.follow_steps) == (2.5, 0.6, True, 200)
     default = _weighted_executor("panda", _cfg()).settings
-    assert (default.pose_noise_factor, default.pose_hold_rotation_below, default.side_grasp_fallback) == (None, 0.0, False)
-    for bad in (dict(checkpoint_at=1.0), dict(pose_noise_factor=0.5), dict(pose_hold_rotation_below=1.0)):
+    assert (default.pose_noise_factor, default.pose_hold_rotation_below, default.side_grasp_fallback,
+            default.follow_steps) == (None, 0.0, False, 120)
+    for bad in (dict(checkpoint_at=1.0), dict(pose_noise_factor=0.5), dict(pose_hold_rotation_below=1.0),
+                dict(follow_steps=5)):
         with pytest.raises(ValueError):
             _cfg(**bad)
