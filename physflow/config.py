@@ -112,6 +112,8 @@ class RigidConfig(_Strict):
     re-planned for it (``physflow.run_rigid._replan_rest``; None = open loop).
     side_grasp_fallback (``trajopt``): when no top-down grasp gives a feasible plan, try grasps
     approaching horizontally from the robot (a pour's end pose out of a top grip's reach).
+    more_grasps_fallback (``trajopt``): when no grasp gives a feasible plan, draw grasps again
+    from 4x the contacts and try the new ones (before the side grasps).
     follow_steps (``trajopt``): control steps the follow phase takes (0.05 s each), however many
     frames the flow has: more is slower, and an arm that trails its targets at speed (Spot's,
     by up to 2 cm) trails less.
@@ -132,6 +134,7 @@ class RigidConfig(_Strict):
     mirror_cloud: bool = True
     replan_after_grasp: bool = False
     side_grasp_fallback: bool = False
+    more_grasps_fallback: bool = False
     checkpoint_at: float | None = Field(None, gt=0, lt=1)
     pose_noise_factor: float | None = Field(None, gt=1)
     pose_hold_rotation_below: float = Field(0.0, ge=0, lt=1)

@@ -160,6 +160,7 @@ def _weighted_executor(robot: str, cfg):
     return _Weighted(robot, RigidExecutorSettings(seed=cfg.seed, pose_noise_factor=r.pose_noise_factor,
                                                   pose_hold_rotation_below=r.pose_hold_rotation_below,
                                                   side_grasp_fallback=r.side_grasp_fallback,
+                                                  more_grasps_fallback=r.more_grasps_fallback,
                                                   follow_steps=r.follow_steps))
 
 

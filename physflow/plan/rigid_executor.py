@@ -53,6 +53,7 @@ class RigidExecutorSettings:
     pose_noise_factor: float | None = None
     pose_hold_rotation_below: float = 0.0
     side_grasp_fallback: bool = False
+    more_grasps_fallback: bool = False
     seed: int = 0
 
 
@@ -131,10 +132,11 @@ class RigidExecutor:
         return self._optimizers[key]
 
     # --- perception ---------------------------------------------------------------------------
-    def propose_grasps(self, obs: ExecutorObservation, motion: np.ndarray,
-                       approach: np.ndarray | None = None) -> list[Grasp]:
+    def propose_grasps(self, obs: ExecutorObservation, motion: np.ndarray, approach: np.ndarray | None = None,
+                       *, samples: int | None = None, seed: int | None = None) -> list[Grasp]:
         """Grasps on the observed object, best first (world frame); rigid objects: approaching
-        along ``approach`` (world, default top-down) preferred."""
+        along ``approach`` (world, default top-down) preferred. ``samples``, ``seed``: contacts
+        drawn and sampling seed (default: the settings')."""
         pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
         pts, nrm = estimate_normals(pts, obs.cam_to_world[:3, 3])
         if obs.object_kind == "articulated":
@@ -148,11 +150,13 @@ class RigidExecutor:
             pts, nrm, _ = complete_by_symmetry(pts, nrm)
             preferred = np.array([0.0, 0.0, -1.0]) if approach is None else np.asarray(approach, float)
         st = self.settings
+        samples = st.grasp_contact_samples if samples is None else int(samples)
+        seed = st.seed if seed is None else int(seed)
         for attempt in range(st.grasp_resamples + 1):
             try:
                 grasps = sample_grasps(pts, nrm, self.model.gripper, table_height=obs.table_height,
                                        friction=st.friction, preferred_approach=preferred,
-                                       contact_samples=st.grasp_contact_samples * 2**attempt, seed=st.seed + attempt)
+                                       contact_samples=samples * 2**attempt, seed=seed + attempt)
                 break
             except NoGraspError:
                 if attempt == st.grasp_resamples:
@@ -209,14 +213,17 @@ class RigidExecutor:
         t0 = time.perf_counter()
         reasons = []
         tried = grasps[: 2 * st.max_grasps_tried]
-        fallback = st.side_grasp_fallback and observation.object_kind == "rigid"
+        fallbacks = []  # more grasp candidates, drawn only once all before them failed
+        if st.more_grasps_fallback:
+            fallbacks.append(lambda: self._more_grasps(observation, motion, tried))
+        if st.side_grasp_fallback and observation.object_kind == "rigid":
+            fallbacks.append(lambda: self._side_grasps(observation, motion))
         for k, grasp in enumerate(tried):  # (the list may grow while it is walked)
             segments = self._plan_for_grasp(grasp, ctx)
             if isinstance(segments, str):
                 reasons.append(f"grasp {k} (score {grasp.score:.2f}): {segments}")
-                if k == len(tried) - 1 and fallback:
-                    fallback = False
-                    tried += self._side_grasps(observation, motion)[: 2 * st.max_grasps_tried]
+                while k == len(tried) - 1 and fallbacks:
+                    tried += fallbacks.pop(0)()[: 2 * st.max_grasps_tried]
                 continue
             timings["trajopt"] = time.perf_counter() - t0
             return Plan(m.uid, m.chain.joint_names, segments, grasp, motion, motion @ grasp.pose, timings,
@@ -225,6 +232,18 @@ class RigidExecutor:
             f"no feasible plan for the {m.uid} from {len(tried)} grasp candidates; move the object or the "
             "robot closer, or relax the flow. Per grasp: "
             + " | ".join(reasons[:6] if len(reasons) <= 8 else reasons[:4] + ["..."] + reasons[-3:]))
+
+    def _more_grasps(self, observation: ExecutorObservation, motion: np.ndarray, tried: list[Grasp]) -> list[Grasp]:
+        """Grasps from 4x the contacts (another seed) that are not among ``tried``: a gripper
+        that fits the object only a few ways (Spot's jaw on a mug's rim) may find 1-3 grasps at
+        the usual count, none of whose follows the arm can reach."""
+        st = self.settings
+        try:
+            grasps = self.propose_grasps(observation, motion, samples=4 * st.grasp_contact_samples, seed=st.seed + 100)
+        except NoGraspError:
+            return []
+        seen = [g.pose for g in tried]
+        return [g for g in grasps if all(np.abs(g.pose - p).max() > 1e-6 for p in seen)]
 
     def _side_grasps(self, observation: ExecutorObservation, motion: np.ndarray) -> list[Grasp]:
         """Grasps approaching horizontally from the robot's base towards the object: a top-down

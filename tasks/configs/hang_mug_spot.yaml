@@ -17,4 +17,5 @@ rigid:
   approach_height: 0.10
   steps_per_waypoint: 2
   settle_steps: 10
+  more_grasps_fallback: true
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}
