@@ -181,3 +181,38 @@ def test_grasp_sampling_draws_more_contacts_while_none_survives(monkeypatch):
     with pytest.raises(NoGraspError, match="finger collision"):
         executor.propose_grasps(obs, motion)
     assert drawn == [(200, 0), (400, 1)]
+
+
+def test_more_grasps_fallback_tries_new_grasps_from_more_contacts_once_all_fail(monkeypatch):
+    import physflow.plan.rigid_executor as rigid_executor
+
+    obs, mesh = _box_observation()
+    real, drawn = rigid_executor.sample_grasps, []
+
+    def counted(*args, contact_samples, seed, **kw):
+        drawn.append(contact_samples)
+        return real(*args, contact_samples=contact_samples, seed=seed, **kw)
+
+    monkeypatch.setattr(rigid_executor, "sample_grasps", counted)
+    flow = _lift_flow(mesh, 0.10)
+    executor = RigidExecutor("panda", RigidExecutorSettings(more_grasps_fallback=True))
+    first = executor.propose_grasps(obs, np.tile(np.eye(4), (2, 1, 1)))
+    planned = []
+    real_plan = executor._plan_for_grasp
+
+    def only_new(grasp, ctx):  # every grasp of the first draw is "unreachable"
+        planned.append(grasp)
+        if any(np.allclose(grasp.pose, g.pose) for g in first):
+            return "unreachable"
+        return real_plan(grasp, ctx)
+
+    monkeypatch.setattr(executor, "_plan_for_grasp", only_new)
+    drawn.clear()
+    plan = executor.plan(obs, flow)
+    assert drawn == [200, 800]  # the usual draw, then 4x the contacts
+    assert not any(np.allclose(plan.grasp.pose, g.pose) for g in first)
+    assert len(planned) == len(first) + 1  # the new draw leaves out the grasps already tried
+    off = RigidExecutor("panda")  # without the fallback: the first draw only
+    monkeypatch.setattr(off, "_plan_for_grasp", lambda grasp, ctx: "unreachable")
+    with pytest.raises(PlanningError, match=f"from {len(first)} grasp candidates"):
+        off.plan(obs, flow)
