@@ -18,4 +18,5 @@ rigid:
   steps_per_waypoint: 2
   settle_steps: 10
   more_grasps_fallback: true
+  follow_steps: 200
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}
