@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import time
 from pathlib import Path
 
 import numpy as np
@@ -59,14 +58,13 @@ def seed_results(cfg, seed: int) -> dict:
         gen = flow_generator(variant, src)
         rows = []
         for cand in videos:
-            t0 = time.perf_counter()
+            gen.seconds.clear()
             result = gen.extract(cand, request)
             if result.flow is None:
-                rows.append((float("nan"), 0, time.perf_counter() - t0))
+                rows.append((float("nan"), 0, gen.seconds["track"]))
                 continue
             rows.append((end_error(result.flow, cand.video.object_poses), int(result.flow.visible[-1].sum()),
                          gen.seconds["track"]))
-            gen.seconds.clear()
         out[name] = rows
     return out
 
