@@ -32,14 +32,14 @@ def task_slug(task_id: str) -> str:
 def run_task(task_id: str, seeds: int, natural: int, frames: int, images: Path | None) -> dict:
     import gymnasium as gym
 
-    import physflow.tasks  # noqa: F401  (registers the envs)
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
     from physflow.flow.candidates import IMPLAUSIBLE_KINDS
     from physflow.flow.depth import NoisyRenderedDepth
     from physflow.flow.generator import FlowGenerator
     from physflow.flow.images import draw_flow_image, write_png_atomic
     from physflow.flow.select import GeometricSelector
     from physflow.flow.task_video import ImaginedTaskVideoSource, task_request
-    from physflow.flow.truth import true_surface_motion
+    from flow_truth import true_surface_motion
 
     start = time.perf_counter()
     env = gym.make(task_id, robot_uids="panda", obs_mode="rgb+depth+segmentation")

@@ -22,7 +22,7 @@ import numpy as np
 def end_error(flow, true_poses) -> float:
     """Mean distance [m] at the last frame between the first-frame points moved by the fitted
     and by the true motion."""
-    from physflow.plan.kabsch import poses_from_flow
+    from physflow.plan.rigid.kabsch import poses_from_flow
 
     vis = flow.visible
     pts = np.where(vis[..., None], np.nan_to_num(flow.points), 0.0)
@@ -39,8 +39,8 @@ def end_error(flow, true_poses) -> float:
 def seed_results(cfg, seed: int) -> dict:
     """{setting: [(end error [m], tracks on the last frame, tracking s) per natural candidate]}."""
     from physflow.flow.task_video import task_request
-    from physflow.run_rope import video_source
-    from physflow.run_task import flow_generator, make_env
+    from physflow.run.rope import video_source
+    from physflow.run.runner import flow_generator, make_env
     from physflow.tasks.camera import read_camera
 
     cfg = cfg.with_overrides(seed=seed)
@@ -72,7 +72,7 @@ def seed_results(cfg, seed: int) -> dict:
 def main() -> None:
     from machine import cpu_name
 
-    from physflow.config import load_config
+    from physflow.run.config import load_config
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", type=Path, required=True)

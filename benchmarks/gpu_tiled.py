@@ -207,7 +207,7 @@ def main(argv=None) -> int:
          "--frames", "2" if args.quick else "3", "--min-seconds", "0" if args.quick else "1.0", "--json", st_json])
         if not args.minimal else _compare(args.device, st, st_json, result["command"], (1, 4) if args.quick else (1, 1024)))
 
-    from physflow.sim import backend_warp
+    from physflow.sim.backends import warp as backend_warp
 
     backend_warp.CUDA_DEFAULT_MODE = "tiled"
     mpc_args = ["--budget", "phystwin", "--device", args.device, "--json", os.path.join(args.out, f"mpc_rope_{tag}.json")]

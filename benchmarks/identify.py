@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
 
     from physflow.sim.identify import identify
-    from physflow.sim.identify_synthetic import (initial_guess, recovery_config, recovery_report, recovery_space,
+    from physflow.sim.identify.synthetic import (initial_guess, recovery_config, recovery_report, recovery_space,
                                                  rope_problem)
 
     problem = rope_problem(frames=args.frames, halves_ratio=args.halves)

@@ -7,7 +7,7 @@ and the PhysTwin-MPC planning budget.
 
 ``--budget straighten`` (default): for each seed a light chain (40 particles, 0.4 m, dt 1 ms,
 33 substeps per frame) starts in a random curve; its target flow is the simulated straightening
-pull (``physflow.plan.rope_scenario``). The closed-loop MPC runs once with each cost and reports
+pull (``physflow.plan.deformable.rope_model``). The closed-loop MPC runs once with each cost and reports
 the final mean particle error to the flow's last frame [m], straightness (end-to-end / length),
 success (final error < 1 cm) and seconds per MPC step, with samples x horizon x substeps.
 
@@ -32,9 +32,10 @@ from machine import card_name as machine
 
 
 def straighten(args) -> dict:
-    from physflow.plan.deformable_executor import DeformableExecutor, DeformableMPCConfig
-    from physflow.plan.rope_rollout import GrippedRope
-    from physflow.plan.rope_scenario import make_scenario, straightness
+    from physflow.plan.deformable.executor import DeformableExecutor
+    from physflow.plan.deformable.settings import DeformableMPCConfig
+    from physflow.plan.deformable.rope_rollout import GrippedRope
+    from physflow.plan.deformable.rope_model import end_to_end_ratio, make_scenario
 
     records = {"correspondence": [], "chamfer": []}
     config = None
@@ -54,9 +55,9 @@ def straighten(args) -> dict:
             start_error = np.linalg.norm(log["positions"][0] - goal, axis=1).mean()
             records[cost].append({
                 "seed": seed, "initial_error_m": float(start_error), "final_error_m": float(error),
-                "initial_straightness": straightness(log["positions"][0], scenario.length),
-                "flow_final_straightness": straightness(goal, scenario.length),
-                "final_straightness": straightness(log["positions"][-1], scenario.length),
+                "initial_straightness": end_to_end_ratio(log["positions"][0], scenario.length),
+                "flow_final_straightness": end_to_end_ratio(goal, scenario.length),
+                "final_straightness": end_to_end_ratio(log["positions"][-1], scenario.length),
                 "success": bool(error < 0.01), "steps": int(len(log["actions"])),
                 "seconds_per_step": float(np.mean(log["step_seconds"][1:])),  # first step compiles
             })
@@ -87,8 +88,9 @@ def straighten(args) -> dict:
 
 
 def phystwin_budget(args) -> dict:
-    from physflow.plan.deformable_executor import DeformableExecutor, DeformableMPCConfig
-    from physflow.plan.rope_rollout import RopeObservation
+    from physflow.plan.deformable.executor import DeformableExecutor
+    from physflow.plan.deformable.settings import DeformableMPCConfig
+    from physflow.plan.deformable.rope_rollout import RopeObservation
     from physflow.sim import SimParams, reference_rope
 
     samples, iterations, frames = args.samples or 100, args.iterations or 25, args.frames
@@ -127,7 +129,7 @@ def phystwin_budget(args) -> dict:
 
 
 def _phystwin_gripper():
-    from physflow.plan.gripper import GripperSpec
+    from physflow.plan.deformable.gripper import GripperSpec
 
     return GripperSpec(half_size=0.01, grasp_radius=0.04, max_neighbours=50)  # PhysTwin controller settings
 

@@ -23,7 +23,7 @@ TASKS = ("PhysflowHangMug-v1", "PhysflowInsertBlock-v1", "PhysflowPlaceCup-v1", 
 
 
 def kabsch_section(seeds: int) -> dict:
-    from physflow.plan.kabsch import poses_from_flow
+    from physflow.plan.rigid.kabsch import poses_from_flow
 
     out = {}
     for frac in (0.0, 0.1, 0.3, 0.5):
@@ -55,7 +55,7 @@ def kabsch_section(seeds: int) -> dict:
 
 def _trajopt_case(model, rng, horizon, dt):
     """A reachable start, a 10-20 cm straight end-effector line, a box beside it."""
-    from physflow.plan.collision import Obstacles
+    from physflow.plan.rigid.collision import Obstacles
 
     chain = model.chain
     for _ in range(100):
@@ -75,9 +75,9 @@ def _trajopt_case(model, rng, horizon, dt):
 
 
 def trajopt_section(seeds: int, horizon: int = 50, dt: float = 0.05) -> dict:
-    from physflow.plan.ik import IKError, IKSolver
-    from physflow.plan.robot_models import robot_model
-    from physflow.plan.trajopt import TrajectoryOptimizer
+    from physflow.plan.rigid.ik import IKError, IKSolver
+    from physflow.plan.rigid.robot_models import robot_model
+    from physflow.plan.rigid.trajopt import TrajectoryOptimizer
 
     out = {}
     for uid in ("panda", "spot_arm"):
@@ -118,11 +118,13 @@ def trajopt_section(seeds: int, horizon: int = 50, dt: float = 0.05) -> dict:
 def task_section(tasks, robots, seeds: int) -> dict:
     import gymnasium as gym
 
-    import physflow.tasks  # noqa: F401
-    from physflow.plan.grasp import object_points_from_depth
-    from physflow.plan.plan_types import ExecutorObservation, PlanningError
-    from physflow.plan.reference_flow import reference_flow
-    from physflow.plan.rigid_executor import RigidExecutor, execute_plan
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+    from physflow.plan.rigid.grasp import object_points_from_depth
+    from physflow.plan.types import PlanningError
+    from reference_flow import reference_flow
+    from physflow.plan.rigid.executor import RigidExecutor
+    from physflow.run.joint_plan import execute_plan
+    from physflow.run.observe import executor_observation
 
     out = {}
     for robot in robots:
@@ -134,7 +136,7 @@ def task_section(tasks, robots, seeds: int) -> dict:
             for seed in range(seeds):
                 env.reset(seed=seed)
                 t0 = time.perf_counter()
-                obs = ExecutorObservation.from_env(env)
+                obs = executor_observation(env)
                 pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
                 flow = reference_flow(env.unwrapped.task_spec(), pts, seed=seed)
                 try:

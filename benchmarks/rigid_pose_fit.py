@@ -28,8 +28,8 @@ SETTINGS = {  # name: (noise_factor, hold_rotation_below)
 def first_flow(cfg, seed: int):
     """(ObjectFlow, true object poses (T,4,4)) of the config's first natural candidate."""
     from physflow.flow.task_video import task_request
-    from physflow.run_rope import video_source
-    from physflow.run_task import flow_generator, make_env
+    from physflow.run.rope import video_source
+    from physflow.run.runner import flow_generator, make_env
     from physflow.tasks.camera import read_camera
 
     cfg = cfg.with_overrides(seed=seed)
@@ -49,7 +49,7 @@ def end_errors(flow, true_poses) -> dict:
     """{setting: (xy error [m], rotation error [deg])} at the flow's last frame."""
     from scipy.spatial.transform import Rotation
 
-    from physflow.plan.kabsch import poses_from_flow
+    from physflow.plan.rigid.kabsch import poses_from_flow
 
     vis = flow.visible
     pts = np.where(vis[..., None], np.nan_to_num(flow.points), 0.0)
@@ -70,7 +70,7 @@ def end_errors(flow, true_poses) -> dict:
 def main() -> None:
     from machine import cpu_name
 
-    from physflow.config import load_config
+    from physflow.run.config import load_config
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", type=Path, required=True)

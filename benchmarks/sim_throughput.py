@@ -55,7 +55,7 @@ def newton_frame(mode: str, model):
     """A callable advancing Newton's SolverSemiImplicit on the same springs by one frame."""
     import newton
 
-    from physflow.sim.newton_convert import to_newton_model
+    from physflow.sim.backends.newton_convert import to_newton_model
 
     nm = to_newton_model(model)
     solver = newton.solvers.SolverSemiImplicit(nm)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from physflow.custom_object import deformable_from_mesh, rigid_from_mesh
+from physflow.sim.objects import deformable_from_mesh, rigid_from_mesh
 
 
 def bracket_mesh(path: Path) -> Path:
@@ -50,7 +50,7 @@ def main(argv=None):
           f"after 0.5 s its lowest particle is at z = {lowest * 1e3:.1f} mm")
 
     # Rigid: the bracket moved across the table by the Panda, the whole physflow pipeline.
-    from physflow.custom_task import run_custom_rigid
+    from physflow.run.custom import run_custom_rigid
 
     bracket = rigid_from_mesh(mesh_file, name="bracket", collision="convex", max_hulls=4)
     budget = {"flow": {"candidates": 1, "frame_count": 31, "fps": 12.0,

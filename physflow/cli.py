@@ -6,14 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from physflow.config import ROBOTS
+from physflow.robots import ROBOT_UIDS
 
 
 def _demo(args) -> int:
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING  # no greeting or per-module load lines
-    from physflow.demo_rope import main as demo
+    from physflow.run.demo import main as demo
 
     s = demo(out_dir=args.out, frames=args.frames, device=args.device)
     print(f"rope: {s['particles']} particles, {s['springs']} springs; {s['frames']} frames at {s['fps']:.0f} fps "
@@ -40,7 +40,7 @@ def _config_error(err) -> int:
 
 
 def _run(args) -> int:
-    from physflow.config import ConfigError, load_config
+    from physflow.run.config import ConfigError, load_config
 
     try:
         cfg = load_config(args.config).with_overrides(
@@ -48,8 +48,8 @@ def _run(args) -> int:
     except ConfigError as err:
         return _config_error(err)
     _quiet_libraries()
-    from physflow.run_outputs import summary_table
-    from physflow.run_task import run_task
+    from physflow.run.outputs import summary_table
+    from physflow.run.runner import run_task
 
     results, folder = run_task(cfg, out_dir=None if args.out is None else Path(args.out).resolve(),
                                show_progress=not args.no_progress)
@@ -59,7 +59,7 @@ def _run(args) -> int:
 
 
 def _eval(args) -> int:
-    from physflow.config import ConfigError, load_config
+    from physflow.run.config import ConfigError, load_config
 
     try:
         configs = [load_config(p) for p in args.configs]
@@ -68,7 +68,7 @@ def _eval(args) -> int:
     except ConfigError as err:
         return _config_error(err)
     _quiet_libraries()
-    from physflow.evaluate import evaluate
+    from physflow.run.evaluate import evaluate
 
     report = evaluate(configs, trials=args.trials, out_dir=Path(args.out), first_seed=args.first_seed,
                       show_progress=not args.no_progress)
@@ -101,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run one task config end to end: observe, flow, plan, execute, evaluate")
     run.add_argument("config", help="task config YAML (e.g. tasks/configs/straighten_rope_panda.yaml)")
-    run.add_argument("--robot", choices=ROBOTS, default=None, help="override the config's robot")
+    run.add_argument("--robot", choices=ROBOT_UIDS, default=None, help="override the config's robot")
     run.add_argument("--seed", type=int, default=None, help="override the config's seed")
     run.add_argument("--out", default=None, help="run folder (default: <output_dir>/<task>_<robot>_seed<S>)")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("configs", nargs="+", help="task config YAML files")
     ev.add_argument("--trials", type=int, default=10, help="seeds per config (default: 10)")
     ev.add_argument("--first-seed", type=int, default=0, help="seed of the first trial (default: 0)")
-    ev.add_argument("--robot", choices=ROBOTS, default=None, help="override every config's robot")
+    ev.add_argument("--robot", choices=ROBOT_UIDS, default=None, help="override every config's robot")
     ev.add_argument("--out", default="out/eval", help="evaluation folder; rerunning skips finished trials")
     ev.add_argument("--no-progress", action="store_true", help="no progress bars")
     ev.set_defaults(func=_eval)

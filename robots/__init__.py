@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 ROBOT_UIDS = ("panda", "spot_arm")
+CONTROL_DT = 0.05  # s per control step of both robots in physflow's tasks (20 Hz, ManiSkill's default)
 
 
 @dataclass(frozen=True)

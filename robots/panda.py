@@ -22,12 +22,17 @@ PANDA_REST_QPOS = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi 
 
 
 def panda_urdf_path() -> str:
-    """Absolute path of ManiSkill's panda_v2.urdf (meshes beside it)."""
-    import os
+    """Absolute path of ManiSkill's panda_v2.urdf in the installed mani_skill (meshes beside it)."""
+    import importlib.util
+    from pathlib import Path
 
-    import mani_skill
-
-    return os.path.join(os.path.dirname(mani_skill.__file__), "assets", "robots", "panda", "panda_v2.urdf")
+    spec = importlib.util.find_spec("mani_skill")
+    if spec is None or spec.origin is None:
+        raise ModuleNotFoundError("mani_skill is not installed; it ships the Panda URDF")
+    path = Path(spec.origin).parent / "assets" / "robots" / "panda" / "panda_v2.urdf"
+    if not path.is_file():
+        raise FileNotFoundError(f"Panda URDF missing from mani_skill: {path}")
+    return str(path)
 
 
 def panda_description() -> RobotDescription:

@@ -1,26 +1,29 @@
-"""physflow's ManiSkill3 task envs (NovaFlow's six tasks); importing this registers them.
+"""physflow's ManiSkill3 task envs: NovaFlow's six tasks and a scene for your own rigid object.
 
->>> import gymnasium as gym, physflow.tasks
->>> env = gym.make("PhysflowOpenDrawer-v1", robot_uids="panda", obs_mode="rgb+depth+segmentation")
->>> obs, _ = env.reset(seed=0); spec = env.unwrapped.task_spec()
+Importing this package is cheap (no ManiSkill); ``import physflow.tasks.envs`` registers every
+env with ManiSkill::
 
-``TASK_IDS`` lists every registered id. Each env accepts ``robot_uids="panda"`` or
-``"spot_arm"``; see ``physflow.tasks.spec`` for the ``TaskSpec`` every env exposes and
-``physflow.tasks.camera.read_camera`` for RGB / depth / segmentation / K / pose.
+    >>> import gymnasium as gym, physflow.tasks.envs
+    >>> env = gym.make("PhysflowOpenDrawer-v1", robot_uids="panda", obs_mode="rgb+depth+segmentation")
+    >>> obs, _ = env.reset(seed=0); spec = env.unwrapped.task_spec()
+
+``TASK_IDS`` lists NovaFlow's six tasks, ``CUSTOM_TASK_ID`` the custom-object scene (it needs a
+``custom_object``, so it runs from Python: ``physflow.run.custom.run_custom_rigid``). Each env
+accepts ``robot_uids="panda"`` or ``"spot_arm"``; see ``physflow.tasks.spec`` for the
+``TaskSpec`` every env exposes and ``physflow.tasks.camera.read_camera`` for RGB / depth /
+segmentation / K / pose.
 """
 
-import importlib
-
-TASK_IDS = (
-    "PhysflowHangMug-v1",
-    "PhysflowInsertBlock-v1",
-    "PhysflowPlaceCup-v1",
-    "PhysflowWaterPlant-v1",
-    "PhysflowOpenDrawer-v1",
-    "PhysflowStraightenRope-v1",
-)
-# Modules whose import registers the ids above (mani_skill's @register_env) and the Spot agent.
-_TASK_MODULES = ("hang_mug", "insert_block", "place_cup", "water_plant", "open_drawer", "straighten_rope")
-
-for _name in _TASK_MODULES:
-    importlib.import_module(f"{__name__}.{_name}")
+# registered id -> the module of physflow.tasks whose import registers it
+TASK_MODULES = {
+    "PhysflowHangMug-v1": "hang_mug",
+    "PhysflowInsertBlock-v1": "insert_block",
+    "PhysflowPlaceCup-v1": "place_cup",
+    "PhysflowWaterPlant-v1": "water_plant",
+    "PhysflowOpenDrawer-v1": "open_drawer",
+    "PhysflowStraightenRope-v1": "straighten_rope",
+    "PhysflowCustomRigid-v1": "custom_rigid",
+}
+CUSTOM_TASK_ID = "PhysflowCustomRigid-v1"
+TASK_IDS = tuple(t for t in TASK_MODULES if t != CUSTOM_TASK_ID)
+ROPE_TASK_ID = "PhysflowStraightenRope-v1"

@@ -75,10 +75,9 @@ def mesh_obj_file(verts: np.ndarray, tris: np.ndarray, uvs: np.ndarray) -> str:
     text = "\n".join(lines) + "\n"
     path = os.path.join(_cache_dir(), hashlib.sha1(text.encode()).hexdigest()[:16] + ".obj")
     if not os.path.exists(path):
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        from physflow.files import write_text_atomic
+
+        write_text_atomic(path, text)
     return path
 
 

@@ -21,7 +21,7 @@ from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
 from mani_skill.utils.structs import Pose as MSPose
 
-from physflow.robots import robot_description
+from physflow.robots import CONTROL_DT, robot_description
 from physflow.robots import spot as _spot  # noqa: F401  (registers "spot_arm")
 
 from .spec import Box, Pose, TaskSpec
@@ -71,6 +71,12 @@ class PhysflowTaskEnv(BaseEnv):
         self.layout = LAYOUTS[robot_uids]
         kwargs.setdefault("sim_backend", "physx_cpu")
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    @property
+    def _default_sim_config(self):
+        from mani_skill.utils.structs.types import SimConfig
+
+        return SimConfig(control_freq=round(1.0 / CONTROL_DT))
 
     # ---- cameras -------------------------------------------------------------------------
     @property

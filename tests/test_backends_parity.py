@@ -109,7 +109,7 @@ def test_step_equals_one_substep_frame(systems):
 
 
 def test_taichi_refuses_a_second_arch():
-    from physflow.sim.backend_taichi import init_taichi
+    from physflow.sim.backends.taichi import init_taichi
 
     assert init_taichi(types.SimpleNamespace(is_cuda=False, ordinal=0)) == "cpu"
     with pytest.raises(RuntimeError, match="already initialised on 'cpu'.*cannot also run on 'cuda'"):

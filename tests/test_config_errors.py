@@ -5,7 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from physflow.config import ROBOTS, TASK_IDS, ConfigError, TaskConfig, load_config
+from physflow.robots import ROBOT_UIDS
+from physflow.run.config import ConfigError, TaskConfig, load_config
+from physflow.tasks import TASK_IDS
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "tasks" / "configs"
 
@@ -19,7 +21,7 @@ def _write(tmp_path, text: str, name: str = "cfg.yaml") -> Path:
 def test_every_task_and_robot_has_a_valid_config():
     files = sorted(CONFIG_DIR.glob("*.yaml"))
     pairs = {(load_config(f).task, load_config(f).robot) for f in files}
-    wanted = {(t, r) for t in TASK_IDS if "Custom" not in t for r in ROBOTS}
+    wanted = {(t, r) for t in TASK_IDS for r in ROBOT_UIDS}
     assert pairs == wanted and len(files) == 12
 
 

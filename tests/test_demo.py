@@ -3,7 +3,7 @@
 import imageio.v2 as imageio
 import numpy as np
 
-from physflow.demo_rope import main, simulate_drag
+from physflow.run.demo import main, simulate_drag
 
 
 def test_demo_writes_picture_and_video(tmp_path):

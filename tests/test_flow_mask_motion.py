@@ -58,8 +58,8 @@ def test_mask_motion_without_masks_is_the_plain_search_and_bad_levels_are_refuse
 
 
 def test_the_config_key_reaches_the_runners_tracker():
-    from physflow.config import TaskConfig, load_config
-    from physflow.run_task import flow_generator
+    from physflow.run.config import TaskConfig, load_config
+    from physflow.run.runner import flow_generator
 
     cfg = TaskConfig.model_validate({"task": "PhysflowHangMug-v1", "flow": {"track_mask_motion": True, "reseed": 0.5}})
     tracker = flow_generator(cfg, source=None).tracker

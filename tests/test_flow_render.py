@@ -9,7 +9,7 @@ from physflow.flow.geometry import project, unproject
 from physflow.flow.ground import SegmentationGrounder, ground_tracks
 from physflow.flow.motion import pose_matrix, rigid_pick_place_path
 from physflow.flow.track import LucasKanadeTracker
-from physflow.flow.truth import true_surface_motion
+from flow_truth import true_surface_motion
 
 pytestmark = pytest.mark.render
 

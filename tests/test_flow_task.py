@@ -9,10 +9,10 @@ pytestmark = [pytest.mark.render, pytest.mark.slow]
 def test_imagined_video_in_task_scene_gives_accurate_flow_and_restores_the_scene(tmp_path):
     import gymnasium as gym
 
-    import physflow.tasks  # noqa: F401
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
     from physflow.flow.generator import FlowGenerator
     from physflow.flow.task_video import ImaginedTaskVideoSource, task_request
-    from physflow.flow.truth import true_surface_motion
+    from flow_truth import true_surface_motion
     from physflow.flow.video import VideoCandidate
 
     env = gym.make("PhysflowPlaceCup-v1", robot_uids="panda", obs_mode="rgb+depth+segmentation",

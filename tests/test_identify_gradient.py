@@ -5,9 +5,9 @@ import pytest
 
 from physflow.sim import SimParams
 from physflow.sim.identify import frame_targets, simulate_path
-from physflow.sim.identify_loss import LossWeights
-from physflow.sim.identify_synthetic import rope_problem
-from physflow.sim.identify_tape import FrameTape
+from physflow.sim.identify.loss import LossWeights
+from physflow.sim.identify.synthetic import rope_problem
+from physflow.sim.identify.tape import FrameTape
 
 # the ground lies far below: stick-slip contact is not differentiable, so the check avoids it
 PARAMS = SimParams(dt=2.5e-4, substeps=128, dashpot_damping=100.0, drag_damping=1.5, ground_friction=0.5,

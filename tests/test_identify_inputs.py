@@ -5,10 +5,10 @@ import pytest
 
 from physflow.sim import SimParams
 from physflow.sim.identify import IdentifyConfig, check_gradient_backend, identify, simulate_path
-from physflow.sim.identify_io import IdentifiedFormatError, IdentifiedModel
-from physflow.sim.identify_loss import MotionObservation, ObservationError
-from physflow.sim.identify_params import ParamRange, ParamSpace
-from physflow.sim.identify_synthetic import rope_problem
+from physflow.sim.identify.io import IdentifiedFormatError, IdentifiedModel
+from physflow.sim.identify.loss import MotionObservation, ObservationError
+from physflow.sim.identify.params import ParamRange, ParamSpace
+from physflow.sim.identify.synthetic import rope_problem
 
 PARAMS = SimParams(dt=2.5e-4, substeps=128, dashpot_damping=50.0, drag_damping=1.5, ground_friction=0.5,
                    ground_elasticity=0.3, controller_Y=1e4)

@@ -3,7 +3,7 @@
 import pytest
 
 from physflow.sim.identify import identify
-from physflow.sim.identify_synthetic import (initial_guess, recovery_config, recovery_report, recovery_space,
+from physflow.sim.identify.synthetic import (initial_guess, recovery_config, recovery_report, recovery_space,
                                              rope_problem)
 
 FRAMES = 36  # 1.15 s: drag along the ground, a jerked lift, a hold

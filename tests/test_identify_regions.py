@@ -6,10 +6,10 @@ import pytest
 
 from physflow.sim import SimParams
 from physflow.sim.identify import IdentifyConfig, fit_springs, frame_targets, identify, simulate_path, spring_smoother
-from physflow.sim.identify_loss import LossWeights, tracking_error
-from physflow.sim.identify_params import ParamRange, ParamSpace, StiffnessRegions
-from physflow.sim.identify_synthetic import rope_problem
-from physflow.sim.identify_tape import FrameTape
+from physflow.sim.identify.loss import LossWeights, tracking_error
+from physflow.sim.identify.params import ParamRange, ParamSpace, StiffnessRegions
+from physflow.sim.identify.synthetic import rope_problem
+from physflow.sim.identify.tape import FrameTape
 
 PARAMS = SimParams(dt=2.5e-4, substeps=32, dashpot_damping=100.0, drag_damping=1.5, ground_friction=0.5,
                    ground_elasticity=0.3, controller_Y=1e4, ground_height=-1.0)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from physflow.flow.types import ObjectFlow
-from physflow.plan.correspondence import FlowInputError, build_targets, resample_flow
-from physflow.plan.costs import ChamferCost, CorrespondenceCost, trajectory_array
+from physflow.plan.deformable.correspondence import FlowInputError, build_targets, resample_flow
+from physflow.plan.deformable.costs import ChamferCost, CorrespondenceCost, trajectory_array
 
 H, B, N = 3, 4, 11
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from physflow.plan.cem import ICEM, coloured_noise
-from physflow.plan.mppi import MPPI, mppi_weighted_mean, smooth_noise
-from physflow.plan.planner import make_stepwise_rollout
+from physflow.plan.deformable.cem import ICEM, coloured_noise
+from physflow.plan.deformable.mppi import MPPI, mppi_weighted_mean, smooth_noise
+from physflow.plan.deformable.planner import PlannerSettings, make_stepwise_rollout
 
 DT = 0.1
 TARGET = np.array([1.0, -0.5])
@@ -30,10 +30,11 @@ ROLLOUT = make_stepwise_rollout(point_mass, running, terminal)
 
 
 def make(kind, seed=0):
-    common = dict(horizon=15, action_dim=2, action_low=-1.0, action_high=1.0, iterations=4, seed=seed)
+    settings = PlannerSettings(horizon=15, action_dim=2, action_low=-1.0, action_high=1.0, iterations=4,
+                               num_samples=64, seed=seed)
     if kind == "mppi":
-        return MPPI(ROLLOUT, num_samples=64, noise_sigma=0.6, temperature=0.1, **common)
-    return ICEM(ROLLOUT, num_samples=64, num_elites=8, beta=2.0, **common)
+        return MPPI(ROLLOUT, settings, noise_sigma=0.6, temperature=0.1)
+    return ICEM(ROLLOUT, settings, num_elites=8, beta=2.0)
 
 
 def closed_loop(planner, steps=50):
@@ -58,11 +59,12 @@ def test_point_mass_reaches_target(kind):
 def test_optimise_near_gradient_optimum_and_history_monotone(kind):
     from scipy.optimize import minimize
 
-    common = dict(horizon=15, action_dim=2, action_low=-1.0, action_high=1.0, iterations=12, seed=0)
+    settings = PlannerSettings(horizon=15, action_dim=2, action_low=-1.0, action_high=1.0, iterations=12,
+                               num_samples=64, seed=0)
     if kind == "mppi":
-        planner = MPPI(ROLLOUT, num_samples=64, noise_sigma=0.6, noise_kind="filtered", noise_decay=0.5, **common)
+        planner = MPPI(ROLLOUT, settings, noise_sigma=0.6, noise_kind="filtered", noise_decay=0.5)
     else:
-        planner = ICEM(ROLLOUT, num_samples=64, num_elites=8, beta=2.0, **common)
+        planner = ICEM(ROLLOUT, settings, num_elites=8, beta=2.0)
     result = planner.optimise(np.zeros(4))
     reference = minimize(lambda a: ROLLOUT(np.zeros(4), a.reshape(1, 15, 2)).costs[0], np.zeros(30),
                          bounds=[(-1, 1)] * 30, method="L-BFGS-B").fun
@@ -103,8 +105,8 @@ def test_project_keeps_samples_feasible():
         seen.append(actions.copy())
         return ROLLOUT(x0, actions)
 
-    planner = MPPI(rollout, horizon=5, action_dim=2, action_low=-1, action_high=1, num_samples=16,
-                   iterations=2, noise_sigma=2.0, project=lambda a: np.maximum(a, 0.0))
+    planner = MPPI(rollout, PlannerSettings(horizon=5, action_dim=2, action_low=-1, action_high=1, num_samples=16,
+                                            iterations=2), noise_sigma=2.0, project=lambda a: np.maximum(a, 0.0))
     planner.optimise(np.zeros(4))
     assert all(np.all(a >= 0.0) and np.all(a <= 1.0) for a in seen)
 
@@ -141,21 +143,22 @@ def test_icem_population_shrinks_and_bad_args():
     planner = make("icem")
     assert [planner.population(i) for i in range(4)] == [64, 51, 40, 32]
     with pytest.raises(ValueError, match="num_samples"):
-        ICEM(ROLLOUT, horizon=5, action_dim=2, action_low=-1, action_high=1, num_samples=10, num_elites=8)
+        ICEM(ROLLOUT, PlannerSettings(horizon=5, action_dim=2, action_low=-1, action_high=1, num_samples=10),
+             num_elites=8)
     with pytest.raises(ValueError, match="temperature"):
-        MPPI(ROLLOUT, horizon=5, action_dim=2, action_low=-1, action_high=1, temperature=0.0)
+        MPPI(ROLLOUT, PlannerSettings(horizon=5, action_dim=2, action_low=-1, action_high=1), temperature=0.0)
     with pytest.raises(ValueError, match="action_low"):
-        MPPI(ROLLOUT, horizon=5, action_dim=2, action_low=1, action_high=-1)
+        MPPI(ROLLOUT, PlannerSettings(horizon=5, action_dim=2, action_low=1, action_high=-1))
     with pytest.raises(RuntimeError, match="before optimise"):
         make("mppi").action()
     with pytest.raises(FloatingPointError, match="non-finite"):
-        MPPI(lambda s, a: type(ROLLOUT(s, a))(np.full(a.shape[0], np.nan)), horizon=3, action_dim=2,
-             action_low=-1, action_high=1, iterations=1).optimise(np.zeros(4))
+        MPPI(lambda s, a: type(ROLLOUT(s, a))(np.full(a.shape[0], np.nan)),
+             PlannerSettings(horizon=3, action_dim=2, action_low=-1, action_high=1, iterations=1)).optimise(np.zeros(4))
 
 
 def test_mppi_execute_mean():
-    planner = MPPI(ROLLOUT, horizon=15, action_dim=2, action_low=-1, action_high=1, num_samples=32,
-                   iterations=3, noise_sigma=0.6, execute="mean")
+    planner = MPPI(ROLLOUT, PlannerSettings(horizon=15, action_dim=2, action_low=-1, action_high=1, num_samples=32,
+                                            iterations=3), noise_sigma=0.6, execute="mean")
     result = planner.optimise(np.zeros(4))
     assert np.isnan(result.cost) and result.trajectory is None
     np.testing.assert_array_equal(planner.action(), planner.nominal[0])

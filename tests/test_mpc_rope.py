@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from physflow.plan.correspondence import FlowInputError
-from physflow.plan.deformable_executor import DeformableExecutor, DeformableMPCConfig
-from physflow.plan.gripper import builder_from_model
-from physflow.plan.rope_rollout import GrippedRope, RopeObservation
-from physflow.plan.rope_scenario import make_scenario, straightness
+from physflow.plan.deformable.correspondence import FlowInputError
+from physflow.plan.deformable.executor import DeformableExecutor
+from physflow.plan.deformable.settings import DeformableMPCConfig
+from physflow.plan.deformable.gripper import builder_from_model
+from physflow.plan.deformable.rope_rollout import GrippedRope, RopeObservation
+from physflow.plan.deformable.rope_model import end_to_end_ratio, make_scenario
 
 CI = dict(num_samples=24, iterations=2, horizon=4, frames_per_step=3, max_step=0.04, extra_steps=3)
 
@@ -37,8 +38,8 @@ def test_straightening_reduces_error_by_70_percent(scenarios, seed, planner, cos
     before, after = final_error(log, scenario)
     assert before > 0.04  # the curved start is far from the straightened goal
     assert after < 0.3 * before
-    assert straightness(log["positions"][-1], scenario.length) > 0.93
-    assert straightness(log["positions"][0], scenario.length) < 0.8
+    assert end_to_end_ratio(log["positions"][-1], scenario.length) > 0.93
+    assert end_to_end_ratio(log["positions"][0], scenario.length) < 0.8
     # the executor found the scripted grasp (the end that moves most) and stayed in bounds
     assert executor.targets.grasp_particle == scenario.grasp_particle
     assert np.all(np.abs(log["actions"]) <= CI["max_step"] + 1e-12)
@@ -138,7 +139,7 @@ def test_bad_inputs(scenarios):
 
 
 def test_gripper_yaw_geometry_and_velocities(scenarios):
-    from physflow.plan.gripper import gripper_points
+    from physflow.plan.deformable.gripper import gripper_points
 
     tcp = np.array([0.1, -0.2, 0.05])
     quarter = gripper_points(tcp, np.pi / 2, 0.01) - tcp
@@ -153,7 +154,7 @@ def test_gripper_yaw_geometry_and_velocities(scenarios):
 
 
 def test_project_tcp_path_clips_positions():
-    from physflow.plan.gripper import project_tcp_path
+    from physflow.plan.deformable.gripper import project_tcp_path
 
     deltas = np.array([[[0.0, 0.0, 0.03], [0.0, 0.0, 0.03], [0.01, 0.0, -0.05]]])
     out = project_tcp_path(deltas, np.zeros(3), np.array([-1, -1, 0.0]), np.array([1, 1, 0.04]))

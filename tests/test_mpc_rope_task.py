@@ -3,11 +3,13 @@
 import numpy as np
 import pytest
 
-from physflow.plan.correspondence import CorrespondenceTargets
-from physflow.plan.deformable_executor import DeformableExecutor, DeformableMPCConfig
-from physflow.plan.rope_rollout import GrippedRope
-from physflow.plan.rope_scenario import chain_on_curve, make_scenario, straightening_flow
-from physflow.run_rope import PULL_REGION, pull_direction, pulled_end
+from physflow.plan.deformable.correspondence import CorrespondenceTargets
+from physflow.plan.deformable.executor import DeformableExecutor
+from physflow.plan.deformable.settings import DeformableMPCConfig
+from physflow.plan.deformable.rope_rollout import GrippedRope
+from physflow.plan.deformable.rope_model import chain_on_curve, make_scenario, straightening_flow
+from physflow.run.rope import pulled_end
+from physflow.run.rope_video import PULL_REGION, pull_direction
 from physflow.tasks.rope_coupling import RopeConfig, curve_points, straightness
 
 
@@ -64,7 +66,7 @@ def test_pulled_end_from_the_moves_or_the_leading_end():
 
 
 def test_overhang_grasp_leaves_no_hook():
-    from physflow.run_rope import planning_model
+    from physflow.run.rope import planning_model
 
     class Cfg:
         model_dt, model_stiffness = 0.001, 3000.0

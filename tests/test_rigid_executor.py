@@ -4,9 +4,10 @@ runs in the ManiSkill task envs with the flow of each scene's reference motion (
 import numpy as np
 import pytest
 
-from physflow.plan.ik import rotation_angle
-from physflow.plan.plan_types import ExecutorObservation, PlanningError
-from physflow.plan.rigid_executor import RigidExecutor, resample_poses
+from physflow.plan.rigid.ik import rotation_angle
+from physflow.plan.types import ExecutorObservation, PlanningError
+from physflow.plan.rigid.executor import RigidExecutor
+from physflow.plan.rigid.kabsch import resample_poses
 
 BOX_HALF = np.array([0.025, 0.03, 0.04])
 BOX_CENTRE = np.array([0.0, -0.05, 0.04])  # world; the Panda's base stands at x = -0.615
@@ -109,16 +110,17 @@ def test_degenerate_flow_fails_with_frame(panda_executor):
 def _run_task(task_id, executor, seed=0):
     import gymnasium as gym
 
-    import physflow.tasks  # noqa: F401  (registers the envs)
-    from physflow.plan.grasp import object_points_from_depth
-    from physflow.plan.reference_flow import reference_flow
-    from physflow.plan.rigid_executor import execute_plan
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+    from physflow.plan.rigid.grasp import object_points_from_depth
+    from reference_flow import reference_flow
+    from physflow.run.joint_plan import execute_plan
+    from physflow.run.observe import executor_observation
 
     env = gym.make(task_id, robot_uids=executor.model.uid, obs_mode="none", control_mode="pd_joint_pos",
                    sensor_configs=dict(width=320, height=240))
     try:
         env.reset(seed=seed)
-        obs = ExecutorObservation.from_env(env)
+        obs = executor_observation(env)
         pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
         flow = reference_flow(env.unwrapped.task_spec(), pts, seed=seed)
         plan = executor.plan(obs, flow)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from physflow.plan.rigid_executor import RigidExecutor
+from physflow.plan.rigid.executor import RigidExecutor
 
 
 def test_final_ik_reaches_the_end_of_a_long_turn():

@@ -1,9 +1,11 @@
 """Antipodal grasps: geometry on synthetic clouds, and closing on a box and a cylinder in SAPIEN."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from physflow.plan.grasp import (
+from physflow.plan.rigid.grasp import (
     PANDA_HAND, SPOT_GRIPPER, NoGraspError, complete_by_symmetry, estimate_normals,
     object_points_from_depth, sample_grasps,
 )
@@ -117,7 +119,7 @@ def _grasp_in_sapien(shape: str):
     import sapien
     from mani_skill import ASSET_DIR  # noqa: F401  (makes sure mani_skill's assets are present)
 
-    from physflow.plan.kinematics import panda_urdf_path
+    from physflow.robots.panda import panda_urdf_path
 
     if shape == "box":
         half = [0.025, 0.03, 0.04]
@@ -145,7 +147,7 @@ def _grasp_in_sapien(shape: str):
     obj.set_pose(sapien.Pose([0.5, 0.0, z]))
     loader = scene.create_urdf_loader()
     loader.fix_root_link = True
-    urdf = panda_urdf_path().parent / "panda_v2_gripper.urdf"
+    urdf = Path(panda_urdf_path()).parent / "panda_v2_gripper.urdf"
     hand = loader.load(str(urdf))
     for link in hand.get_links():
         link.disable_gravity = True
@@ -189,7 +191,7 @@ def test_chosen_grasp_closes_on_object_and_lifts_it(shape):
 
 
 def test_swinging_jaw_first_contact_is_the_farthest_point_on_its_arc():
-    from physflow.plan.grasp_collision import swing_first_contact as _swing_first_contact
+    from physflow.plan.rigid.grasp_collision import swing_first_contact as _swing_first_contact
 
     jaw = SPOT_GRIPPER.swing
     # (approach, closing, breadth) in TCP coordinates: two points on the jaw's sweep at one depth;

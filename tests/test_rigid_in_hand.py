@@ -5,9 +5,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 from test_rigid_executor import _box_observation, _lift_flow
 
-from physflow.plan.in_hand import register_clouds
-from physflow.plan.plan_types import PlanningError
-from physflow.plan.rigid_executor import RigidExecutor, RigidExecutorSettings, resample_poses
+from physflow.plan.rigid.closed_loop import split_follow
+from physflow.plan.rigid.in_hand import register_clouds
+from physflow.plan.types import PlanningError
+from physflow.plan.rigid.executor import RigidExecutor, RigidExecutorSettings
+from physflow.plan.rigid.kabsch import resample_poses
 
 
 def _one_sided_box(rng, n=3000):
@@ -69,7 +71,7 @@ def test_replan_after_grasp_follows_the_flow_from_the_pushed_object(panda_plan):
 
 def test_split_follow_pauses_at_the_cut_and_replan_rest_corrects_the_remainder(panda_plan):
     executor, obs, plan = panda_plan
-    split = executor.split_follow(plan, 0.75)
+    split = split_follow(plan, 0.75, executor.settings.hold_steps)
     names = [s.name for s in split.segments]
     assert names == ["approach", "grasp", "close", "follow", "follow_end", "release", "retreat"]
     head, tail, whole = split.segment("follow"), split.segment("follow_end"), plan.segment("follow")
@@ -107,19 +109,20 @@ def test_spot_jaw_push_is_seen_and_the_follow_replanned():
     # that push (vs the simulator's true pose) and re-plan the follow for it.
     import gymnasium as gym
 
-    import physflow.tasks  # noqa: F401  (registers the envs)
-    from physflow.plan.grasp import object_points_from_depth
-    from physflow.plan.plan_types import ExecutorObservation
-    from physflow.plan.reference_flow import reference_flow
-    from physflow.plan.rigid_executor import execute_plan
-    from physflow.run_rigid import _replan_after_grasp
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+    from physflow.plan.rigid.grasp import object_points_from_depth
+    from physflow.plan.types import ExecutorObservation
+    from reference_flow import reference_flow
+    from physflow.run.joint_plan import execute_plan
+    from physflow.run.observe import executor_observation
+    from physflow.run.rigid import _replan_after_grasp
 
     env = gym.make("PhysflowInsertBlock-v1", robot_uids="spot_arm", obs_mode="none", control_mode="pd_joint_pos",
                    sensor_configs=dict(width=640, height=480))
     u = env.unwrapped
     try:
         env.reset(seed=0)
-        seen = ExecutorObservation.from_env(env)
+        seen = executor_observation(env)
         pts = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world)
         executor = RigidExecutor("spot_arm")
         plan = executor.plan(seen, reference_flow(u.task_spec(), pts, seed=0))
@@ -160,8 +163,8 @@ def test_side_grasps_approach_horizontally_from_the_robot(panda_plan):
 
 
 def test_grasp_sampling_draws_more_contacts_while_none_survives(monkeypatch):
-    import physflow.plan.rigid_executor as rigid_executor
-    from physflow.plan.grasp import NoGraspError
+    import physflow.plan.rigid.executor as rigid_executor
+    from physflow.plan.rigid.grasp import NoGraspError
 
     obs, _ = _box_observation()
     real, drawn = rigid_executor.sample_grasps, []
@@ -184,7 +187,7 @@ def test_grasp_sampling_draws_more_contacts_while_none_survives(monkeypatch):
 
 
 def test_more_grasps_fallback_tries_new_grasps_from_more_contacts_once_all_fail(monkeypatch):
-    import physflow.plan.rigid_executor as rigid_executor
+    import physflow.plan.rigid.executor as rigid_executor
 
     obs, mesh = _box_observation()
     real, drawn = rigid_executor.sample_grasps, []

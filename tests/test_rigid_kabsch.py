@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from physflow.plan.kabsch import DegenerateFlowError, kabsch, poses_from_flow, ransac_kabsch
+from physflow.plan.rigid.kabsch import DegenerateFlowError, kabsch, poses_from_flow, ransac_kabsch
 
 
 def _rot_err_deg(a, b):

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from physflow.plan.ik import IKError, IKSolver, rotation_angle
-from physflow.plan.kinematics import KinematicChain, panda_chain, panda_urdf_path
+from physflow.plan.rigid.ik import IKError, IKSolver, rotation_angle
+from physflow.plan.rigid.kinematics import KinematicChain, panda_chain
+from physflow.robots.panda import panda_urdf_path
 
 
 def _spot_urdf():

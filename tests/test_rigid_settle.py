@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from physflow.plan.plan_types import Plan, PlanSegment
-from physflow.plan.rigid_executor import execute_plan
+from physflow.plan.types import Plan, PlanSegment
+from physflow.run.joint_plan import execute_plan
 
 
 class _FakeEnv:

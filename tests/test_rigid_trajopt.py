@@ -3,10 +3,14 @@
 import numpy as np
 import pytest
 
-from physflow.plan.collision import Obstacles, signed_distances, spheres_from_urdf
-from physflow.plan.ik import IKSolver
-from physflow.plan.kinematics import PANDA_HOME, KinematicChain, panda_chain, panda_urdf_path
-from physflow.plan.trajopt import TrajectoryOptimizer
+from physflow.plan.rigid.collision import Obstacles, signed_distances, spheres_from_urdf
+from physflow.plan.rigid.ik import IKSolver
+from physflow.plan.rigid.kinematics import KinematicChain, panda_chain
+from physflow.plan.rigid.trajopt import TrajectoryOptimizer
+from physflow.robots import robot_description
+from physflow.robots.panda import panda_urdf_path
+
+PANDA_HOME = robot_description("panda").home_qpos[:7]
 
 T = 50
 DT = 0.1

@@ -85,7 +85,7 @@ def test_state_roundtrip(rope):
 
 @pytest.mark.slow
 def test_rope_env_500_steps_state_and_success():
-    import physflow.tasks  # noqa: F401
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
 
     env = gym.make("PhysflowStraightenRope-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose")
     u = env.unwrapped

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from physflow.custom_object import (CustomObjectError, connect_springs, deformable_from_points, rigid_from_mesh,
+from physflow.sim.objects import (CustomObjectError, connect_springs, deformable_from_points, rigid_from_mesh,
                                     rigid_from_trimesh, thin_points)
 
 

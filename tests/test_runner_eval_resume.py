@@ -5,9 +5,9 @@ import json
 
 import pytest
 
-import physflow.run_task as run_task_module
-from physflow.config import load_config
-from physflow.evaluate import evaluate, trial_folder
+import physflow.run.runner as run_task_module
+from physflow.run.config import load_config
+from physflow.run.evaluate import evaluate, trial_folder
 
 from test_runner_end_to_end import TINY_ROPE
 

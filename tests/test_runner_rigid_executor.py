@@ -1,11 +1,11 @@
 """The runner's rigid executor choice: control mode, the config's trajopt weights reaching the
-optimiser, and PlanningError -> NovaFlow failure class (fast; full runs: test_runner_end_to_end)."""
+optimiser, and PlanningError's NovaFlow failure class (fast; full runs: test_runner_end_to_end)."""
 
 import numpy as np
 import pytest
 
-from physflow.config import TaskConfig
-from physflow.run_rigid import _planning_failure, _weighted_executor, control_mode_for
+from physflow.run.config import TaskConfig
+from physflow.run.rigid import control_mode_for, rigid_executor
 
 
 def _cfg(**rigid):
@@ -18,7 +18,7 @@ def test_control_mode_follows_the_executor():
 
 
 def test_config_weights_reach_the_trajectory_optimiser():
-    executor = _weighted_executor("panda", _cfg(trajopt_smooth=3.5, trajopt_collision=7.0, trajopt_rest=0.2))
+    executor = rigid_executor("panda", _cfg(trajopt_smooth=3.5, trajopt_collision=7.0, trajopt_rest=0.2))
     opt = executor._optimizer(5, executor.model.arm_spheres)
     w = opt.weights
     assert (w.smooth, w.collision, w.rest) == (3.5, 7.0, 0.2)
@@ -28,7 +28,7 @@ def test_config_weights_reach_the_trajectory_optimiser():
 
 def test_degenerate_flow_is_a_tracking_failure():
     from physflow.flow.types import ObjectFlow
-    from physflow.plan.plan_types import ExecutorObservation, PlanningError
+    from physflow.plan.types import ExecutorObservation, PlanningError
 
     rng = np.random.default_rng(0)
     points = np.repeat(rng.normal(size=(1, 50, 3)), 8, axis=0).astype(np.float32)
@@ -38,28 +38,28 @@ def test_degenerate_flow_is_a_tracking_failure():
     flow = ObjectFlow(points, visible, 8.0, "box", "rigid")
     obs = ExecutorObservation(depth=np.zeros((4, 4)), object_mask=np.zeros((4, 4), bool), K=np.eye(3),
                               cam_to_world=np.eye(4), robot_qpos={}, robot_base=np.eye(4))
-    from physflow.plan.rigid_executor import RigidExecutorSettings
+    from physflow.plan.rigid.executor import RigidExecutorSettings
 
-    executor = _weighted_executor("panda", _cfg())
+    executor = rigid_executor("panda", _cfg())
     executor.settings = RigidExecutorSettings(bridge_missing_frames=False)
     with pytest.raises(PlanningError) as err:
         executor.plan(obs, flow)
     assert "object motion cannot be recovered" in str(err.value)
-    assert _planning_failure(str(err.value)) == "tracking"
+    assert err.value.kind == "tracking"
 
 
-@pytest.mark.parametrize("message, kind", [
-    ("no grasp on the observed object: no antipodal pair", "grasp"),
-    ("the articulated part's flow moves < 1 cm: no direction to pull in", "tracking"),
-    ("no feasible plan for the panda from 40 grasp candidates; move the object", "execution"),
-])
-def test_planning_error_classes(message, kind):
-    assert _planning_failure(message) == kind
+def test_planning_error_kinds():
+    from physflow.plan.types import PlanningError
+
+    assert PlanningError("no feasible plan").kind == "execution"
+    assert PlanningError("no grasp", kind="grasp").kind == "grasp"
+    with pytest.raises(ValueError, match="kind must be one of"):
+        PlanningError("x", kind="typo")
 
 
 def test_holding_plan_keeps_the_gripper_closed_after_the_follow_phase():
-    from physflow.plan.plan_types import Plan, PlanSegment
-    from physflow.run_rigid import _holding_plan
+    from physflow.plan.types import Plan, PlanSegment
+    from physflow.run.rigid import _holding_plan
 
     q = np.arange(12.0).reshape(4, 3)
     segs = [PlanSegment(name, q + i, np.full(4, closed)) for i, (name, closed) in
@@ -71,11 +71,11 @@ def test_holding_plan_keeps_the_gripper_closed_after_the_follow_phase():
 
 
 def test_closed_loop_and_pose_fit_keys_reach_the_executor():
-    executor = _weighted_executor("spot_arm", _cfg(pose_noise_factor=2.5, pose_hold_rotation_below=0.6,
+    executor = rigid_executor("spot_arm", _cfg(pose_noise_factor=2.5, pose_hold_rotation_below=0.6,
                                                    side_grasp_fallback=True, follow_steps=200))
     st = executor.settings
     assert (st.pose_noise_factor, st.pose_hold_rotation_below, st.side_grasp_fallback, st.follow_steps) == (2.5, 0.6, True, 200)
-    default = _weighted_executor("panda", _cfg()).settings
+    default = rigid_executor("panda", _cfg()).settings
     assert (default.pose_noise_factor, default.pose_hold_rotation_below, default.side_grasp_fallback,
             default.follow_steps) == (None, 0.0, False, 120)
     for bad in (dict(checkpoint_at=1.0), dict(pose_noise_factor=0.5), dict(pose_hold_rotation_below=1.0),

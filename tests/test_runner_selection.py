@@ -5,7 +5,7 @@ import numpy as np
 from physflow.flow.generator import CandidateResult, FlowResult
 from physflow.flow.select import GeometricSelector
 from physflow.flow.types import ObjectFlow
-from physflow.run_task import selection_failure
+from physflow.run.runner import selection_failure
 
 
 def _lifted_block(n_tracks: int, seed: int, frames: int = 20, jump: float = 0.0) -> ObjectFlow:

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import physflow.tasks  # noqa: F401  (registers the envs and the "spot_arm" agent)
+import physflow.tasks.envs  # noqa: F401  (registers the envs)
 from physflow.robots import robot_description
 from physflow.robots.spot_urdf import (
     ARM_JOINTS, BASE_JOINTS, GRIPPER_JOINT, STAND_HEIGHT, TCP_IN_WR1, spot_urdf_text, write_spot_urdfs,

@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import physflow.tasks  # noqa: F401  (registers the envs)
+import physflow.tasks.envs  # noqa: F401  (registers the envs)
 from physflow.tasks.camera import read_camera
 
 pytestmark = [pytest.mark.render, pytest.mark.slow]

@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import physflow.tasks  # noqa: F401  (registers the envs)
+import physflow.tasks.envs  # noqa: F401  (registers the envs)
 from render_device import render_device_keeper  # noqa: F401  (autouse: one render device per module)
 from physflow.robots import robot_description
 from physflow.tasks import TASK_IDS

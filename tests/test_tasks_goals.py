@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import physflow.tasks  # noqa: F401
+import physflow.tasks.envs  # noqa: F401  (registers the envs)
 from render_device import render_device_keeper  # noqa: F401  (autouse: one render device per module)
 
 pytestmark = pytest.mark.slow

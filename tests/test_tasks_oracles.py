@@ -4,9 +4,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import physflow.tasks  # noqa: F401  (registers the envs)
+import physflow.tasks.envs  # noqa: F401  (registers the envs)
 from render_device import render_device_keeper  # noqa: F401  (autouse: one render device per module)
-from physflow.tasks import oracles
+import task_oracles as oracles
 
 pytestmark = pytest.mark.slow
 

@@ -20,6 +20,12 @@ pytestmark = pytest.mark.skipif(
     reason="no Chromium executable (install Debian's `chromium` package, as scripts/install_system.sh does)")
 
 
+def orange_mask(image: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels of the spring-mass particles' orange (red high, green middle, blue low)."""
+    r, g, b = (image[..., i].astype(np.int32) for i in range(3))
+    return (r > 150) & (r - g > 50) & (g - b > 30)
+
+
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -34,7 +40,7 @@ def _shift(a: np.ndarray, b: np.ndarray) -> float:
 
 def _poll_orange(browser, done, timeout: float = 30.0) -> np.ndarray:
     """Screenshot every 0.5 s until ``done(orange mask)`` or ``timeout``; returns the last mask."""
-    from physflow.viz.browser_check import decode_png, orange_mask
+    from physflow.viz.screenshot import decode_png
 
     deadline = time.monotonic() + timeout
     while True:
@@ -46,8 +52,8 @@ def _poll_orange(browser, done, timeout: float = 30.0) -> np.ndarray:
 
 @pytest.mark.slow  # ~15 s on an idle 2-core CPU (software WebGL), up to ~55 s on a loaded one
 def test_viewer_draws_rope_run_in_headless_chromium(tmp_path):
-    from physflow.viz.browser_check import inspect_viewer, orange_mask
-    from physflow.viz.demo_run import write_demo_rope_run
+    from physflow.viz.screenshot import inspect_viewer
+    from demo_run import write_demo_rope_run
     from physflow.viz.run_files import load_run
     from physflow.viz.viewer import TIMELINE_LABEL, RunViewer
 

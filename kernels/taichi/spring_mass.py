@@ -4,7 +4,7 @@ The twin of ``kernels/warp/spring_mass.py``: the same function names, the same a
 and the same equations (see the docstrings there and in ``kernels/reference.py``). Arrays are
 Taichi ndarrays, flat and world-major (particle index = world * particle_count + i), so one
 compiled kernel serves every model size. Import this module only after ``ti.init`` (the
-backend does it: ``physflow.sim.backend_taichi``).
+backend does it: ``physflow.sim.backends.taichi``).
 
 Differences that the types force:
 - ``eval_particle_collisions`` takes the hashed uniform grid of ``grid.py`` (cell_start,

@@ -3,7 +3,7 @@
 The scatter kernel of ``spring_mass.py`` adds every spring's force to both ends with atomics, so
 on a GPU the summation order (and the last bits) change from run to run. Here a particle walks
 its springs through a CSR adjacency built once from the topology (``offsets`` (N+1,),
-``partner`` and ``entry_spring`` (2S,), see ``physflow.sim.backend_gather.spring_csr``) in a
+``partner`` and ``entry_spring`` (2S,), see ``physflow.sim.backends.gather.spring_csr``) in a
 fixed order: no atomics, bit-for-bit the same on every run. Each spring is evaluated twice
 (once per end), which costs compute but no synchronisation. The force on i is
 ``spring_force(x_i, x_j, ...)``, the very value the scatter kernel adds to i.

@@ -127,8 +127,11 @@ class FlowGenerator:
             result.error = str(err)
         return result
 
-    def generate(self, request: FlowRequest) -> FlowResult:
-        """Run every candidate through the stages and select one; raises if none yields a flow."""
+    def generate(self, request: FlowRequest, *, on_candidate=None) -> FlowResult:
+        """Run every candidate through the stages and select one; raises if none yields a flow.
+
+        on_candidate: called with each ``CandidateResult`` once its stages have run (progress).
+        """
         self.seconds = defaultdict(float)
         results: list[CandidateResult] = []
         stream = iter(self.video.candidates())
@@ -140,6 +143,8 @@ class FlowGenerator:
             results.append(self.extract(candidate, request))
             if results[-1].flow is not None:  # keep what selection and images need, not the video
                 results[-1].tracks = None
+            if on_candidate is not None:
+                on_candidate(results[-1])
         usable = [i for i, r in enumerate(results) if r.flow is not None]
         if not usable:
             reasons = "; ".join(f"{r.label}: {r.error}" for r in results)

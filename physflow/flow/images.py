@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from physflow.flow.geometry import project
-from physflow.atomic_file import write_bytes_atomic
+from physflow.files import write_bytes_atomic
 from physflow.flow.types import ObjectFlow
 
 

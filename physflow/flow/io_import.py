@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from physflow.flow.geometry import project, transform_points
-from physflow.flow.types import FlowFormatError, Tracks3D, write_npz_atomic
+from physflow.files import write_npz_atomic
+from physflow.flow.types import FlowFormatError, Tracks3D
 
 TAPIP3D_KEYS = ("coords", "visibs", "intrinsics", "extrinsics", "query_points")
 VISIBILITY_THRESHOLD = 0.9  # TAPIP3D's visibility cut when visibs are probabilities

@@ -10,7 +10,7 @@ implausible candidates (see :mod:`physflow.flow.candidates`).
 
 from __future__ import annotations
 
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -45,16 +45,23 @@ class ImaginedTaskVideoSource:
         count: natural variations. implausible: kinds from ``IMPLAUSIBLE_KINDS``.
         keyframes: (M, 4, 4) object poses that override the generated rigid path.
         seed: seed of the variations.
+        motions: a callable returning the ``CandidateMotion`` list to render instead of the
+            task's own (e.g. the rope pulled by one end, ``physflow.run.rope_video``).
     """
 
     def __init__(self, env, *, frame_count: int = DEFAULT_FRAME_COUNT, fps: float = DEFAULT_FPS,
-                 count: int = 4, implausible: tuple[str, ...] = (), keyframes=None, seed: int = 0) -> None:
+                 count: int = 4, implausible: tuple[str, ...] = (), keyframes=None, seed: int = 0,
+                 motions: Callable[[], list[CandidateMotion]] | None = None) -> None:
         self.env = getattr(env, "unwrapped", env)
         self.spec = self.env.task_spec()
         self.frame_count, self.fps, self.count = int(frame_count), float(fps), int(count)
         self.implausible, self.keyframes, self.seed = tuple(implausible), keyframes, int(seed)
+        self._motions = motions
 
     def motions(self) -> list[CandidateMotion]:
+        """The candidate motions to render: natural variations, then the implausible kinds."""
+        if self._motions is not None:
+            return self._motions()
         spec, goal = self.spec, self.spec.goal
         if spec.object_kind == "rigid":
             return rigid_candidates(goal.start.matrix(), goal.goal.matrix(), [v.matrix() for v in goal.via],

@@ -85,7 +85,7 @@ class LucasKanadeTracker:
         reseed: 0 (off) or a fraction in (0, 1): when fewer than this share of the tracks alive
             after the last seeding survive (a turning object shows its other side), a new grid
             is seeded on that frame's object mask. Re-seeded tracks start late (not visible
-            before); ``physflow.plan.kabsch.poses_from_flow`` chains them to frame 0.
+            before); ``physflow.plan.rigid.kabsch.poses_from_flow`` chains them to frame 0.
         mask_motion: with masks, each frame's search starts where the object's mask centroid
             moved, over ``guided_levels`` pyramid levels instead of ``levels``. A small object
             moving 10-20 px a frame over a textured background: the coarse levels of an unguided

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from physflow.atomic_file import write_atomic
+from physflow.files import write_npz_atomic
 
 FLOW_FORMAT_VERSION = 1
 OBJECT_KINDS = ("rigid", "articulated", "deformable")
@@ -147,17 +147,6 @@ class ObjectFlow:
                 )
             except FlowFormatError as err:
                 raise FlowFormatError(f"{path}: {err}") from None
-
-
-def write_npz_atomic(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> Path:
-    """Save ``arrays`` as an uncompressed .npz at ``path`` via a temp file and ``os.replace``.
-
-    A crash or an error mid-write leaves no partial file at ``path``.
-    """
-    path = Path(path)
-    if path.suffix != ".npz":
-        raise ValueError(f"{path}: expected a .npz file name")
-    return write_atomic(path, lambda tmp: np.savez(tmp, **arrays))
 
 
 @dataclass(frozen=True)

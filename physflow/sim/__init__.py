@@ -13,5 +13,5 @@ __all__ = [
     "reference_rope", "BuilderError", "SimulationDivergedError",
     "SpringMassTrajectory", "TrajectoryRecorder", "save_state",
 ]
-# System identification lives in physflow.sim.identify (identify, IdentifyConfig) with
-# identify_loss.MotionObservation, identify_params.ParamSpace and identify_io.IdentifiedModel.
+# System identification: physflow.sim.identify (identify, IdentifyConfig, MotionObservation,
+# ParamSpace, IdentifiedModel). Solver backends: physflow.sim.backends.

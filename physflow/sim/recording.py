@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from physflow.npz_file import open_versioned_npz
+from physflow.files import open_versioned_npz
 
 __all__ = ["SIM_TRAJECTORY_FORMAT_VERSION", "SpringMassTrajectory", "TrajectoryFormatError", "TrajectoryRecorder",
            "save_state"]
@@ -118,7 +118,7 @@ class SpringMassTrajectory:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write to ``path`` (.npz) atomically (temp file + rename)."""
-        from physflow.flow.types import write_npz_atomic
+        from physflow.files import write_npz_atomic
 
         return write_npz_atomic(path, {
             "format_version": np.int64(SIM_TRAJECTORY_FORMAT_VERSION),

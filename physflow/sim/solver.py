@@ -98,8 +98,8 @@ _LOADED = False
 def _load_builtin_backends():
     global _LOADED
     if not _LOADED:
-        from . import backend_warp  # noqa: F401  (registers "warp")
+        from .backends import warp  # noqa: F401  (registers "warp")
         # These modules import taichi / newton inside the backend constructors, so registering
         # them here costs nothing until such a backend is requested.
-        from . import backend_gather, backend_newton, backend_taichi  # noqa: F401
+        from .backends import gather, newton, taichi  # noqa: F401
         _LOADED = True

@@ -6,7 +6,7 @@ Modules (nothing heavy is imported here; viser loads only when a viewer starts):
     scene_layers      the viewer's layers: point cloud, flow candidates, spring-mass object, robot
     viewer            RunViewer: the viser app with timeline, play/pause and layer toggles
     cli_view          ``physflow view RUN_DIR_OR_FILE [--port P]``
-    headless_browser, browser_check   headless Chromium over DevTools: the browser test, screenshots
-    demo_run          a recorded rope-straightening run made without the task runner
+    headless_browser  headless Chromium over DevTools
+    screenshot        a viewer page loaded, waited for and measured (``physflow view --screenshot``)
 The spring-mass trajectory file (sim.npz) is ``physflow.sim.recording.SpringMassTrajectory``.
 """

@@ -76,7 +76,7 @@ def run_view(args: argparse.Namespace) -> int:
 def _screenshot(record, args) -> int:
     import socket
 
-    from .browser_check import inspect_viewer, save_png_atomic
+    from .screenshot import inspect_viewer, save_png_atomic
     from .headless_browser import BrowserError
     from .viewer import TIMELINE_LABEL, RunViewer, ViewerInputError
 

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from physflow.atomic_file import write_bytes_atomic
-from physflow.flow.types import FlowFormatError, ObjectFlow, write_npz_atomic
+from physflow.files import write_bytes_atomic, write_npz_atomic
+from physflow.flow.types import FlowFormatError, ObjectFlow
 
 from .robot_trajectory import RobotTrajectory, RobotTrajectoryFormatError
 

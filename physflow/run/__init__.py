@@ -1,0 +1,10 @@
+"""The task runner: everything the ``physflow`` command runs.
+
+The only package that combines ``physflow.flow``, ``physflow.plan`` and ``physflow.tasks``:
+``config`` (TaskConfig from YAML), ``runner`` (one run: observe, flow, plan, execute, evaluate),
+``observe`` (what the robot's camera and joints give the executors), ``rigid`` and ``rope`` (the
+executors wired to the env), ``plants`` (the env-facing TCP driver and the rope plant),
+``joint_plan`` (a joint-space plan executed in the env), ``rope_video`` (the imagined rope
+motions), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``), ``demo`` (the
+simulator alone), ``custom`` (your own rigid object through the pipeline).
+"""

@@ -1,0 +1,105 @@
+"""The rope task in the runner: the MPC's planning model and the closed loop in the env.
+
+The planning model is a chain through the *observed* particles (rest shape = what the camera
+sees), coarser in time than the env's rope (``DeformableConfig.model_dt``) with one model frame
+per ManiSkill control step, so one MPC step is ``env_steps_per_mpc_step`` control steps. The
+imagined rope videos are ``physflow.run.rope_video``'s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from physflow.robots import CONTROL_DT
+
+MAX_STEP_Z = 0.02  # m per MPC step: the imagined pulls rise at most 5 cm in 2.5 s
+LIFT_MARGIN = 0.02  # m the TCP may rise above the flow's highest point
+TAUT_PULL = 0.05  # m the held end is drawn on along the rope after the flow (the dragged rope's bow)
+GRIP_FLOOR = 0.017  # m: the pinch point stays 5 mm above its grasp height, the held particles off the table
+
+
+def planning_model(points: np.ndarray, cfg, ground_height: float):
+    """(builder, SimParams) of a chain through ``points`` (N,3) [m] for ``DeformableConfig`` ``cfg``."""
+    from physflow.plan.deformable.rope_model import chain_on_curve
+    from physflow.sim import SimParams
+
+    substeps = max(1, int(round(CONTROL_DT / cfg.model_dt)))
+    params = SimParams(dt=CONTROL_DT / substeps, substeps=substeps, controller_Y=1e3, ground_friction=0.5,
+                       ground_elasticity=0.0, ground_height=ground_height)
+    return chain_on_curve(np.asarray(points, float), stiffness=cfg.model_stiffness), params
+
+
+def pulled_end(targets, positions: np.ndarray, span: int | None = None) -> int:
+    """The rope end (0 or N - 1) the flow pulls, for the observed particles ``positions`` (N,3).
+
+    With flow pairs near both ends (within ``span`` particles, default N / 8): the end whose
+    pairs move more (mean of each pair's largest displacement from t = 0, where seen). The
+    tracks can cover part of the rope only (then the pairs near one end are all there is, and
+    that end may be the dragged one): the leading end along the pairs' mean displacement,
+    since a pulled rope trails behind the end that pulls it.
+    """
+    count = len(positions)
+    span = max(1, count // 8) if span is None else int(span)
+    seen = (targets.weights > 0) & (targets.weights[:1] > 0)
+    step = np.where(seen[..., None], targets.targets - targets.targets[:1], 0.0)
+    moved = np.linalg.norm(step, axis=2).max(axis=0)
+    index = targets.particle_index.astype(int)
+    near = [np.abs(index - end) <= span for end in (0, count - 1)]
+    if near[0].any() and near[1].any():
+        return 0 if moved[near[0]].mean() >= moved[near[1]].mean() else count - 1
+    last = seen.shape[0] - 1 - np.argmax(seen[::-1], axis=0)  # last step each pair is seen
+    shift = step[last, np.arange(step.shape[1])][:, :2].mean(axis=0)
+    ends = np.asarray(positions, float)[[0, -1], :2]
+    return 0 if ends[0] @ shift >= ends[1] @ shift else count - 1
+
+
+def execute_rope(env, flow, cfg, *, on_step=None, progress=None):
+    """Closed-loop MPC of the env's rope toward ``flow``; returns (ExecutionLog, plant).
+
+    The rope is held by the end the flow moves more (``pulled_end``); ``log.particles_held`` is 0
+    when the gripper closed on none. progress: an optional callable ``(done_steps, total_steps)``.
+    """
+    from physflow.plan.deformable.correspondence import flow_arrays
+    from physflow.plan.deformable.executor import DeformableExecutor
+    from physflow.run.plants import ManiSkillRopePlant
+
+    u = env.unwrapped
+    d = cfg.deformable
+    plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step)
+    obs = plant.observe()
+    builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()))
+    points, visible, _ = flow_arrays(flow)
+    mpc = mpc_config(cfg, u.task_spec().table_height, points[visible], u.rope_config.grasp_radius)
+    executor = DeformableExecutor(builder, flow, config=mpc, params=params)
+    executor.start(obs)
+    # hold the rope by the end the flow moves more: every held particle keeps its initial shape
+    # in the gripper, so a grasp inside the rope leaves a bent tail
+    end = pulled_end(executor.targets, obs.positions)
+    log = executor.run(plant, steps=min(executor.total_steps, d.max_steps), grasp_particle=end, progress=progress)
+    if log.particles_held == 0:
+        return log, plant
+    if TAUT_PULL > 0:
+        plant.pull_taut(TAUT_PULL, low=np.asarray(mpc.workspace_low), high=np.asarray(mpc.workspace_high))
+    if d.release_at_end:
+        plant.set_down()  # a held end dropped from the air lands off the line
+        plant.release()
+    return log, plant
+
+
+def mpc_config(cfg, table_height: float, flow_points: np.ndarray, grasp_radius: float):
+    """The ``DeformableMPCConfig`` of a rope run: the config's ``deformable`` keys, the TCP box
+    over the table (within both arms' reach), no higher than the flow goes (``flow_points``
+    (M,3) its seen points [m]): above the rope the cost hardly sees the height, so a sampled
+    height would random-walk up and the lifted rope sag off the line."""
+    from physflow.plan.deformable.settings import DeformableMPCConfig
+    from physflow.plan.deformable.gripper import GripperSpec
+
+    d = cfg.deformable
+    table = float(table_height)
+    top = max(float(flow_points[:, 2].max()) if len(flow_points) else table, table + 0.03) + LIFT_MARGIN
+    tuned = {k: getattr(d, k) for k in ("planner", "cost", "num_samples", "iterations", "horizon", "max_step",
+                                        "noise_scale", "temperature", "extra_steps")}
+    return DeformableMPCConfig(
+        **tuned, frames_per_step=d.env_steps_per_mpc_step, max_step_z=min(MAX_STEP_Z, d.max_step),
+        workspace_low=(-0.45, -0.45, table + GRIP_FLOOR), workspace_high=(0.35, 0.45, top),
+        gripper=GripperSpec(half_size=0.01, grasp_radius=grasp_radius), release_at_end=False, seed=cfg.seed)

@@ -1,0 +1,105 @@
+"""The imagined rope videos of the rope task: one hand pulling the rope straight by one end.
+
+``rope_motions`` is the planning model (``physflow.run.rope.planning_model``) under a scripted
+pull (``physflow.plan.deformable.rope_model.straightening_flow``), with natural variations
+(which end, how far, how high): a motion one gripper can reproduce, unlike the flow package's
+both-ends motion (``flow.rope_motion: both_ends``). ``video_source`` is the config's embedded
+video source (``physflow.flow.task_video``) with these motions for the rope.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from physflow.run.rope import planning_model
+
+# xy box [m] the pulled end must end in: seen by the sensor camera (beyond x ~0.15 or y ~0.3 the
+# rope leaves its image and the tracks are lost) and within both arms' reach over the table
+# (nearer than ~0.3 m to the Panda's base, x < -0.32, its TCP lags 3-4 cm)
+PULL_REGION = ((-0.32, -0.40), (0.15, 0.28))
+REACH = np.array([1.25, 1.4])  # rope lengths from the far end the pulled end ends at (uniform)
+FLOW_OVERHANG = 0.02  # m the imagined gripper closes beyond the end: straightened, the rope then
+# has no hook (held particles keep their curve; centred on the end: 2 cm hook, measured)
+
+
+def pull_direction(points: np.ndarray, grasp: int, reach: float) -> tuple[np.ndarray, float]:
+    """((2,) unit direction, distance [m] outside ``PULL_REGION``) to pull end ``grasp`` of the
+    rope ``points`` (N,3) [m] along.
+
+    Straight away from the far end unless that ends the pull (``reach`` rope lengths from the
+    far end) outside ``PULL_REGION``: then the smallest turn (15 degree steps, up to 90) that
+    ends inside, else the turn ending nearest to it.
+    """
+    far = points[-1] if grasp < len(points) // 2 else points[0]
+    length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+    away = points[grasp, :2] - far[:2]
+    heading = np.arctan2(away[1], away[0])
+    low, high = np.asarray(PULL_REGION, float)
+    best = (np.inf, None)
+    for turn in sorted(np.deg2rad(np.arange(-90, 91, 15)), key=lambda a: (abs(a), a)):
+        d = np.array([np.cos(heading + turn), np.sin(heading + turn)])
+        goal = far[:2] + reach * length * d
+        outside = float(np.linalg.norm(np.maximum(low - goal, 0) + np.maximum(goal - high, 0)))
+        if outside == 0.0:
+            return d, 0.0
+        best = min(best, (outside, d), key=lambda b: b[0])
+    return best[1], best[0]
+
+
+def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
+    """``CandidateMotion`` list: the planning rope pulled straight, ``cfg_flow.candidates`` variations.
+
+    The end, grasped ``FLOW_OVERHANG`` beyond it, is drawn ``REACH`` (1.25-1.4) rope lengths from
+    the far end, so the whole rope is dragged and lies straight behind it (planning model on the
+    task's curves, 8 seeds: deviation 2-18 mm at 1.3 lengths; at 1.0 the middle keeps its bend,
+    6-7 cm), along ``pull_direction`` (in view and reach).
+    Candidates alternate between the ends whose pull ends inside ``PULL_REGION`` (the nearest
+    one if neither does).
+
+    Implausible kinds are made from the first natural motion: ``through_table`` sinks it by 3 cm,
+    ``jump`` skips ahead mid-way, ``wrong_way`` plays it backwards (rope curling up).
+    """
+    from physflow.flow.candidates import CandidateMotion, skip_ahead
+    from physflow.plan.deformable.rope_model import straightening_flow
+
+    start = np.asarray(spec.goal.start_particles, float)
+    ground = float(start[:, 2].min())
+    builder, params = planning_model(start, cfg_deform, ground)
+    rng = np.random.default_rng(seed)
+    duration = (cfg_flow.frame_count - 1) / cfg_flow.fps
+    motions = []
+    misses = {e: pull_direction(start, e, REACH.mean())[1] for e in (0, len(start) - 1)}
+    ends = [e for e, miss in misses.items() if miss == 0.0] or [min(misses, key=misses.get)]
+    for i in range(cfg_flow.candidates):
+        end = ends[i % len(ends)]
+        lift, reach = float(rng.uniform(0.02, 0.05)), float(rng.uniform(*REACH))
+        positions, _ = straightening_flow(builder, params, grasp_particle=end, duration=duration, lift=lift,
+                                          reach=reach, direction=pull_direction(start, end, reach)[0],
+                                          overhang=FLOW_OVERHANG)
+        idx = np.round(np.linspace(0, len(positions) - 1, cfg_flow.frame_count)).astype(int)
+        motions.append(CandidateMotion(f"natural-{i}", True, particles=positions[idx].astype(np.float64)))
+    base = motions[0].particles
+    for kind in cfg_flow.implausible:
+        if kind == "through_table":
+            sink = np.linspace(0, 0.03, len(base))[:, None, None] * np.array([0, 0, 1.0])
+            motions.append(CandidateMotion(kind, False, particles=base - sink))
+        elif kind == "jump":
+            motions.append(CandidateMotion(kind, False, particles=skip_ahead(base, rng)))
+        else:
+            motions.append(CandidateMotion(kind, False, particles=base[::-1].copy()))
+    return motions
+
+
+def video_source(env, cfg, keyframes=None):
+    """The embedded video source of ``physflow.flow.task_video`` for this config; for the rope
+    with ``flow.rope_motion: one_end`` its motions are :func:`rope_motions`."""
+    from physflow.flow.task_video import ImaginedTaskVideoSource
+
+    spec = env.unwrapped.task_spec()
+    motions = None
+    if spec.object_kind == "deformable" and cfg.flow.rope_motion == "one_end":
+        def motions():
+            return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed)
+    return ImaginedTaskVideoSource(env, frame_count=cfg.flow.frame_count, fps=cfg.flow.fps,
+                                   count=cfg.flow.candidates, implausible=tuple(cfg.flow.implausible),
+                                   keyframes=keyframes, seed=cfg.seed, motions=motions)

@@ -1,0 +1,310 @@
+"""One end-to-end run: observe -> flow candidates -> select -> plan -> execute -> evaluate.
+
+``run_task(cfg)`` makes the task's ManiSkill env, reads the initial observation, generates and
+selects the 3D object flow (``physflow.flow.generator``, or loads ``flow.file``), executes it
+(rope: sampling MPC on the env's spring-mass rope; rigid / drawer: grasp + object-centric TCP
+targets, by trajectory optimisation or the EE controller: ``rigid.executor``) and evaluates the task's success. The run folder (``physflow.viz.run_files`` layout)::
+
+    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config
+    RUN_DIR/images/        flow images of the candidates (candidate_<i>.png)
+    RUN_DIR/video.mp4      the execution seen by the render camera
+    RUN_DIR/plots/         mpc_cost.png (rope), tracking_error.png
+    RUN_DIR/scene.npz, flows/candidate_XX.npz, sim.npz (rope), robot.npz  (for physflow view)
+
+A run folder is complete or absent: everything is written into a hidden sibling folder that is
+renamed into place at the very end; an interrupted run leaves only that ``.<name>.partial-*``.
+Failure classes (NovaFlow's four): ``video`` (the selected candidate is an implausible video),
+``tracking`` (no flow could be extracted, or the selected one is too sparse or degenerate),
+``grasp`` (the gripper holds nothing, or the object does not follow), ``execution`` (everything
+else that missed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+
+
+def run_folder(cfg) -> Path:
+    return Path(cfg.output_dir) / f"{cfg.name}_seed{cfg.seed}"
+
+
+def make_env(cfg, **env_kwargs):
+    """The config's ManiSkill env (RGB-D + segmentation, rgb render). Control: EE delta pose for
+    the rope and the ``ee`` rigid executor, joint positions for the ``trajopt`` one."""
+    import gymnasium as gym
+
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+    from physflow.run.rigid import control_mode_for
+    from physflow.tasks import ROPE_TASK_ID
+
+    w, h = cfg.camera.width, cfg.camera.height
+    mode = "pd_ee_delta_pose" if cfg.task == ROPE_TASK_ID else control_mode_for(cfg)
+    return gym.make(cfg.task, **env_kwargs, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
+                    control_mode=mode, render_mode="rgb_array",
+                    sensor_configs=dict(width=w, height=h),
+                    human_render_camera_configs=dict(width=cfg.execution.video_size, height=cfg.execution.video_size))
+
+
+class _Timer:
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+
+
+def _metrics(info: dict) -> dict:
+    out = {}
+    for k, v in info.items():
+        if k == "success":
+            continue
+        arr = np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v).reshape(-1)
+        if arr.size == 1 and np.isfinite(arr.astype(float)).all():
+            out[k] = float(arr[0]) if arr.dtype.kind == "f" else (bool(arr[0]) if arr.dtype == bool else float(arr[0]))
+    return out
+
+
+def _bar(enabled: bool, total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
+
+
+def flow_generator(cfg, source, image_dir: Path | None = None):
+    """The config's :class:`physflow.flow.generator.FlowGenerator` over a video ``source``."""
+    from physflow.flow.depth import NoisyRenderedDepth
+    from physflow.flow.generator import FlowGenerator
+    from physflow.flow.track import LucasKanadeTracker
+
+    f = cfg.flow
+    return FlowGenerator(source, depth=NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed),
+                         tracker=LucasKanadeTracker(grid=f.track_grid, reseed=f.reseed, mask_motion=f.track_mask_motion),
+                         min_visible=f.min_visible,
+                         min_track_frames=max(3, f.frame_count // 16) if f.reseed > 0 else None,
+                         image_dir=image_dir)
+
+
+def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
+    """(FlowResult or None, selected flow or None, failure class or None, message)."""
+    from physflow.flow.task_video import task_request
+    from physflow.flow.types import FlowFormatError, ObjectFlow
+    from physflow.run.rope_video import video_source
+
+    if cfg.flow.source == "file":
+        with timer("flow_load"):
+            flow = ObjectFlow.load(cfg.flow.file)
+        return None, flow, None, f"flow from {cfg.flow.file}"
+    if keyframes is None and cfg.goal.keyframes is not None:
+        keyframes = np.load(cfg.goal.keyframes)
+    source = video_source(env, cfg, keyframes)
+    bar = _bar(show, cfg.flow.candidates + len(cfg.flow.implausible), "flow candidates")
+    generator = flow_generator(cfg, source, image_dir)
+    try:
+        result = generator.generate(task_request(env, frame), on_candidate=lambda _: bar.update(1))
+    except FlowFormatError as err:
+        return None, None, "tracking", str(err)
+    finally:
+        bar.close()
+        for k, v in generator.seconds.items():
+            timer.seconds[f"flow_{k}"] = timer.seconds.get(f"flow_{k}", 0.0) + v
+    failure, message = selection_failure(result)
+    return result, result.flow, failure, message
+
+
+def selection_failure(result) -> tuple[str | None, str]:
+    """(failure class or None, message) of a FlowResult's selected candidate: ``video`` for an
+    implausible video (selection was fooled). A natural candidate that misses a plausibility
+    check is still executed: the selector picked the least implausible one (a rope flow that kept
+    fewer tracks still guides the MPC; a rigid flow too sparse for Kabsch fails as ``tracking``
+    in the executor)."""
+    chosen = result.candidates[result.selected]
+    if chosen.plausible is False:
+        return "video", f"selected candidate {chosen.label} is an implausible video"
+    return None, f"selected candidate #{result.selected} ({chosen.label})"
+
+
+def _scene_cloud(frame, max_points: int = 20000, seed: int = 0):
+    from physflow.viz.run_files import ScenePointCloud
+
+    valid = frame.depth > 0
+    pts = frame.backproject(valid).astype(np.float32)
+    cols = frame.rgb[valid].astype(np.uint8)
+    if len(pts) > max_points:
+        keep = np.random.default_rng(seed).choice(len(pts), max_points, replace=False)
+        pts, cols = pts[keep], cols[keep]
+    return ScenePointCloud(pts, cols) if len(pts) else None
+
+
+def _execute(env, flow, cfg, recorder, timer, show):
+    """(execution details dict, plot series dict, failure class or None, message)."""
+    kind = env.unwrapped.task_spec().object_kind
+    if kind == "deformable":
+        from physflow.run.rope import execute_rope
+
+        bar = _bar(show, cfg.deformable.max_steps, "MPC steps")
+        with timer("execute"):
+            log, plant = execute_rope(env, flow, cfg, on_step=recorder,
+                                      progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
+        bar.close()
+        held = log.particles_held
+        if held == 0:
+            return {"particles_held": 0}, {}, "grasp", "the gripper closed on no rope particle"
+        arr = log.as_arrays()
+        detail = {"particles_held": held, "mpc_steps": int(len(arr["actions"])),
+                  "mpc_seconds_per_step": float(np.mean(arr["step_seconds"])) if len(arr["step_seconds"]) else 0.0,
+                  "final_tracking_error_m": float(arr["tracking_error"][-1]),
+                  "mean_tcp_error_m": float(np.mean(plant.tcp_error)) if plant.tcp_error else 0.0}
+        steps = np.arange(len(arr["planned_cost"]))
+        plots = {"mpc_cost": {"planned cost": (steps, arr["planned_cost"])},
+                 "tracking_error": {"rope to flow [m]": (np.arange(len(arr["tracking_error"])), arr["tracking_error"]),
+                                    "TCP to command [m]": (np.arange(1, len(plant.tcp_error) + 1), plant.tcp_error)}}
+        return detail, plots, None, "MPC finished"
+    from physflow.run.rigid import execute_rigid
+
+    bar = _bar(show, flow.frame_count, "tracking waypoints")
+    with timer("execute"):
+        ex = execute_rigid(env, flow, cfg, on_step=recorder,
+                           progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
+    bar.close()
+    detail = {"grasp_found": ex.grasp is not None, "object_lag_m": None if np.isnan(ex.object_lag) else ex.object_lag,
+              "mean_tracking_error_m": float(np.mean(ex.tracking_error)) if ex.tracking_error else None,
+              "replanned_after": list(ex.replans)}
+    plots = {"tracking_error": {"TCP to target [m]": (np.arange(len(ex.tracking_error)), ex.tracking_error)}}
+    if ex.grasp is not None:
+        detail["ee_targets"] = ex.ee_targets
+    return detail, plots, ex.failure, ex.message or "executed"
+
+
+def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, env_kwargs: dict | None = None,
+             keyframes=None) -> tuple[dict, Path]:
+    """Run ``cfg`` (a ``TaskConfig``) end to end; returns (results dict, run folder).
+
+    env_kwargs: extra ``gym.make`` arguments (a custom task's object); keyframes: (M,4,4)
+    object poses for the embedded video source, overriding ``goal.keyframes``.
+    """
+    from physflow.run.outputs import StepRecorder, plot_series, write_video
+    from physflow.tasks.camera import read_camera
+
+    final = Path(out_dir) if out_dir is not None else run_folder(cfg)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".{final.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "images").mkdir(parents=True)
+    (tmp / "plots").mkdir()
+    timer = _Timer()
+    env = None
+    try:
+        with timer("setup"):
+            env = make_env(cfg, **(env_kwargs or {}))
+            env.reset(seed=cfg.seed)
+        u = env.unwrapped
+        with timer("observe"):
+            spec = u.task_spec()
+            frame = read_camera(env, spec.camera_name)
+        recorder = StepRecorder(cfg.execution.video, cfg.execution.video_every)
+        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, tmp / "images", timer, show_progress,
+                                                               keyframes)
+        detail, plots = {}, {}
+        if flow is not None and failure in (None, "video"):
+            detail, plots, exec_failure, exec_message = _execute(env, flow, cfg, recorder, timer, show_progress)
+            if failure is None:
+                failure, message = exec_failure, exec_message
+        with timer("evaluate"):
+            info = u.evaluate()
+            success = bool(np.asarray(info["success"].cpu() if hasattr(info["success"], "cpu") else info["success"]).any())
+            metrics = _metrics(info)
+        if success:
+            failure = None
+        elif failure is None:
+            failure = "execution"
+        ee_targets = detail.pop("ee_targets", None)
+        with timer("write"):
+            for name, series in plots.items():
+                plot_series(tmp / "plots" / f"{name}.png", series, title=name.replace("_", " "),
+                            xlabel="step", ylabel="cost" if name == "mpc_cost" else "m", log=name == "mpc_cost")
+            video = write_video(tmp / "video.mp4", recorder.frames, cfg.execution.video_fps)
+            flows = [c.flow for c in flow_result.candidates if c.flow is not None] if flow_result else (
+                [flow] if flow is not None else [])
+            selected = None
+            if flow_result is not None:
+                usable = [i for i, c in enumerate(flow_result.candidates) if c.flow is not None]
+                selected = usable.index(flow_result.selected)
+            elif flows:
+                selected = 0
+            results = {
+                "task": cfg.task, "robot": cfg.robot, "seed": cfg.seed, "success": success,
+                "failure_class": failure, "message": message, "metrics": metrics, "execution": detail,
+                "seconds": {k: round(v, 3) for k, v in timer.seconds.items()},
+                "candidates": [] if flow_result is None else [
+                    {"label": c.label, "plausible": c.plausible, "error": c.error,
+                     "score": None if c.score is None else float(c.score.cost),
+                     "checks": None if c.score is None else list(c.score.reasons) or "passed"}
+                    for c in flow_result.candidates],
+                "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
+            }
+            _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
+        results["seconds"]["write"] = round(timer.seconds["write"], 3)
+        results["seconds"]["total"] = round(sum(v for k, v in timer.seconds.items()), 3)
+        _rewrite_results(tmp, results)
+        _swap_into_place(tmp, final)
+        return results, final
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        if env is not None:
+            env.close()
+
+
+def _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets):
+    from physflow.viz.robot_trajectory import RobotTrajectory
+    from physflow.viz.run_files import write_run
+
+    sim = None
+    if recorder.particles:
+        from physflow.sim.recording import SpringMassTrajectory
+
+        q = np.stack(recorder.particles)
+        springs = np.stack([np.arange(q.shape[1] - 1), np.arange(1, q.shape[1])], 1).astype(np.int32)
+        sim = SpringMassTrajectory(q, springs, fps=20.0, label="rope")
+    robot = None
+    if recorder.qpos:
+        desc = u.robot_description()
+        robot = RobotTrajectory(cfg.robot, str(desc.urdf_path), tuple(desc.qpos_joint_names), np.stack(recorder.qpos),
+                                20.0, u.robot_base_pose().matrix(),
+                                np.zeros((0, 4, 4)) if ee_targets is None else np.asarray(ee_targets))
+    write_run(tmp, results=results, scene=_scene_cloud(frame, seed=cfg.seed), flows=flows, selected_flow=selected,
+              sim=sim, robot=robot)
+
+
+def _rewrite_results(folder: Path, results: dict) -> None:
+    """Replace results.json (adds the write/total seconds) atomically, keeping the viewer's keys."""
+    from physflow.files import write_text_atomic
+
+    path = folder / "results.json"
+    merged = dict(json.loads(path.read_text()), **results)
+    write_text_atomic(path, json.dumps(merged, indent=2, sort_keys=True) + "\n")
+
+
+def _swap_into_place(tmp: Path, final: Path) -> None:
+    """Rename the finished ``tmp`` to ``final``; an older run there is moved aside and removed."""
+    old = None
+    if final.exists():
+        old = final.parent / f".{final.name}.old-{os.getpid()}"
+        os.rename(final, old)
+    os.rename(tmp, final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
