@@ -11,9 +11,7 @@ from physflow.flow.ground import ground_tracks
 from physflow.flow.images import draw_flow_image, write_flow_images
 from physflow.flow.motion import rigid_pick_place_path
 from physflow.flow.render import look_at
-from physflow.flow.select import (
-    GeometricSelector, TargetRegion, VLMSelector, build_vlm_prompt, parse_vlm_choice,
-)
+from physflow.flow.select import GeometricSelector, TargetRegion
 from physflow.flow.track import LucasKanadeTracker, grid_queries, lift_tracks, sample_depth
 
 K = np.array([[400.0, 0, 159.5], [0, 400.0, 119.5], [0, 0, 1]])
@@ -174,7 +172,7 @@ def test_geometric_selector_scores_each_failure():
     assert any("rigidity" in r for r in sel.score(bent).reasons)
 
 
-def test_flow_images_and_vlm_plumbing(tmp_path):
+def test_flow_images(tmp_path):
     tracks, _ = _rigid_tracks()
     flow = ObjectFlow(tracks.points, tracks.visible, 10, "box", "rigid")
     frame = _texture(3)
@@ -182,19 +180,3 @@ def test_flow_images_and_vlm_plumbing(tmp_path):
     assert img.shape == frame.shape and (img != frame).any(axis=2).mean() > 0.005
     paths = write_flow_images(tmp_path, frame, [flow, flow], K, E)
     assert [p.name for p in paths] == ["flow_0.png", "flow_1.png"]
-    prompt = build_vlm_prompt("put the box on the right", 3)
-    assert "#0 to #2" in prompt and "put the box on the right" in prompt
-    assert parse_vlm_choice("I think CHOICE: #2", 3) == 2 and parse_vlm_choice("1", 3) == 1
-    for bad in ("CHOICE: 7", "no idea", "0 or 1"):
-        with pytest.raises(ValueError):
-            parse_vlm_choice(bad, 3)
-
-    class Recorder:  # records what a real endpoint would receive
-        def ask(self, prompt, images):
-            self.prompt, self.images = prompt, list(images)
-            return "CHOICE: 1"
-
-    client = Recorder()
-    choice = VLMSelector(client, "lift the box", tmp_path / "vlm").select([flow, flow], frame, K, E)
-    assert choice == 1 and [p.name for p in client.images] == ["candidate_0.png", "candidate_1.png"]
-    assert all(p.is_file() for p in client.images) and "lift the box" in client.prompt

@@ -118,12 +118,19 @@ def load_tapip3d(path: str | os.PathLike, *, fps: float, layout: str = "time-maj
     if not path.is_file():
         raise FileNotFoundError(f"load_tapip3d: no file {path}")
     with np.load(path, allow_pickle=False) as data:
-        _require(data, path, TAPIP3D_KEYS)
-        coords = np.asarray(data["coords"], dtype=np.float64)
-        visibs = np.asarray(data["visibs"])
-        intr = np.asarray(data["intrinsics"], dtype=np.float64)
-        extr = np.asarray(data["extrinsics"], dtype=np.float64)
-        queries = np.asarray(data["query_points"], dtype=np.float64)
+        return tapip3d_tracks(data, path, fps=fps, layout=layout, frame=frame, image_size=image_size)
+
+
+def tapip3d_tracks(data, where, *, fps: float, layout: str = "time-major", frame: str = "world",
+                   image_size: tuple[int, int] | None = None) -> Tracks3D:
+    """:func:`load_tapip3d` on an opened .npz ``data`` (``where`` names it in errors)."""
+    _require(data, where, TAPIP3D_KEYS)
+    coords = np.asarray(data["coords"], dtype=np.float64)
+    visibs = np.asarray(data["visibs"])
+    intr = np.asarray(data["intrinsics"], dtype=np.float64)
+    extr = np.asarray(data["extrinsics"], dtype=np.float64)
+    queries = np.asarray(data["query_points"], dtype=np.float64)
+    path = where  # the messages below name it
     if intr.ndim != 3 or intr.shape[1:] != (3, 3):
         raise FlowFormatError(f"{path}: intrinsics has shape {intr.shape}, expected (T, 3, 3)")
     if extr.ndim != 3 or extr.shape[1:] != (4, 4):

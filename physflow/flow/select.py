@@ -1,22 +1,25 @@
 """Selection stage: pick the most plausible of N candidate flows (NovaFlow's rejection sampling).
 
-Embedded default: a geometric plausibility scorer — smoothness (no teleporting), rigidity
+A selector implements :class:`FlowSelector`: ``select(flows, request)`` returns a
+:class:`Selection`, which unpacks as ``(best index, scores)``. Embedded default:
+:class:`GeometricSelector`, a plausibility scorer — smoothness (no teleporting), rigidity
 residual for rigid objects, penetration of the table, and agreement with the task's target
-region. For users with a model endpoint: :class:`VLMSelector` writes the numbered flow images,
-builds the prompt and asks a :class:`VLMClient` (an interface to implement; none ships here).
+region. NovaFlow's own choice, a vision-language model looking at numbered flow images, is
+:class:`physflow.flow.vlm.VLMSelector`, which falls back on this one.
 """
 
 from __future__ import annotations
 
-import re
+import copy
 from dataclasses import dataclass, replace
-from pathlib import Path
-from typing import Protocol, Sequence
+from typing import TYPE_CHECKING, Protocol, Sequence
 
 import numpy as np
 
-from physflow.flow.images import write_flow_images
 from physflow.flow.types import ObjectFlow
+
+if TYPE_CHECKING:
+    from physflow.flow.generator import FlowRequest
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,36 @@ class PlausibilityScore:
     reasons: tuple[str, ...]
 
 
+class Selection(tuple):
+    """A selector's verdict: unpacks as ``(best index, scores)``; says how it was reached.
+
+    Attributes: ``index`` (into the flows given), ``scores`` (one :class:`PlausibilityScore`
+    per flow), ``method`` (``"geometric"`` or ``"vlm"``: who decided), ``reason`` (the VLM's own
+    words, or the geometric verdict), ``fallback`` (why the VLM did not decide, or None).
+    A tuple of two with attributes, as ``os.stat_result``: ``best, scores = selector.select(...)``.
+    """
+
+    def __new__(cls, index: int, scores: Sequence[PlausibilityScore], *, method: str, reason: str = "",
+                fallback: str | None = None) -> "Selection":
+        out = super().__new__(cls, (int(index), list(scores)))
+        out.method, out.reason, out.fallback = method, reason, fallback
+        return out
+
+    @property
+    def index(self) -> int:
+        return self[0]
+
+    @property
+    def scores(self) -> list[PlausibilityScore]:
+        return self[1]
+
+
+class FlowSelector(Protocol):
+    """Picks one of the candidate flows of ``request`` (the generator's selection stage)."""
+
+    def select(self, flows: Sequence[ObjectFlow], request: "FlowRequest | None" = None) -> Selection: ...
+
+
 def _kabsch(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Best rigid fit q ~ R p + t of points p (M, 3) onto q (M, 3): (R, t, median residual [m])."""
     pm, qm = p.mean(0), q.mean(0)
@@ -71,8 +104,9 @@ class GeometricSelector:
     """Scores flows by physical plausibility and picks the cheapest plausible one.
 
     Args:
-        table_height: z [m] of the table surface the object must not pass through.
-        target: the target region, or None to skip that term.
+        table_height: z [m] of the table surface the object must not pass through; None: the
+            request's (0 when ``select`` gets no request).
+        target: the target region; None: the request's (none: that term is skipped).
         max_acceleration: [m/s^2] largest median point acceleration of a plausible flow (a hand
             moving an object stays well under 1.5 g; a video that teleports it does not).
         max_rigidity: [m] largest median Kabsch residual (rigid/articulated objects only).
@@ -80,15 +114,17 @@ class GeometricSelector:
         max_target: [m] largest median distance of the final points beyond the target radius.
         object_points: (M, 3) [m] the object's first-frame point cloud (e.g. from the real
             depth); for rigid objects it is carried along the flow's fitted motion, so that a
-            part sinking out of view into the table still counts as penetration.
+            part sinking out of view into the table still counts as penetration. None: the
+            request's.
         min_track_share: see :meth:`select`.
     """
 
-    def __init__(self, table_height: float, target: TargetRegion | None = None, *,
+    def __init__(self, table_height: float | None = None, target: TargetRegion | None = None, *,
                  max_acceleration: float = 15.0, max_rigidity: float = 0.01,
                  max_penetration: float = 0.01, max_target: float = 0.05,
                  object_points: np.ndarray | None = None, min_track_share: float = 0.4) -> None:
-        self.table_height, self.target = float(table_height), target
+        self.table_height = None if table_height is None else float(table_height)
+        self.target = target
         self.min_track_share = float(min_track_share)
         self.object_points = None if object_points is None else np.asarray(object_points, dtype=np.float64)
         self.limits = {"acceleration": max_acceleration, "rigidity": max_rigidity,
@@ -115,7 +151,8 @@ class GeometricSelector:
                 ok = vis[ref] & vis[t]
                 if ok.sum() >= 3:
                     rigidity = max(rigidity, _kabsch(pts[ref, ok], pts[t, ok])[2])
-        penetration = max(0.0, self.table_height - float(min(lowest)))
+        table = 0.0 if self.table_height is None else self.table_height
+        penetration = max(0.0, table - float(min(lowest)))
         target = 0.0
         if self.target is not None:
             from scipy.spatial import cKDTree
@@ -136,13 +173,26 @@ class GeometricSelector:
         cost = float(sum(v / self.limits[k] for k, v in values.items()))
         return PlausibilityScore(acc, rigidity, penetration, target, cost, not reasons, reasons)
 
-    def select(self, flows: Sequence[ObjectFlow]) -> tuple[int, list[PlausibilityScore]]:
-        """Index of the lowest-cost plausible flow (lowest cost overall if none is), and all scores.
+    def for_request(self, request: "FlowRequest") -> "GeometricSelector":
+        """A copy whose unset table height, target and object points are the request's."""
+        out = copy.copy(self)
+        if out.table_height is None:
+            out.table_height = float(request.table_height)
+        if out.target is None:
+            out.target = request.target
+        if out.object_points is None and request.object_points is not None:
+            out.object_points = np.asarray(request.object_points, dtype=np.float64)
+        return out
+
+    def select(self, flows: Sequence[ObjectFlow], request: "FlowRequest | None" = None) -> Selection:
+        """The lowest-cost plausible flow (lowest cost overall if none is), and all scores.
 
         Candidates share the first frame and its query grid, so a flow that kept fewer than
         ``min_track_share`` of the best candidate's tracks lost the object on the way (it
         jumped, vanished or was occluded) and is marked implausible.
         """
+        if request is not None:
+            return self.for_request(request).select(flows)
         if len(flows) == 0:
             raise ValueError("GeometricSelector.select: no candidate flows")
         scores = [self.score(f) for f in flows]
@@ -152,55 +202,7 @@ class GeometricSelector:
                 why = f"kept {f.point_count} tracks < {self.min_track_share:.0%} of {most}"
                 scores[i] = replace(scores[i], plausible=False, reasons=scores[i].reasons + (why,))
         order = sorted(range(len(flows)), key=lambda i: (not scores[i].plausible, scores[i].cost))
-        return order[0], scores
-
-
-class VLMClient(Protocol):
-    """A vision-language model endpoint: answers ``prompt`` about the images, as text.
-
-    Implement this around your model's API (Gemini, GPT-4o, a local VLM); physflow ships none.
-    """
-
-    def ask(self, prompt: str, images: Sequence[Path]) -> str: ...
-
-
-def build_vlm_prompt(instruction: str, candidate_count: int) -> str:
-    """The rejection-sampling prompt for ``candidate_count`` numbered flow images."""
-    if candidate_count < 1:
-        raise ValueError(f"candidate_count: expected >= 1, got {candidate_count}")
-    return (
-        f"The robot's task: \"{instruction.strip()}\".\n"
-        f"You see {candidate_count} images numbered #0 to #{candidate_count - 1}. Each shows the "
-        "first camera frame with the planned motion of the object drawn as coloured tracks: a "
-        "small dot where a point starts, a line along its path, a large dot where it ends.\n"
-        "Pick the candidate whose motion accomplishes the task most plausibly: the object moves "
-        "towards the right goal, stays above the table and clear of other objects, moves "
-        "smoothly without jumps, and keeps its shape if it is rigid.\n"
-        "Answer with the number only, in the form: CHOICE: <number>"
-    )
-
-
-def parse_vlm_choice(reply: str, candidate_count: int) -> int:
-    """The candidate index in a VLM reply (``CHOICE: k`` or a lone number); errors if absent."""
-    m = re.search(r"CHOICE:\s*#?(\d+)", reply, flags=re.IGNORECASE)
-    numbers = [m.group(1)] if m else re.findall(r"#?\b(\d+)\b", reply)
-    if len(numbers) != 1:
-        raise ValueError(f"parse_vlm_choice: no single candidate number in the reply {reply!r}")
-    k = int(numbers[0])
-    if not 0 <= k < candidate_count:
-        raise ValueError(f"parse_vlm_choice: candidate {k} is out of range 0..{candidate_count - 1}")
-    return k
-
-
-class VLMSelector:
-    """Rejection sampling with a VLM: numbered flow images + instruction -> chosen index."""
-
-    def __init__(self, client: VLMClient, instruction: str, image_dir) -> None:
-        self.client, self.instruction, self.image_dir = client, instruction, Path(image_dir)
-
-    def select(self, flows: Sequence[ObjectFlow], first_frames, intrinsics: np.ndarray,
-               world_to_camera: np.ndarray) -> int:
-        paths = write_flow_images(self.image_dir, first_frames, flows, intrinsics, world_to_camera,
-                                  prefix="candidate")
-        reply = self.client.ask(build_vlm_prompt(self.instruction, len(flows)), paths)
-        return parse_vlm_choice(reply, len(flows))
+        best, plausible = order[0], sum(s.plausible for s in scores)
+        verdict = (f"lowest plausibility cost {scores[best].cost:.3g} of {len(flows)} flows "
+                   f"({plausible} plausible)")
+        return Selection(best, scores, method="geometric", reason=verdict)

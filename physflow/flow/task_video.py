@@ -16,7 +16,7 @@ import numpy as np
 
 from physflow.flow.candidates import CandidateMotion, joint_candidates, rigid_candidates
 from physflow.flow.motion import pose_quat_wxyz
-from physflow.flow.types import RGBDVideo
+from physflow.flow.types import Observation, RGBDVideo
 from physflow.flow.video import VideoCandidate
 
 DEFAULT_FRAME_COUNT = 41  # NovaFlow: 41 frames
@@ -129,7 +129,8 @@ def task_request(env, frame=None):
 
     ``frame``: the initial observation's ``CameraFrame`` (read from the env if None). The
     target region is the object's observed points moved to the goal (rigid: goal pose; drawer:
-    goal opening) or the rope's goal particles; robot pixels are left out of calibration.
+    goal opening) or the rope's goal particles; robot pixels are left out of calibration; the
+    observation is the frame's image and camera.
     """
     from physflow.flow.generator import FlowRequest
     from physflow.flow.select import TargetRegion
@@ -155,4 +156,5 @@ def task_request(env, frame=None):
         object_name=spec.object_name, object_kind=spec.object_kind, instruction=spec.instruction,
         reference_depth=frame.depth, table_height=spec.table_height, reference_valid=valid,
         target=TargetRegion(target, radius=0.02), object_points=points if len(points) else None,
+        observation=Observation(frame.rgb, opencv_intrinsics(frame.K), frame.world_to_cam),
     )

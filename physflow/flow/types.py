@@ -278,3 +278,37 @@ class Tracks3D:
     @property
     def track_count(self) -> int:
         return int(self.points.shape[1])
+
+
+@dataclass(frozen=True)
+class Observation:
+    """The robot's real first camera frame: what a video model is conditioned on.
+
+    Attributes:
+        rgb: (H, W, 3) uint8 image.
+        intrinsics: (3, 3) float64 K in OpenCV's pixel convention (pixel centres at integers).
+        world_to_camera: (4, 4) float64 extrinsics of the camera (OpenCV axes).
+    """
+
+    rgb: np.ndarray
+    intrinsics: np.ndarray
+    world_to_camera: np.ndarray
+
+    def __post_init__(self) -> None:
+        rgb = np.asarray(self.rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise FlowFormatError(f"Observation.rgb: expected (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+        k = np.asarray(self.intrinsics, dtype=np.float64)
+        if k.shape != (3, 3) or not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise FlowFormatError(f"Observation.intrinsics: expected a finite (3, 3) K with fx, fy > 0, got {k}")
+        e = np.asarray(self.world_to_camera, dtype=np.float64)
+        if e.shape != (4, 4) or not np.isfinite(e).all():
+            raise FlowFormatError(f"Observation.world_to_camera: expected a finite (4, 4) matrix, got shape {e.shape}")
+        object.__setattr__(self, "rgb", rgb)
+        object.__setattr__(self, "intrinsics", k)
+        object.__setattr__(self, "world_to_camera", e)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(height, width) in pixels."""
+        return int(self.rgb.shape[0]), int(self.rgb.shape[1])

@@ -1,0 +1,167 @@
+"""VLM selection against a local HTTP server answering in the chat-completions format.
+
+The selector must pick the candidate the model names, keep its reason, and let the geometric
+selector decide (logging why) when the model refuses, fails, times out or talks nonsense.
+"""
+
+import base64
+import json
+import logging
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import numpy as np
+import pytest
+
+from novaflow_scene import K, E, box_job, table_depth
+from physflow.flow.external import TrackedCandidate
+from physflow.flow.generator import FlowGenerator, FlowRequest
+from physflow.flow.io_novaflow import DepthImage, TrackerResult
+from physflow.flow.select import GeometricSelector, TargetRegion
+from physflow.flow.vlm import ChatCompletionsClient, VLMSelector, build_vlm_prompt, parse_vlm_choice, parse_vlm_reply
+
+INSTRUCTION = "put the box down on the right"
+
+
+class _Endpoint:
+    """A chat-completions server on 127.0.0.1 (a free port); ``answer`` says how to reply."""
+
+    def __init__(self):
+        endpoint = self
+        self.answer, self.requests = ("text", "CHOICE: 0"), []
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                endpoint.requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
+                kind, value = endpoint.answer
+                if kind == "sleep":
+                    time.sleep(value)
+                    kind, value = "text", "CHOICE: 0"
+                if kind == "status":
+                    self._send(value, b'{"error": {"message": "overloaded"}}')
+                    return
+                if kind == "raw":
+                    self._send(200, value)
+                    return
+                message = {"role": "assistant", "content": value if kind == "text" else None,
+                           "refusal": value if kind == "refusal" else None}
+                reply = {"id": "chatcmpl-1", "object": "chat.completion", "model": body["model"],
+                         "choices": [{"index": 0, "message": message, "finish_reason": "stop"}]}
+                self._send(200, json.dumps(reply).encode())
+
+            def _send(self, code, data):
+                self.send_response(code)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+        self.thread = threading.Thread(target=self.server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def _tracked(label, job):
+    """The box job's true tracks as an external tracker's result in the world frame, scale 1."""
+    result = TrackerResult(job.tracks, np.repeat(K[None], job.tracks.frame_count, 0),
+                           np.repeat(E[None], job.tracks.frame_count, 0), job.masks.shape[1:],
+                           DepthImage(table_depth(), K))
+    return TrackedCandidate(label, "test", tracker=result, masks=job.masks)
+
+
+class _Source:
+    def __init__(self, candidates):
+        self.items = candidates
+
+    def candidates(self):
+        yield from self.items
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Two box motions (the geometric selector prefers #0: it ends on the target), a request."""
+    right, wrong = box_job(goal_xy=(0.08, -0.04), seed=0), box_job(goal_xy=(-0.12, 0.08), seed=1)
+    gen = FlowGenerator(video=None)
+    target = TargetRegion(right.tracks.points[-1][right.on_object], radius=0.02)
+    request = FlowRequest(object_name="box", object_kind="rigid", instruction=INSTRUCTION,
+                          reference_depth=table_depth(), observation=right.observation, target=target)
+    flows = [gen.extract(_tracked(n, j), request).flow for n, j in (("right", right), ("wrong", wrong))]
+    return right, wrong, request, flows
+
+
+def test_prompt_and_reply_parsing():
+    prompt = build_vlm_prompt(INSTRUCTION, 3)
+    assert "#0 to #2" in prompt and INSTRUCTION in prompt and "CHOICE: <number>" in prompt
+    assert parse_vlm_choice("I think CHOICE: #2", 3) == 2 and parse_vlm_choice("1", 3) == 1
+    for bad in ("CHOICE: 7", "no idea", "0 or 1"):
+        with pytest.raises(ValueError):
+            parse_vlm_choice(bad, 3)
+    assert parse_vlm_reply("CHOICE: 1\nREASON: it lands  on\nthe saucer.", 2) == (1, "it lands on the saucer.")
+    assert parse_vlm_reply("Candidate #1, because it stays upright.", 2) == (1, "Candidate #1, because it stays upright.")
+
+
+def test_the_vlm_picks_the_candidate_it_names_and_sees_every_numbered_image(scene, tmp_path, monkeypatch):
+    right, wrong, request, flows = scene
+    assert GeometricSelector().select(flows, request).index == 0
+    with _Endpoint() as ep:
+        ep.answer = ("text", "CHOICE: 1\nREASON: the box ends where the robot can reach it.")
+        client = ChatCompletionsClient(ep.url, "test-vlm", api_key="sk-test", timeout=10)
+        selection = VLMSelector(client, tmp_path / "vlm").select(flows, request)
+    assert (selection.index, selection.method, selection.fallback) == (1, "vlm", None)
+    assert selection.reason == "the box ends where the robot can reach it."
+    best, scores = selection  # unpacks as (best index, scores)
+    assert best == 1 and scores[0].plausible and not scores[1].plausible
+    (sent,) = ep.requests
+    assert sent["path"] == "/v1/chat/completions" and sent["auth"] == "Bearer sk-test"
+    assert sent["body"]["model"] == "test-vlm"
+    parts = sent["body"]["messages"][0]["content"]
+    assert parts[0] == {"type": "text", "text": build_vlm_prompt(INSTRUCTION, 2)}
+    images = [base64.b64decode(p["image_url"]["url"].removeprefix("data:image/png;base64,")) for p in parts[1:]]
+    assert images == [(tmp_path / "vlm" / f"vlm_{i}.png").read_bytes() for i in range(2)] and images[0] != images[1]
+
+
+@pytest.mark.parametrize("answer, why", [
+    (("text", "They all look fine to me."), "no single candidate number"),
+    (("text", "CHOICE: 5"), "candidate 5 is out of range 0..1"),
+    (("refusal", "I can't help with that."), "test-vlm refused: I can't help with that."),
+    (("status", 500), "HTTP 500"),
+    (("raw", b"<html>gateway</html>"), "not a chat-completions answer"),
+    (("sleep", 1.0), "no answer within 0.3 s"),
+])
+def test_nonsense_refusal_errors_and_timeouts_fall_back_on_the_geometric_choice(scene, answer, why, caplog):
+    right, wrong, request, flows = scene
+    with _Endpoint() as ep:
+        ep.answer = answer
+        client = ChatCompletionsClient(ep.url, "test-vlm", timeout=0.3)
+        with caplog.at_level(logging.WARNING, logger="physflow.flow.vlm"):
+            selection = VLMSelector(client).select(flows, request)
+    assert (selection.index, selection.method) == (0, "geometric") and why in selection.fallback
+    assert ep.requests[0]["auth"] is None  # no key configured: no header
+    assert any(why in r.getMessage() and "geometric selector decides" in r.getMessage() for r in caplog.records)
+
+
+def test_the_generator_records_the_vlm_choice_by_candidate_index(scene, tmp_path):
+    right, wrong, request, _ = scene
+    candidates = [_tracked("wrong", wrong), TrackedCandidate("failed", "test", error="job failed"),
+                  _tracked("right", right)]
+    with _Endpoint() as ep:
+        ep.answer = ("text", "CHOICE: 0\nREASON: #0 it is.")
+        selector = VLMSelector(ChatCompletionsClient(ep.url, "m"), tmp_path / "vlm")
+        result = FlowGenerator(_Source(candidates), selector=selector, image_dir=tmp_path / "img").generate(request)
+    assert result.selected == 0 and result.candidates[1].error == "job failed"
+    assert result.selection == {"method": "vlm", "choice": 0, "reason": "#0 it is.", "fallback": None}
+    geometric = FlowGenerator(_Source(candidates)).generate(request)
+    assert geometric.selected == 2 and geometric.selection["method"] == "geometric"
