@@ -50,11 +50,58 @@ class GoalConfig(_Strict):
     keyframes: Optional[Path] = None
 
 
+class NovaFlowConfig(_Strict):
+    """``flow.source: novaflow``: NovaFlow's generator server (``lhy0807/NovaFlow``, ``server/``).
+
+    host, port: where it listens (its default: 5555). candidates: jobs, one per seed ``seed``,
+    ``seed + 1``, ... (NovaFlow: 8, one per GPU), submitted together. timeout [s]: from
+    submission until unfinished jobs are given up. poll_interval [s]: between status rounds;
+    request_timeout [s]: for one reply. use_veo: Veo instead of Wan 2.1. prompt: the video
+    prompt (default: ``instruction``, else the task's). object_prompt: SAM's text prompt
+    (default: the task's object name). goal_image: optional PNG of the goal, sent as the last
+    frame. save: keep every job's files in the run folder's ``novaflow/`` (``flow.source:
+    artifacts`` reads that folder).
+    """
+
+    host: str = "localhost"
+    port: int = Field(5555, ge=1, le=65535)
+    timeout: float = Field(1800.0, gt=0)
+    candidates: int = Field(8, ge=1, le=64)
+    seed: int = Field(42, ge=0)
+    use_veo: bool = False
+    prompt: Optional[str] = None
+    object_prompt: Optional[str] = None
+    goal_image: Optional[Path] = None
+    poll_interval: float = Field(5.0, gt=0)
+    request_timeout: float = Field(30.0, gt=0)
+    save: bool = True
+
+
+class VLMConfig(_Strict):
+    """``flow.selector: vlm``: an OpenAI-compatible chat-completions endpoint picks the flow.
+
+    base_url: the API root (``/chat/completions`` is added). model: its model name.
+    api_key_env: the environment variable holding the API key (None: send no key, e.g. a local
+    server). timeout [s], max_tokens: of one request. When the model refuses, times out or
+    answers nonsense, the geometric selector decides (``physflow.flow.vlm``).
+    """
+
+    base_url: str = "https://api.openai.com/v1"
+    model: str = "gpt-4o"
+    api_key_env: Optional[str] = "OPENAI_API_KEY"
+    timeout: float = Field(60.0, gt=0)
+    max_tokens: int = Field(300, ge=1, le=4096)
+
+
 class FlowConfig(_Strict):
     """Flow generation (NovaFlow's video -> depth -> calibrate -> track -> ground -> select).
 
-    source: ``embedded`` (imagined motions rendered in the task scene) or ``file`` (an
-    ``ObjectFlow`` .npz, e.g. from TAPIP3D via ``physflow.flow.io_import``).
+    source: ``embedded`` (imagined motions rendered in the task scene), ``file`` (an
+    ``ObjectFlow`` .npz, e.g. from TAPIP3D via ``physflow.flow.io_import``), ``novaflow``
+    (NovaFlow's generator server, section ``novaflow``) or ``artifacts`` (the folder
+    ``artifacts``: one subfolder per candidate with the files the NovaFlow client saves,
+    ``physflow.flow.artifacts``). selector: ``geometric`` (plausibility checks) or ``vlm``
+    (section ``vlm``).
     candidates: natural candidate videos; implausible: extra wrong candidates the selector must
     reject (``through_table``, ``jump``, ``wrong_way``). frame_count, fps: video length
     (NovaFlow: 41 frames at 16 fps). depth_scale_error, depth_noise [m]: the embedded depth
@@ -66,10 +113,17 @@ class FlowConfig(_Strict):
     textured background; ``LucasKanadeTracker``'s ``mask_motion``). rope_motion: what the imagined rope video shows:
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
+    With ``novaflow`` and ``artifacts``, ``fps`` is the generated videos' frame rate (Wan 2.1: 16)
+    and ``candidates``, ``implausible``, ``frame_count`` and the depth and tracking keys do not
+    apply (the server's models do that work).
     """
 
-    source: Literal["embedded", "file"] = "embedded"
+    source: Literal["embedded", "file", "novaflow", "artifacts"] = "embedded"
     file: Optional[Path] = None
+    artifacts: Optional[Path] = None
+    selector: Literal["geometric", "vlm"] = "geometric"
+    novaflow: NovaFlowConfig = NovaFlowConfig()
+    vlm: VLMConfig = VLMConfig()
     candidates: int = Field(3, ge=1, le=16)
     implausible: tuple[Literal["through_table", "jump", "wrong_way"], ...] = ()
     frame_count: int = Field(41, ge=4, le=200)
@@ -254,8 +308,38 @@ def validate_config(data: dict, source: Optional[Path] = None) -> TaskConfig:
         updates[section] = getattr(cfg, section).model_copy(update={attr: full})
     if cfg.flow.source == "file" and cfg.flow.file is None:
         raise ConfigError(f"{where}: flow.file: required when flow.source is 'file'")
+    updates["flow"] = _check_external_flow(updates.get("flow", cfg.flow), where, resolve)
     updates["source_file"] = source
     return cfg.model_copy(update=updates)
+
+
+def _check_external_flow(flow: FlowConfig, where: str, resolve) -> FlowConfig:
+    """The artifact folder's layout, the goal image and the VLM's API key, checked up front."""
+    import os
+
+    from physflow.flow.artifacts import artifact_folders
+    from physflow.flow.types import FlowFormatError
+
+    if flow.source == "artifacts":
+        if flow.artifacts is None:
+            raise ConfigError(f"{where}: flow.artifacts: required when flow.source is 'artifacts'")
+        folder = resolve(flow.artifacts) or flow.artifacts
+        try:
+            artifact_folders(folder)
+        except FlowFormatError as err:
+            raise ConfigError(f"{where}: flow.artifacts: {err}") from None
+        flow = flow.model_copy(update={"artifacts": folder})
+    goal = flow.novaflow.goal_image
+    if goal is not None:
+        goal = resolve(goal) or goal
+        if not goal.is_file():
+            raise ConfigError(f"{where}: flow.novaflow.goal_image: file not found: {goal}")
+        flow = flow.model_copy(update={"novaflow": flow.novaflow.model_copy(update={"goal_image": goal})})
+    key = flow.vlm.api_key_env
+    if flow.selector == "vlm" and key is not None and not os.environ.get(key):
+        raise ConfigError(f"{where}: flow.vlm.api_key_env: the environment variable {key} is not set "
+                          "(set it, or api_key_env: null for an endpoint without a key)")
+    return flow
 
 
 def load_config(path) -> TaskConfig:

@@ -88,19 +88,22 @@ def flow_generator(cfg, source, image_dir: Path | None = None):
     from physflow.flow.depth import NoisyRenderedDepth
     from physflow.flow.generator import FlowGenerator
     from physflow.flow.track import LucasKanadeTracker
+    from physflow.run.flow_sources import flow_selector
 
     f = cfg.flow
     return FlowGenerator(source, depth=NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed),
                          tracker=LucasKanadeTracker(grid=f.track_grid, reseed=f.reseed, mask_motion=f.track_mask_motion),
-                         min_visible=f.min_visible,
+                         selector=flow_selector(cfg, image_dir), min_visible=f.min_visible,
                          min_track_frames=max(3, f.frame_count // 16) if f.reseed > 0 else None,
                          image_dir=image_dir)
 
 
 def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
     """(FlowResult or None, selected flow or None, failure class or None, message)."""
+    from physflow.flow.novaflow_client import NovaFlowError
     from physflow.flow.task_video import task_request
     from physflow.flow.types import FlowFormatError, ObjectFlow
+    from physflow.run.flow_sources import EXTERNAL_SOURCES, external_source
     from physflow.run.rope_video import video_source
 
     if cfg.flow.source == "file":
@@ -109,11 +112,16 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, 
         return None, flow, None, f"flow from {cfg.flow.file}"
     if keyframes is None and cfg.goal.keyframes is not None:
         keyframes = np.load(cfg.goal.keyframes)
-    source = video_source(env, cfg, keyframes)
-    bar = _bar(show, cfg.flow.candidates + len(cfg.flow.implausible), "flow candidates")
+    if cfg.flow.source in EXTERNAL_SOURCES:  # the run folder keeps the NovaFlow jobs' files
+        source, total = external_source(cfg, env.unwrapped.task_spec(), frame, image_dir.parent / "novaflow"), None
+    else:
+        source, total = video_source(env, cfg, keyframes), cfg.flow.candidates + len(cfg.flow.implausible)
+    bar = _bar(show, total, "flow candidates")
     generator = flow_generator(cfg, source, image_dir)
     try:
         result = generator.generate(task_request(env, frame), on_candidate=lambda _: bar.update(1))
+    except NovaFlowError as err:  # timeouts, server errors, malformed outputs: no usable video
+        return None, None, "video", str(err)
     except FlowFormatError as err:
         return None, None, "tracking", str(err)
     finally:
@@ -253,6 +261,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                      "score": None if c.score is None else float(c.score.cost),
                      "checks": None if c.score is None else list(c.score.reasons) or "passed"}
                     for c in flow_result.candidates],
+                "selection": None if flow_result is None else flow_result.selection,
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
             }
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
