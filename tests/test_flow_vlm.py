@@ -5,15 +5,12 @@ selector decide (logging why) when the model refuses, fails, times out or talks 
 """
 
 import base64
-import json
 import logging
-import threading
-import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
 
+from chat_fake import ChatCompletionsServer
 from novaflow_scene import K, E, box_job, table_depth
 from physflow.flow.external import TrackedCandidate
 from physflow.flow.generator import FlowGenerator, FlowRequest
@@ -22,56 +19,6 @@ from physflow.flow.select import GeometricSelector, TargetRegion
 from physflow.flow.vlm import ChatCompletionsClient, VLMSelector, build_vlm_prompt, parse_vlm_choice, parse_vlm_reply
 
 INSTRUCTION = "put the box down on the right"
-
-
-class _Endpoint:
-    """A chat-completions server on 127.0.0.1 (a free port); ``answer`` says how to reply."""
-
-    def __init__(self):
-        endpoint = self
-        self.answer, self.requests = ("text", "CHOICE: 0"), []
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args):
-                pass
-
-            def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                endpoint.requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
-                kind, value = endpoint.answer
-                if kind == "sleep":
-                    time.sleep(value)
-                    kind, value = "text", "CHOICE: 0"
-                if kind == "status":
-                    self._send(value, b'{"error": {"message": "overloaded"}}')
-                    return
-                if kind == "raw":
-                    self._send(200, value)
-                    return
-                message = {"role": "assistant", "content": value if kind == "text" else None,
-                           "refusal": value if kind == "refusal" else None}
-                reply = {"id": "chatcmpl-1", "object": "chat.completion", "model": body["model"],
-                         "choices": [{"index": 0, "message": message, "finish_reason": "stop"}]}
-                self._send(200, json.dumps(reply).encode())
-
-            def _send(self, code, data):
-                self.send_response(code)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
-        self.thread = threading.Thread(target=self.server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.server.shutdown()
-        self.server.server_close()
 
 
 def _tracked(label, job):
@@ -116,7 +63,7 @@ def test_prompt_and_reply_parsing():
 def test_the_vlm_picks_the_candidate_it_names_and_sees_every_numbered_image(scene, tmp_path, monkeypatch):
     right, wrong, request, flows = scene
     assert GeometricSelector().select(flows, request).index == 0
-    with _Endpoint() as ep:
+    with ChatCompletionsServer() as ep:
         ep.answer = ("text", "CHOICE: 1\nREASON: the box ends where the robot can reach it.")
         client = ChatCompletionsClient(ep.url, "test-vlm", api_key="sk-test", timeout=10)
         selection = VLMSelector(client, tmp_path / "vlm").select(flows, request)
@@ -143,7 +90,7 @@ def test_the_vlm_picks_the_candidate_it_names_and_sees_every_numbered_image(scen
 ])
 def test_nonsense_refusal_errors_and_timeouts_fall_back_on_the_geometric_choice(scene, answer, why, caplog):
     right, wrong, request, flows = scene
-    with _Endpoint() as ep:
+    with ChatCompletionsServer() as ep:
         ep.answer = answer
         client = ChatCompletionsClient(ep.url, "test-vlm", timeout=0.3)
         with caplog.at_level(logging.WARNING, logger="physflow.flow.vlm"):
@@ -157,7 +104,7 @@ def test_the_generator_records_the_vlm_choice_by_candidate_index(scene, tmp_path
     right, wrong, request, _ = scene
     candidates = [_tracked("wrong", wrong), TrackedCandidate("failed", "test", error="job failed"),
                   _tracked("right", right)]
-    with _Endpoint() as ep:
+    with ChatCompletionsServer() as ep:
         ep.answer = ("text", "CHOICE: 0\nREASON: #0 it is.")
         selector = VLMSelector(ChatCompletionsClient(ep.url, "m"), tmp_path / "vlm")
         result = FlowGenerator(_Source(candidates), selector=selector, image_dir=tmp_path / "img").generate(request)
