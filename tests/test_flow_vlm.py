@@ -112,3 +112,13 @@ def test_the_generator_records_the_vlm_choice_by_candidate_index(scene, tmp_path
     assert result.selection == {"method": "vlm", "choice": 0, "reason": "#0 it is.", "fallback": None}
     geometric = FlowGenerator(_Source(candidates)).generate(request)
     assert geometric.selected == 2 and geometric.selection["method"] == "geometric"
+
+
+def test_the_geometric_selector_takes_what_its_constructor_leaves_unset_from_the_request(scene):
+    right, wrong, request, flows = scene
+    scores = GeometricSelector().select(flows, request).scores  # the request's target
+    assert scores[0].plausible and any("target" in r for r in scores[1].reasons)
+    assert all(s.target == 0.0 for s in GeometricSelector().select(flows).scores)  # no request: no target
+    high = GeometricSelector(table_height=0.05).select(flows, request)  # the constructor's table wins
+    assert all(any("penetration" in r for r in s.reasons) for s in high.scores)
+    assert high.reason.startswith("lowest plausibility cost") and high.method == "geometric"

@@ -129,7 +129,8 @@ class ArtifactVideoSource:
                     if start is None:
                         raise FlowFormatError(f"{files.start}: not a readable image")
                     check_start_frame(start[..., ::-1], self.observation, str(files.start))
-                yield tracked_candidate(files.label, "artifacts", files.tracker, files.masks, fps=self.fps,
-                                        megasam=files.megasam)
+                candidate = tracked_candidate(files.label, "artifacts", files.tracker, files.masks, fps=self.fps,
+                                              megasam=files.megasam)
             except FlowFormatError as err:
-                yield TrackedCandidate(files.label, "artifacts", error=str(err))
+                candidate = TrackedCandidate(files.label, "artifacts", error=str(err))
+            yield candidate

@@ -67,7 +67,7 @@ def open_npz(source: str | os.PathLike | bytes, where: str):
         handle = io.BytesIO(source)
     else:
         if not Path(source).is_file():
-            raise FileNotFoundError(f"{where}: no such file")
+            raise FlowFormatError(f"{where}: no such file")
         handle = source
     try:
         data = np.load(handle, allow_pickle=False)

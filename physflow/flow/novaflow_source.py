@@ -121,14 +121,15 @@ class NovaFlowVideoSource:
                                   last_frame_b64=None if last is None else base64.b64encode(last).decode(),
                                   config_file_content=config): seed for seed in self.seeds}
             for outcome in client.poll_jobs(list(jobs), timeout=self.timeout, poll_interval=self.poll_interval):
-                label = f"seed{jobs[outcome.job_id]}"
-                error = outcome.error
+                label, error = f"seed{jobs[outcome.job_id]}", outcome.error
                 if error is None:
                     try:
-                        yield self._candidate(label, outcome.job_id, outcome.outputs, first, last, config)
-                        continue
+                        candidate = self._candidate(label, outcome.job_id, outcome.outputs, first, last, config)
                     except NovaFlowError as err:
                         error = err
+                    else:
+                        yield candidate
+                        continue
                 errors.append(error)
                 yield TrackedCandidate(label, "novaflow", error=f"{type(error).__name__}: {error}")
         if len(errors) == len(self.seeds):

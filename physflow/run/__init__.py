@@ -5,6 +5,7 @@ The only package that combines ``physflow.flow``, ``physflow.plan`` and ``physfl
 ``observe`` (what the robot's camera and joints give the executors), ``rigid`` and ``rope`` (the
 executors wired to the env), ``plants`` (the env-facing TCP driver and the rope plant),
 ``joint_plan`` (a joint-space plan executed in the env), ``rope_video`` (the imagined rope
-motions), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``), ``demo`` (the
+motions), ``flow_sources`` (the NovaFlow server or artifact folder as the video source, and the
+configured selector), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``), ``demo`` (the
 simulator alone), ``custom`` (your own rigid object through the pipeline).
 """

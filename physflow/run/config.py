@@ -56,7 +56,8 @@ class NovaFlowConfig(_Strict):
     host, port: where it listens (its default: 5555). candidates: jobs, one per seed ``seed``,
     ``seed + 1``, ... (NovaFlow: 8, one per GPU), submitted together. timeout [s]: from
     submission until unfinished jobs are given up. poll_interval [s]: between status rounds;
-    request_timeout [s]: for one reply. use_veo: Veo instead of Wan 2.1. prompt: the video
+    request_timeout [s]: for one reply (a completed job's carries all its files, some 350 MB for
+    41 frames: allow for the link). use_veo: Veo instead of Wan 2.1. prompt: the video
     prompt (default: ``instruction``, else the task's). object_prompt: SAM's text prompt
     (default: the task's object name). goal_image: optional PNG of the goal, sent as the last
     frame. save: keep every job's files in the run folder's ``novaflow/`` (``flow.source:
