@@ -55,7 +55,6 @@ def main(argv=None):
     bracket = rigid_from_mesh(mesh_file, name="bracket", collision="convex", max_hulls=4)
     budget = {"flow": {"candidates": 1, "frame_count": 31, "fps": 12.0,
               "track_grid": 16}, "execution": {"video": False}} if args.fast else {"flow": {"candidates": 2}}
-    budget["rigid"] = {"mirror_cloud": False}  # the L shape is not mirror-symmetric
     results, folder = run_custom_rigid(bracket, start=(-0.06, -0.10, 0.4), goal=(0.06, 0.12, 0.0, 0.4),
                                        robot="panda", seed=0, out_dir=args.out, config=budget,
                                        show_progress=not args.fast)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import tempfile
 import zipfile
+import zlib
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable
@@ -66,23 +67,35 @@ def open_versioned_npz(path: str | os.PathLike, *, what: str, required, version:
     """Yield the open ``np.load`` of ``path`` after checking it is readable, complete and of ``version``.
 
     ``what`` names the reader in the missing-file message; ``error`` is raised (naming ``path``)
-    for an unreadable file, missing ``required`` keys or another ``format_version``.
+    for an empty, truncated or non-.npz file (a bare ``.npy`` included), missing ``required``
+    keys, a ``format_version`` that is not one integer, or another version. A member that turns
+    out corrupt while the caller reads it inside the ``with`` block raises ``error`` too.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{what}.load: no file {path}")
+    if path.stat().st_size == 0:
+        raise error(f"{path}: the file is empty (0 bytes), not a .npz file")
     try:
         data = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise error(f"{path}: not a readable .npz file ({err})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise error(f"{path}: a single .npy array, not a .npz file of named arrays")
     with data:
         missing = [k for k in required if k not in data.files]
         if missing:
             raise error(f"{path}: missing keys {missing} (has {sorted(data.files)})")
         try:
-            found = int(data["format_version"])
-        except (TypeError, ValueError) as err:
-            raise error(f"{path}: format_version is not an integer ({err})") from None
+            raw = data["format_version"]
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+            raise error(f"{path}: format_version could not be read ({err})") from None
+        if raw.shape != () or raw.dtype.kind not in "iu":
+            raise error(f"{path}: format_version must be one integer, got {raw.dtype} of shape {raw.shape}")
+        found = int(raw)
         if found != version:
             raise error(f"{path}: format_version {found}, this physflow reads {version}")
-        yield data
+        try:
+            yield data
+        except (EOFError, zipfile.BadZipFile, zlib.error) as err:
+            raise error(f"{path}: corrupt or truncated .npz member ({type(err).__name__}: {err})") from None

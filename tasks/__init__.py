@@ -27,3 +27,14 @@ TASK_MODULES = {
 CUSTOM_TASK_ID = "PhysflowCustomRigid-v1"
 TASK_IDS = tuple(t for t in TASK_MODULES if t != CUSTOM_TASK_ID)
 ROPE_TASK_ID = "PhysflowStraightenRope-v1"
+# registered id -> TaskSpec.object_kind of its env (each env class's OBJECT_KIND), known without
+# importing ManiSkill: a config is checked against it before any env is built
+TASK_OBJECT_KINDS = {
+    "PhysflowHangMug-v1": "rigid",
+    "PhysflowInsertBlock-v1": "rigid",
+    "PhysflowPlaceCup-v1": "rigid",
+    "PhysflowWaterPlant-v1": "rigid",
+    "PhysflowOpenDrawer-v1": "articulated",
+    "PhysflowStraightenRope-v1": "deformable",
+    "PhysflowCustomRigid-v1": "rigid",
+}

@@ -29,7 +29,6 @@ robot: panda
 seed: 0
 camera: {width: 240, height: 180}
 flow: {candidates: 1, frame_count: 21, fps: 8.0, track_grid: 16}
-rigid: {steps_per_waypoint: 2, settle_steps: 4}
 execution: {video: false}
 """
 
@@ -93,7 +92,7 @@ robot: spot_arm
 seed: 0
 camera: {width: 640, height: 480}
 flow: {candidates: 1, frame_count: 61, fps: 24.0, track_grid: 24}
-rigid: {replan_after_grasp: true, checkpoint_at: 0.75, pose_noise_factor: 2.5, settle_steps: 4}
+rigid: {replan_after_grasp: true, checkpoint_at: 0.75, pose_noise_factor: 2.5}
 execution: {video: false}
 """
 

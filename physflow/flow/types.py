@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from physflow.files import write_npz_atomic
+from physflow.files import open_versioned_npz, write_npz_atomic
 
 FLOW_FORMAT_VERSION = 1
 OBJECT_KINDS = ("rigid", "articulated", "deformable")
@@ -126,24 +126,26 @@ class ObjectFlow:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ObjectFlow":
-        """Read a flow written by :meth:`save`; raises FlowFormatError naming the bad field."""
+        """Read a flow written by :meth:`save`; raises FlowFormatError naming the file and the bad
+        field (an empty, truncated or non-.npz file, a missing key, a ``format_version`` other
+        than ``FLOW_FORMAT_VERSION``, or an ``fps`` / name / kind that is not a single value)."""
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"ObjectFlow.load: no file {path}")
-        with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in _NPZ_KEYS if k not in data.files]
-            if missing:
-                raise FlowFormatError(f"{path}: missing keys {missing} (has {sorted(data.files)})")
-            version = int(data["format_version"])
-            if version != FLOW_FORMAT_VERSION:
-                raise FlowFormatError(
-                    f"{path}: format_version {version}, this physflow reads {FLOW_FORMAT_VERSION}"
-                )
+        with open_versioned_npz(path, what="ObjectFlow", required=_NPZ_KEYS, version=FLOW_FORMAT_VERSION,
+                                error=FlowFormatError) as data:
+            scalars = {}
+            for key in ("fps", "object_name", "object_kind") + (("source",) if "source" in data.files else ()):
+                value = data[key]
+                if value.shape != ():
+                    raise FlowFormatError(f"{path}: {key}: expected a single value, got an array of shape "
+                                          f"{value.shape}")
+                scalars[key] = value
+            if scalars["fps"].dtype.kind not in "iuf":
+                raise FlowFormatError(f"{path}: fps: expected a number, got dtype {scalars['fps'].dtype}")
             try:
                 return cls(
-                    points=data["points"], visible=data["visible"], fps=float(data["fps"]),
-                    object_name=str(data["object_name"]), object_kind=str(data["object_kind"]),
-                    source=str(data["source"]) if "source" in data.files else str(path),
+                    points=data["points"], visible=data["visible"], fps=float(scalars["fps"]),
+                    object_name=str(scalars["object_name"]), object_kind=str(scalars["object_kind"]),
+                    source=str(scalars["source"]) if "source" in scalars else str(path),
                 )
             except FlowFormatError as err:
                 raise FlowFormatError(f"{path}: {err}") from None

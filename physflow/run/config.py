@@ -1,8 +1,10 @@
 """Task configs: one YAML file per task and robot, validated into a typed ``TaskConfig``.
 
 Every default lives in this file (the ``Field`` defaults below are the documentation of record).
-Loading is strict: an unknown key, a wrong type, an unknown task or robot, or a file that does
-not exist raises ``ConfigError`` naming the config file and the dotted key::
+Loading is strict: an unknown key, a wrong type (``"3"`` is not an integer), an unknown task or
+robot, a key the task or its executor would ignore, a file that does not exist or a ``flow.file``
+that is not a readable flow of the task's kind raises ``ConfigError`` naming the config file and
+the dotted key::
 
     tasks/configs/rope_panda.yaml: flow.candidates: Input should be a valid integer ...
 
@@ -20,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from physflow.plan.deformable.settings import DeformableMPCConfig
 from physflow.robots import ROBOT_UIDS
-from physflow.tasks import CUSTOM_TASK_ID, TASK_IDS
+from physflow.tasks import CUSTOM_TASK_ID, TASK_IDS, TASK_OBJECT_KINDS
 
 _MPC = DeformableMPCConfig()  # the deformable section's MPC defaults are the executor's
 
@@ -30,7 +32,8 @@ class ConfigError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: "3" is not an integer, 1 is not a boolean (paths and lists are coerced per field)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class CameraConfig(_Strict):
@@ -47,7 +50,7 @@ class GoalConfig(_Strict):
     pass through (replacing the task's own via poses); None: the task's goal and via poses.
     """
 
-    keyframes: Optional[Path] = None
+    keyframes: Optional[Path] = Field(None, strict=False)
 
 
 class FlowConfig(_Strict):
@@ -69,9 +72,9 @@ class FlowConfig(_Strict):
     """
 
     source: Literal["embedded", "file"] = "embedded"
-    file: Optional[Path] = None
+    file: Optional[Path] = Field(None, strict=False)
     candidates: int = Field(3, ge=1, le=16)
-    implausible: tuple[Literal["through_table", "jump", "wrong_way"], ...] = ()
+    implausible: tuple[Literal["through_table", "jump", "wrong_way"], ...] = Field((), strict=False)
     frame_count: int = Field(41, ge=4, le=200)
     fps: float = Field(16.0, gt=0)
     depth_scale_error: float = Field(1.15, gt=0)
@@ -117,6 +120,9 @@ class RigidConfig(_Strict):
     follow_steps (``trajopt``): control steps the follow phase takes (0.05 s each), however many
     frames the flow has: more is slower, and an arm that trails its targets at speed (Spot's,
     by up to 2 cm) trails less.
+
+    A key the chosen executor ignores (``approach_height`` with ``trajopt``, ``follow_steps``
+    with ``ee``, ...) is refused by ``validate_config``, naming the executor it needs.
     """
 
     executor: Literal["trajopt", "ee"] = "trajopt"
@@ -185,14 +191,14 @@ class TaskConfig(_Strict):
     robot: str = "panda"
     instruction: Optional[str] = None
     seed: int = Field(0, ge=0)
-    output_dir: Path = Path("out/runs")
+    output_dir: Path = Field(Path("out/runs"), strict=False)
     camera: CameraConfig = CameraConfig()
     goal: GoalConfig = GoalConfig()
     flow: FlowConfig = FlowConfig()
     rigid: RigidConfig = RigidConfig()
     deformable: DeformableConfig = DeformableConfig()
     execution: ExecutionConfig = ExecutionConfig()
-    source_file: Optional[Path] = Field(None, exclude=True)  # set by load_config, not in YAML
+    source_file: Optional[Path] = Field(None, exclude=True, strict=False)  # set by load_config, not in YAML
 
     @field_validator("task")
     @classmethod
@@ -215,7 +221,7 @@ class TaskConfig(_Strict):
 
     def with_overrides(self, **changes) -> "TaskConfig":
         """A validated copy with top-level keys replaced (None values are ignored)."""
-        data = self.model_dump()
+        data = self.model_dump(exclude_unset=True)  # only what was given: the key checks stay exact
         data.update({k: v for k, v in changes.items() if v is not None})
         return validate_config(data, self.source_file)
 
@@ -230,30 +236,111 @@ def _format_errors(err: ValidationError, where: str) -> str:
     return "\n".join(lines)
 
 
+def _rigid_key_condition(key: str, rigid: RigidConfig) -> Optional[str]:
+    """None if ``rigid.<key>`` is used with this rigid section's executor, else what it needs."""
+    trajopt, release = rigid.executor == "trajopt", rigid.release_at_end
+    if key in ("approach_height", "steps_per_waypoint", "mirror_cloud"):
+        return None if not trajopt else "executor: ee"
+    if key == "settle_steps":
+        return None if not trajopt or not release else "executor: ee, or release_at_end: false"
+    if key.startswith("trajopt_") or key in ("side_grasp_fallback", "more_grasps_fallback", "follow_steps"):
+        return None if trajopt else "executor: trajopt"
+    if key in ("replan_after_grasp", "checkpoint_at"):
+        return None if trajopt and release else "executor: trajopt with release_at_end: true"
+    return None
+
+
+def _inapplicable_keys(cfg: TaskConfig) -> list[str]:
+    """'key: why' for every key given that the task or the rigid executor would ignore."""
+    kind = TASK_OBJECT_KINDS[cfg.task]
+    found = []
+    if kind == "deformable":
+        found += [f"rigid.{k}: the {cfg.task} task runs the deformable executor; remove the rigid section"
+                  for k in sorted(cfg.rigid.model_fields_set)]
+        if "keyframes" in cfg.goal.model_fields_set:
+            found.append(f"goal.keyframes: rigid object poses, but {cfg.task} moves a rope")
+    else:
+        found += [f"deformable.{k}: the {cfg.task} task runs the rigid executor; remove the deformable section"
+                  for k in sorted(cfg.deformable.model_fields_set)]
+        for k in sorted(cfg.rigid.model_fields_set):
+            need = _rigid_key_condition(k, cfg.rigid)
+            if need is not None:
+                found.append(f"rigid.{k}: applies only with rigid.{need} (this config: executor "
+                             f"{cfg.rigid.executor}, release_at_end {str(cfg.rigid.release_at_end).lower()}); "
+                             "remove it")
+    if "file" in cfg.flow.model_fields_set and cfg.flow.source != "file":
+        found.append(f"flow.file: read only with flow.source: file (this config: {cfg.flow.source})")
+    return found
+
+
+def _check_flow_file(path: Path, task: str, where: str) -> None:
+    """Load the ``flow.file`` now (not after the env's setup) and check it suits the task."""
+    from physflow.flow.types import FlowFormatError, ObjectFlow
+
+    try:
+        flow = ObjectFlow.load(path)
+    except FlowFormatError as err:
+        raise ConfigError(f"{where}: flow.file: {err}") from None
+    kind = TASK_OBJECT_KINDS[task]
+    if (flow.object_kind == "deformable") != (kind == "deformable"):
+        want = "a deformable" if kind == "deformable" else "a rigid or articulated"
+        raise ConfigError(f"{where}: flow.file: {path} holds a {flow.object_kind} flow of {flow.object_name!r}; "
+                          f"{task} needs {want} one")
+
+
+def _check_keyframes(path: Path, where: str) -> None:
+    """``goal.keyframes`` must be a .npy of (M >= 1, 4, 4) finite rigid transforms."""
+    import numpy as np
+
+    try:
+        poses = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as err:
+        raise ConfigError(f"{where}: goal.keyframes: {path} is not a readable .npy file ({err})") from None
+    if not isinstance(poses, np.ndarray) or poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
+        got = f"shape {poses.shape}" if isinstance(poses, np.ndarray) else "an .npz archive"
+        raise ConfigError(f"{where}: goal.keyframes: {path}: expected (M >= 1, 4, 4) poses, got {got}")
+    poses = poses.astype(np.float64)
+    rot = poses[:, :3, :3]
+    bad = (~np.isfinite(poses).all(axis=(1, 2)) | (np.abs(rot @ rot.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+           > 1e-4) | (np.abs(poses[:, 3] - [0, 0, 0, 1]).max(axis=1) > 1e-9))
+    if bad.any():
+        raise ConfigError(f"{where}: goal.keyframes: {path}: pose {int(np.argmax(bad))} is not a finite rigid "
+                          "transform (orthonormal rotation, last row 0 0 0 1)")
+
+
 def validate_config(data: dict, source: Optional[Path] = None) -> TaskConfig:
     """A ``TaskConfig`` from a mapping of keys (``source``: the file it came from, for messages
-    and for resolving relative paths); raises ``ConfigError`` naming the key."""
+    and for resolving relative paths); raises ``ConfigError`` naming the key.
+
+    Besides types and ranges it refuses keys the run would ignore (a ``rigid`` key of the other
+    executor, a ``rigid`` section for the rope, a ``deformable`` one for a rigid task) and
+    reads ``flow.file`` / ``goal.keyframes`` now, so a bad file fails before the env is built.
+    """
     where = str(source) if source is not None else "<config>"
     try:
         cfg = TaskConfig.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_format_errors(err, where)) from None
-    base = source.parent if source is not None else Path.cwd()
-
-    def resolve(p: Optional[Path]) -> Optional[Path]:
-        return None if p is None or p.is_absolute() else base / p
-
+    # Absolute once, so a copy validated again (with_overrides) does not prefix the folder twice.
+    base = (source.parent if source is not None else Path.cwd()).absolute()
     updates = {}
     for key, section, attr in (("goal.keyframes", "goal", "keyframes"), ("flow.file", "flow", "file")):
         path = getattr(getattr(cfg, section), attr)
         if path is None:
             continue
-        full = resolve(path) or path
+        full = path if path.is_absolute() else base / path
         if not full.is_file():
             raise ConfigError(f"{where}: {key}: file not found: {full}")
         updates[section] = getattr(cfg, section).model_copy(update={attr: full})
     if cfg.flow.source == "file" and cfg.flow.file is None:
         raise ConfigError(f"{where}: flow.file: required when flow.source is 'file'")
+    inapplicable = _inapplicable_keys(cfg)
+    if inapplicable:
+        raise ConfigError("\n".join(f"{where}: {line}" for line in inapplicable))
+    if cfg.flow.source == "file":
+        _check_flow_file(updates["flow"].file, cfg.task, where)
+    if "goal" in updates:
+        _check_keyframes(updates["goal"].keyframes, where)
     updates["source_file"] = source
     return cfg.model_copy(update=updates)
 
@@ -266,9 +353,18 @@ def load_config(path) -> TaskConfig:
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start}: {err.object[err.start:err.start + 1]!r}); "
+                          "save the config as UTF-8") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: could not be read ({err.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    if data is None:
+        raise ConfigError(f"{path}: the file is empty; a config needs at least a task: key")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level, got {type(data).__name__}")
     if data.get("task") == CUSTOM_TASK_ID:

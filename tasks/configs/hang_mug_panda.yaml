@@ -1,4 +1,4 @@
-# hang the mug on the rack with the panda. Keys and defaults: physflow/config.py.
+# hang the mug on the rack with the panda. Keys and defaults: physflow/run/config.py.
 task: PhysflowHangMug-v1
 robot: panda
 seed: 0
@@ -14,8 +14,5 @@ flow:
   reseed: 0.5
   track_mask_motion: true
 rigid:
-  approach_height: 0.10
-  steps_per_waypoint: 2
-  settle_steps: 10
   more_grasps_fallback: true
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}

@@ -1,4 +1,4 @@
-# insert the block into the slot with the spot. Keys and defaults: physflow/config.py.
+# insert the block into the slot with the spot. Keys and defaults: physflow/run/config.py.
 task: PhysflowInsertBlock-v1
 robot: spot_arm
 seed: 0
@@ -16,7 +16,4 @@ rigid:
   pose_hold_rotation_below: 0.6
   replan_after_grasp: true   # the jaws push the block a few mm
   checkpoint_at: 0.75        # above the hole: look at the held block, correct the descent
-  approach_height: 0.10
-  steps_per_waypoint: 2
-  settle_steps: 10
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}

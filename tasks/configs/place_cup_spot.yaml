@@ -1,4 +1,4 @@
-# place the cup on the saucer with the spot. Keys and defaults: physflow/config.py.
+# place the cup on the saucer with the spot. Keys and defaults: physflow/run/config.py.
 task: PhysflowPlaceCup-v1
 robot: spot_arm
 seed: 0
@@ -10,8 +10,4 @@ flow:
   frame_count: 31
   fps: 12.0
   track_grid: 24
-rigid:
-  approach_height: 0.10
-  steps_per_waypoint: 2
-  settle_steps: 10
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}

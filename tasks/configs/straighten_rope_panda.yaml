@@ -1,4 +1,4 @@
-# Straighten a rope with the Panda (the `make demo` task). Keys and defaults: physflow/config.py.
+# Straighten a rope with the Panda (the `make demo` task). Keys and defaults: physflow/run/config.py.
 task: PhysflowStraightenRope-v1
 robot: panda
 seed: 0

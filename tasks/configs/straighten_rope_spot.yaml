@@ -1,4 +1,4 @@
-# Straighten a rope with Spot. Keys and defaults: physflow/config.py.
+# Straighten a rope with Spot. Keys and defaults: physflow/run/config.py.
 task: PhysflowStraightenRope-v1
 robot: spot_arm
 seed: 0

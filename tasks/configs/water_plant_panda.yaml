@@ -1,4 +1,4 @@
-# water the plant with the panda. Keys and defaults: physflow/config.py.
+# water the plant with the panda. Keys and defaults: physflow/run/config.py.
 task: PhysflowWaterPlant-v1
 robot: panda
 seed: 0
@@ -12,8 +12,6 @@ flow:
   track_grid: 32
 rigid:
   side_grasp_fallback: true   # a top grip's 100 deg pour pose can be out of the arm's reach
-  approach_height: 0.10
-  steps_per_waypoint: 2
   settle_steps: 10
   release_at_end: false
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}

@@ -1,4 +1,4 @@
-# water the plant with the spot. Keys and defaults: physflow/config.py.
+# water the plant with the spot. Keys and defaults: physflow/run/config.py.
 task: PhysflowWaterPlant-v1
 robot: spot_arm
 seed: 0
@@ -11,8 +11,6 @@ flow:
   fps: 24.0
   track_grid: 32
 rigid:
-  approach_height: 0.10
-  steps_per_waypoint: 2
   settle_steps: 10
   release_at_end: false
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}
