@@ -19,7 +19,7 @@ import numpy as np
 from physflow.flow.calibrate import CalibrationResult, MedianScaleCalibrator
 from physflow.flow.depth import DepthEstimator, NoisyRenderedDepth
 from physflow.flow.ground import GroundingReport, ObjectGrounder, SegmentationGrounder, ground_tracks
-from physflow.flow.images import draw_flow_image, write_png_atomic
+from physflow.flow.images import candidate_caption, draw_flow_image, write_png_atomic
 from physflow.flow.select import GeometricSelector, PlausibilityScore, TargetRegion
 from physflow.flow.track import LucasKanadeTracker, PointTracker
 from physflow.flow.types import FlowFormatError, ObjectFlow, Tracks3D
@@ -67,7 +67,8 @@ class CandidateResult:
 
 @dataclass
 class FlowResult:
-    """The selected flow, every candidate, seconds per stage (summed over candidates), images."""
+    """The selected flow, every candidate, seconds per stage (summed over candidates), images
+    (``candidate_<i>.png``, captioned with the selector's verdict and cost, ``candidate_caption``)."""
 
     flow: ObjectFlow
     selected: int
@@ -158,10 +159,13 @@ class FlowGenerator:
         images: list[Path] = []
         if self.image_dir is not None:
             with self.timed("images"):
+                chosen = results[usable[best]]
                 for i in usable:  # numbered by candidate index, as ``selected`` is
                     r = results[i]
-                    img = draw_flow_image(r.first_frame, r.flow, r.intrinsics, r.world_to_camera,
-                                          label=f"#{i}")
+                    caption = candidate_caption(i, r.label, cost=r.score.cost, failed_checks=r.score.reasons,
+                                                selected=i == usable[best], selected_index=usable[best],
+                                                selected_cost=chosen.score.cost)
+                    img = draw_flow_image(r.first_frame, r.flow, r.intrinsics, r.world_to_camera, label=caption)
                     images.append(write_png_atomic(Path(self.image_dir) / f"candidate_{i}.png", img))
         chosen = usable[best]
         return FlowResult(results[chosen].flow, chosen, results, dict(self.seconds), images)

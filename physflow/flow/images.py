@@ -16,13 +16,60 @@ from physflow.files import write_bytes_atomic
 from physflow.flow.types import ObjectFlow
 
 
+def candidate_caption(index: int, label: str, *, cost: float | None, failed_checks=(), selected: bool,
+                      selected_index: int | None = None, selected_cost: float | None = None,
+                      error: str | None = None) -> list[str]:
+    """What a flow candidate's image (and the viewer) says about it: one to three short lines.
+
+    The first line names the candidate and the selector's verdict with its cost
+    (``GeometricSelector``'s dimensionless cost, lower is better): ``selected``, ``rejected``
+    (it failed a plausibility check: the checks follow) or ``not selected`` (plausible, but
+    the selected one costs less). ``error``: the candidate yielded no flow.
+    """
+    head = f"#{index} {label}"
+    if error is not None:
+        return [f"{head}: no flow", error[:80]]
+    cost_text = "" if cost is None else f", cost {cost:.3g}"
+    failed = list(failed_checks)
+    if selected:
+        verdict = "SELECTED" + (" (least implausible)" if failed else "")
+    elif failed:
+        verdict = "rejected"
+    else:
+        verdict = "not selected"
+        if selected_cost is not None and selected_index is not None:
+            cost_text += f" > #{selected_index}'s {selected_cost:.3g}"
+    lines = [f"{head}: {verdict}{cost_text}"]
+    if failed:
+        lines.append("failed: " + "; ".join(failed))
+    return lines
+
+
+def _draw_caption(img: np.ndarray, lines: list[str]) -> None:
+    """White box with black text at the top left, each line shrunk to fit the width."""
+    import cv2
+
+    h, w = img.shape[:2]
+    y = 4
+    for i, line in enumerate(lines):
+        scale = h / (400 if i == 0 else 520)
+        (tw, th), base = cv2.getTextSize(line, cv2.FONT_HERSHEY_SIMPLEX, scale, 1 + (i == 0))
+        if tw > w - 16:  # shrink a long line to fit the width
+            scale *= (w - 16) / tw
+            (tw, th), base = cv2.getTextSize(line, cv2.FONT_HERSHEY_SIMPLEX, scale, 1 + (i == 0))
+        cv2.rectangle(img, (4, y), (12 + tw, y + 8 + th + base), (255, 255, 255), -1)
+        cv2.putText(img, line, (8, y + 4 + th), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1 + (i == 0), cv2.LINE_AA)
+        y += 8 + th + base
+
+
 def draw_flow_image(first_frame: np.ndarray, flow: ObjectFlow, intrinsics: np.ndarray,
-                    world_to_camera: np.ndarray, *, label: str | None = None,
+                    world_to_camera: np.ndarray, *, label: str | list[str] | None = None,
                     max_tracks: int = 150, seed: int = 0) -> np.ndarray:
     """(H, W, 3) uint8 RGB: ``first_frame`` with up to ``max_tracks`` tracks drawn on it.
 
     Each track is a polyline over its visible frames, coloured by its start position (so
     neighbouring tracks share hues), with a dot at the start and a bigger dot at the end.
+    ``label``: a caption (one line, or a list of lines, e.g. :func:`candidate_caption`).
     """
     import cv2
 
@@ -51,13 +98,7 @@ def draw_flow_image(first_frame: np.ndarray, flow: ObjectFlow, intrinsics: np.nd
         cv2.circle(img, tuple(int(v) for v in pts[0]), thick + 1, c, -1, cv2.LINE_AA)
         cv2.circle(img, tuple(int(v) for v in pts[-1]), 2 * thick + 1, c, -1, cv2.LINE_AA)
     if label:
-        scale = h / 400
-        (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
-        if tw > w - 16:  # shrink a long label to fit the width
-            scale *= (w - 16) / tw
-            (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
-        cv2.rectangle(img, (4, 4), (12 + tw, 12 + th + base), (255, 255, 255), -1)
-        cv2.putText(img, label, (8, 8 + th), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 2, cv2.LINE_AA)
+        _draw_caption(img, [label] if isinstance(label, str) else list(label))
     return img[..., ::-1].copy()
 
 

@@ -1,7 +1,9 @@
 """The executed robot motion of a run: joint trajectory, base pose and planned end-effector waypoints.
 
-Saved as ``robot.npz`` in a run folder. The URDF is referenced by path (absolute, or relative to
-the file's folder), so the viewer can draw the robot with its meshes.
+Saved as ``robot.npz`` in a run folder. The URDF is referenced so the viewer can draw the robot
+with its meshes: as ``package://<python package>/<path inside it>`` (found again wherever that
+package is installed, so a run folder copied to another machine still shows its robot; see
+``package_urdf_path``), as a path relative to the file's folder, or as an absolute path.
 """
 
 from __future__ import annotations
@@ -14,7 +16,10 @@ import numpy as np
 
 from physflow.files import open_versioned_npz
 
-__all__ = ["ROBOT_TRAJECTORY_FORMAT_VERSION", "RobotTrajectory", "RobotTrajectoryFormatError"]
+__all__ = ["ROBOT_TRAJECTORY_FORMAT_VERSION", "PACKAGE_SCHEME", "RobotTrajectory", "RobotTrajectoryFormatError",
+           "package_urdf_path", "resolve_package_path"]
+
+PACKAGE_SCHEME = "package://"
 
 ROBOT_TRAJECTORY_FORMAT_VERSION = 1
 _REQUIRED_KEYS = ("format_version", "robot_name", "urdf_path", "joint_names", "joint_positions", "fps",
@@ -45,13 +50,48 @@ def _check_poses(name: str, poses: np.ndarray, leading: tuple) -> np.ndarray:
     return poses
 
 
+def _package_folder(package: str) -> Path | None:
+    """The folder of the importable ``package`` (dotted name), or None if it is not installed."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec(package)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    return Path(list(spec.submodule_search_locations)[0]).resolve()
+
+
+def package_urdf_path(path: str | os.PathLike, packages) -> str:
+    """``path`` as ``package://<package>/<relative path>`` for the first of ``packages`` (dotted
+    Python package names) whose folder holds it; ``path`` unchanged if none does."""
+    full = Path(path).resolve()
+    for package in packages:
+        folder = _package_folder(package)
+        if folder is not None and full.is_relative_to(folder):
+            return f"{PACKAGE_SCHEME}{package}/{full.relative_to(folder).as_posix()}"
+    return str(path)
+
+
+def resolve_package_path(reference: str) -> Path:
+    """The file a ``package://<package>/<path>`` reference names in this installation; raises
+    ValueError naming the package if it is not installed."""
+    package, _, rest = reference[len(PACKAGE_SCHEME):].partition("/")
+    folder = _package_folder(package)
+    if folder is None:
+        raise ValueError(f"{reference}: the Python package {package!r} is not installed here")
+    return folder / rest
+
+
 @dataclass(frozen=True)
 class RobotTrajectory:
     """A robot's executed joint trajectory over T frames and its planned EE waypoints.
 
     Attributes:
         robot_name: e.g. ``"panda"`` or ``"spot_arm"``.
-        urdf_path: the robot's URDF (absolute, or relative to the folder of the saved file).
+        urdf_path: the robot's URDF: ``package://<python package>/<path>``, a path relative to
+            the folder of the saved file, or an absolute path.
         joint_names: (J,) URDF joint names, in the column order of ``joint_positions``.
         joint_positions: (T, J) float64 joint values [rad for revolute, m for prismatic].
         fps: frames per second (> 0).
@@ -110,7 +150,10 @@ class RobotTrajectory:
         return (self.frame_count - 1) / self.fps
 
     def resolved_urdf(self, relative_to: str | os.PathLike | None = None) -> Path:
-        """The URDF path, a relative one taken from ``relative_to`` (the saved file's folder)."""
+        """The URDF's path here: a ``package://`` one found in the installed package, a relative
+        one taken from ``relative_to`` (the saved file's folder)."""
+        if self.urdf_path.startswith(PACKAGE_SCHEME):
+            return resolve_package_path(self.urdf_path)
         path = Path(self.urdf_path).expanduser()
         if not path.is_absolute() and relative_to is not None:
             path = Path(relative_to) / path

@@ -6,7 +6,11 @@ Layout (version 1)::
       results.json              JSON object; written LAST, so its presence marks a complete run.
                                 Keys read here: "layout_version" (1), "selected_flow" (int index
                                 into flows/ or null), "task" (str, shown as the title). Any other
-                                keys (timings, success, ...) are the runner's and are shown as-is.
+                                keys (timings, success, ...) are the runner's and are shown as-is;
+                                "candidates" (list of objects: index, label,
+                                video_label_plausible, selected, selector_plausible,
+                                selector_checks, score, error, flow_index into flows/) is
+                                shown as one verdict per flow candidate.
       scene.npz                 initial point cloud: points (P, 3) float32 [m], colors (P, 3) uint8
       flows/candidate_00.npz    ObjectFlow files (physflow.flow.types), indices 0..N-1, no gaps
       sim.npz                   SpringMassTrajectory (physflow.sim.recording)
@@ -28,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from physflow.files import write_bytes_atomic, write_npz_atomic
+from physflow.flow.images import candidate_caption
 from physflow.flow.types import FlowFormatError, ObjectFlow
 
 from .robot_trajectory import RobotTrajectory, RobotTrajectoryFormatError
@@ -35,7 +40,7 @@ from .robot_trajectory import RobotTrajectory, RobotTrajectoryFormatError
 __all__ = [
     "RUN_LAYOUT_VERSION", "RESULTS_FILE", "SCENE_FILE", "FLOWS_DIR", "SIM_FILE", "ROBOT_FILE",
     "RunFormatError", "ScenePointCloud", "RunRecord", "candidate_file_name", "write_run", "load_run",
-    "load_view_input",
+    "load_view_input", "candidate_captions", "flow_layer_labels",
 ]
 
 RUN_LAYOUT_VERSION = 1
@@ -192,7 +197,38 @@ def _read_results(path: Path) -> dict:
         raise RunFormatError(f"{path}: selected_flow must be an integer or null, got {selected!r}")
     if "task" in results and not isinstance(results["task"], str):
         raise RunFormatError(f"{path}: task must be a string, got {results['task']!r}")
+    candidates = results.get("candidates", [])
+    if not isinstance(candidates, list) or not all(isinstance(c, dict) for c in candidates):
+        raise RunFormatError(f"{path}: candidates must be a list of objects, got {candidates!r:.80}")
     return results
+
+
+def candidate_captions(results: dict) -> list[list[str]]:
+    """Per entry of ``results["candidates"]``, the lines of ``candidate_caption`` (the verdict the
+    flow images show): the generator's label of the video is added where it called it
+    implausible, so the two verdicts are never mixed up."""
+    entries = results.get("candidates", [])
+    chosen = next((c for c in entries if c.get("selected")), None)
+    out = []
+    for i, c in enumerate(entries):
+        lines = candidate_caption(
+            int(c.get("index", i)), str(c.get("label", "?")), cost=c.get("score"),
+            failed_checks=c.get("selector_checks") or (), selected=bool(c.get("selected")),
+            selected_index=None if chosen is None else chosen.get("index"),
+            selected_cost=None if chosen is None else chosen.get("score"), error=c.get("error"))
+        if c.get("video_label_plausible") is False:
+            lines.append("video generated as implausible")
+        out.append(lines)
+    return out
+
+
+def flow_layer_labels(record: "RunRecord") -> list[str]:
+    """The viewer's name of each flow in ``record.flows``: ``Flow i``, with the candidate it came
+    from (``#k label``, from results.json) where known, and ``(selected)`` on the selected one."""
+    origin = {c.get("flow_index"): f"#{c.get('index')} {c.get('label')}" for c in record.results.get("candidates", [])
+              if isinstance(c.get("flow_index"), int)}
+    return [f"Flow {i}" + (f": {origin[i]}" if i in origin else "") + (" (selected)" if i == record.selected_flow else "")
+            for i in range(len(record.flows))]
 
 
 def _flow_files(folder: Path) -> list[Path]:

@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from .run_files import RunRecord
+from .run_files import RunRecord, candidate_captions, flow_layer_labels
 from .scene_layers import CloudLayer, FlowLayer, RobotLayer, SpringMassLayer, joint_column_map, load_robot_urdf
 
-__all__ = ["RunViewer", "TIMELINE_LABEL", "ViewerInputError"]
+__all__ = ["RunViewer", "TIMELINE_LABEL", "ViewerInputError", "summary_markdown"]
 
 TIMELINE_LABEL = "Time [s]"
 _PLAY_TICK = 1.0 / 30.0  # [s] wall-clock interval of the playback thread
@@ -44,6 +44,31 @@ def _scene_bounds(record: RunRecord) -> tuple[np.ndarray, np.ndarray]:
     if len(pts) == 0:
         return np.full(3, -0.5), np.full(3, 0.5)
     return pts.min(axis=0), pts.max(axis=0)
+
+
+def summary_markdown(record: RunRecord) -> str:
+    """The panel's text: what the record holds, each flow candidate's verdict, and the run's
+    scalar results (each fact once: the robot's line already names it)."""
+    r = record
+    lines = [f"**{r.title}**", "", f"`{r.source}`", ""]
+    if r.scene is not None:
+        lines.append(f"- point cloud: {len(r.scene.points)} points")
+    if r.flows:
+        sel = "none" if r.selected_flow is None else str(r.selected_flow)
+        lines.append(f"- flows: {len(r.flows)} candidates, selected {sel}")
+    lines += [f"  - {' / '.join(caption)}" for caption in candidate_captions(r.results)]
+    if r.sim is not None:
+        lines.append(f"- spring-mass: {r.sim.particle_count} particles, {r.sim.spring_count} springs, "
+                     f"{r.sim.frame_count} frames")
+    shown = {"layout_version", "task", "selected_flow"}
+    if r.robot is not None:
+        lines.append(f"- robot: {r.robot.robot_name}, {r.robot.frame_count} frames, "
+                     f"{len(r.robot.ee_waypoints)} EE waypoints")
+        shown.add("robot")
+    scalars = [(k, v) for k, v in sorted(r.results.items())
+               if isinstance(v, (str, int, float, bool)) and k not in shown]
+    lines += [f"- {k}: {v}" for k, v in scalars[:12]]
+    return "\n".join(lines)
 
 
 class RunViewer:
@@ -106,9 +131,8 @@ class RunViewer:
         self.server.initial_camera.position = centre + size * np.array([0.35, -1.05, 0.55])
         if r.scene is not None:
             self.layers["Point cloud"] = CloudLayer(self.server, r.scene)
-        for i, flow in enumerate(r.flows):
+        for i, (flow, label) in enumerate(zip(r.flows, flow_layer_labels(r))):
             selected = i == r.selected_flow
-            label = f"Flow {i}" + (" (selected)" if selected else "")
             self.layers[label] = FlowLayer(self.server, flow, name=f"/flows/candidate_{i:02d}", selected=selected)
         if r.sim is not None:
             self.layers["Spring-mass"] = SpringMassLayer(self.server, r.sim)
@@ -159,23 +183,7 @@ class RunViewer:
         return box
 
     def _summary_markdown(self) -> str:
-        r = self.record
-        lines = [f"**{r.title}**", "", f"`{r.source}`", ""]
-        if r.scene is not None:
-            lines.append(f"- point cloud: {len(r.scene.points)} points")
-        if r.flows:
-            sel = "none" if r.selected_flow is None else str(r.selected_flow)
-            lines.append(f"- flows: {len(r.flows)} candidates, selected {sel}")
-        if r.sim is not None:
-            lines.append(f"- spring-mass: {r.sim.particle_count} particles, {r.sim.spring_count} springs, "
-                         f"{r.sim.frame_count} frames")
-        if r.robot is not None:
-            lines.append(f"- robot: {r.robot.robot_name}, {r.robot.frame_count} frames, "
-                         f"{len(r.robot.ee_waypoints)} EE waypoints")
-        scalars = [(k, v) for k, v in sorted(r.results.items())
-                   if isinstance(v, (str, int, float, bool)) and k not in ("layout_version", "task", "selected_flow")]
-        lines += [f"- {k}: {v}" for k, v in scalars[:12]]
-        return "\n".join(lines)
+        return summary_markdown(self.record)
 
     # -- time --------------------------------------------------------------------------------
     @property
