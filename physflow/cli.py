@@ -15,6 +15,10 @@ def _demo(args) -> int:
     wp.config.log_level = wp.LOG_WARNING  # no greeting or per-module load lines
     from physflow.run.demo import main as demo
 
+    out = Path(args.out)
+    blocked = next((p for p in (out, *out.parents) if p.exists() and not p.is_dir()), None)
+    if blocked is not None:
+        return _user_error("demo output error", f"{out}: cannot be a folder: {blocked} is a file")
     s = demo(out_dir=args.out, frames=args.frames, device=args.device)
     print(f"rope: {s['particles']} particles, {s['springs']} springs; {s['frames']} frames at {s['fps']:.0f} fps "
           f"simulated in {s['sim_seconds']:.1f} s")
@@ -35,24 +39,39 @@ def _quiet_libraries() -> None:
 
 
 def _config_error(err) -> int:
-    print(f"physflow: config error:\n{err}", file=sys.stderr)
+    return _user_error("config error", err)
+
+
+def _user_error(what: str, err) -> int:
+    """A mistake the user can fix: one line (or one per key) on stderr, exit code 2."""
+    print(f"physflow: {what}:\n{err}", file=sys.stderr)
     return 2
 
 
 def _run(args) -> int:
     from physflow.run.config import ConfigError, load_config
+    from physflow.run.folders import RunFolderError, check_run_folder
 
+    out = None if args.out is None else Path(args.out).absolute()  # absolute, not resolved: a link stays a link
     try:
         cfg = load_config(args.config).with_overrides(
-            robot=args.robot, seed=args.seed, output_dir=None if args.out is None else Path(args.out).resolve().parent)
+            robot=args.robot, seed=args.seed, output_dir=None if out is None else out.parent)
     except ConfigError as err:
         return _config_error(err)
+    from physflow.run.runner import run_folder
+
+    try:
+        check_run_folder(Path(args.out) if args.out is not None else run_folder(cfg), force=args.force)
+    except RunFolderError as err:
+        return _user_error("run folder error", err)
     _quiet_libraries()
     from physflow.run.outputs import summary_table
     from physflow.run.runner import run_task
 
-    results, folder = run_task(cfg, out_dir=None if args.out is None else Path(args.out).resolve(),
-                               show_progress=not args.no_progress)
+    try:
+        results, folder = run_task(cfg, out_dir=out, show_progress=not args.no_progress, force=args.force)
+    except RunFolderError as err:  # the folder changed while the run was going
+        return _user_error("run folder error", err)
     print(summary_table(results))
     print(f"wrote {folder}")
     return 0
@@ -91,7 +110,10 @@ def _add_view(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from physflow import __version__
+
     ap = argparse.ArgumentParser(prog="physflow", description="Physics-centred manipulation from 3D object flow.")
+    ap.add_argument("--version", action="version", version=f"physflow {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="simulate the reference rope dragged across a table; write a picture and a video")
     demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
@@ -103,7 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("config", help="task config YAML (e.g. tasks/configs/straighten_rope_panda.yaml)")
     run.add_argument("--robot", choices=ROBOT_UIDS, default=None, help="override the config's robot")
     run.add_argument("--seed", type=int, default=None, help="override the config's seed")
-    run.add_argument("--out", default=None, help="run folder (default: <output_dir>/<task>_<robot>_seed<S>)")
+    run.add_argument("--out", default=None, help="run folder (default: <output_dir>/<task>_<robot>_seed<S>); "
+                     "physflow writes only a new or empty folder, or replaces its own earlier run with --force")
+    run.add_argument("--force", action="store_true", help="replace an earlier physflow run in the run folder")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.set_defaults(func=_run)
 
@@ -121,8 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Exit codes: 0 done, 2 a user error (named on stderr, nothing written), 130 interrupted."""
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("physflow: interrupted (a run folder appears only once its run completes)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

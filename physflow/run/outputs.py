@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from physflow.files import write_atomic
+
 
 def _np(x) -> np.ndarray:
     return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
@@ -37,19 +39,22 @@ class StepRecorder:
 
 
 def write_video(path: Path, frames: list, fps: float) -> Path | None:
-    """H.264 mp4 of (H,W,3) uint8 frames (None if there are none)."""
+    """H.264 mp4 of (H,W,3) uint8 frames, written atomically (None if there are none)."""
     import imageio.v2 as imageio
 
     if not frames:
         return None
-    with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
-        for f in frames:
-            w.append_data(f)
-    return path
+
+    def encode(tmp: str) -> None:
+        with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+            for f in frames:
+                w.append_data(f)
+
+    return write_atomic(path, encode)
 
 
 def plot_series(path: Path, series: dict, *, title: str, xlabel: str, ylabel: str, log: bool = False) -> Path:
-    """One PNG with a line per ``{label: (x, y)}``."""
+    """One PNG with a line per ``{label: (x, y)}``, written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -65,15 +70,20 @@ def plot_series(path: Path, series: dict, *, title: str, xlabel: str, ylabel: st
     if len(series) > 1:
         ax.legend()
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    try:
+        write_atomic(path, lambda tmp: fig.savefig(tmp, format="png"))
+    finally:
+        plt.close(fig)
+    return Path(path)
 
 
 def summary_table(results: dict) -> str:
     """Plain-text summary of one run's results.json."""
+    from physflow.viz.run_files import candidate_captions
+
     rows = [("task", results["task"]), ("robot", results["robot"]), ("seed", results["seed"]),
             ("success", "yes" if results["success"] else f"no ({results.get('failure_class')})")]
+    rows += [(f"flow candidate {i}", " / ".join(lines)) for i, lines in enumerate(candidate_captions(results))]
     rows += [(f"metric {k}", f"{v:.4g}" if isinstance(v, float) else str(v)) for k, v in results["metrics"].items()]
     rows += [(f"seconds {k}", f"{v:.2f}") for k, v in results["seconds"].items()]
     width = max(len(k) for k, _ in rows)

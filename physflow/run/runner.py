@@ -12,7 +12,9 @@ targets, by trajectory optimisation or the EE controller: ``rigid.executor``) an
     RUN_DIR/scene.npz, flows/candidate_XX.npz, sim.npz (rope), robot.npz  (for physflow view)
 
 A run folder is complete or absent: everything is written into a hidden sibling folder that is
-renamed into place at the very end; an interrupted run leaves only that ``.<name>.partial-*``.
+renamed into place at the very end; an interrupted run leaves only that ``.<name>.partial-<pid>``,
+which the next run beside it removes once the process is gone. What may be replaced (an earlier
+run, with ``force``) and what never is: ``physflow.run.folders``.
 Failure classes (NovaFlow's four): ``video`` (the selected candidate is an implausible video),
 ``tracking`` (no flow could be extracted, or the selected one is too sparse or degenerate),
 ``grasp`` (the gripper holds nothing, or the object does not follow), ``execution`` (everything
@@ -22,14 +24,18 @@ else that missed).
 from __future__ import annotations
 
 import json
-import os
 import shutil
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
+
+
+# Python packages that ship the robots' URDFs (Spot's in physflow.robots, the Panda's in mani_skill)
+ROBOT_PACKAGES = ("physflow.robots", "mani_skill")
 
 
 def run_folder(cfg) -> Path:
@@ -75,6 +81,12 @@ def _metrics(info: dict) -> dict:
         if arr.size == 1 and np.isfinite(arr.astype(float)).all():
             out[k] = float(arr[0]) if arr.dtype.kind == "f" else (bool(arr[0]) if arr.dtype == bool else float(arr[0]))
     return out
+
+
+def _say(enabled: bool, text: str) -> None:
+    """A progress line on stderr (the env's setup shows no bar)."""
+    if enabled:
+        print(f"physflow: {text}", file=sys.stderr, flush=True)
 
 
 def _bar(enabled: bool, total: int, desc: str):
@@ -136,6 +148,24 @@ def selection_failure(result) -> tuple[str | None, str]:
     return None, f"selected candidate #{result.selected} ({chosen.label})"
 
 
+def candidate_records(result) -> list[dict]:
+    """results.json's ``candidates``: per flow candidate, in generation order, the video
+    generator's own label (``video_label_plausible``: False for a deliberately implausible
+    video, None if unknown) beside the selector's verdict (``selected``, ``selector_plausible``,
+    ``selector_checks``: the plausibility checks it failed, [] if none; ``score``: its cost,
+    lower is better), ``error`` for a candidate that yielded no flow, and ``flow_index``: its
+    file in ``flows/`` (None without a flow). [] for a flow file."""
+    if result is None:
+        return []
+    usable = [i for i, c in enumerate(result.candidates) if c.flow is not None]
+    return [{"index": i, "label": c.label, "video_label_plausible": c.plausible, "selected": i == result.selected,
+             "selector_plausible": None if c.score is None else bool(c.score.plausible),
+             "selector_checks": None if c.score is None else list(c.score.reasons),
+             "score": None if c.score is None else float(c.score.cost), "error": c.error,
+             "flow_index": usable.index(i) if i in usable else None}
+            for i, c in enumerate(result.candidates)]
+
+
 def _scene_cloud(frame, max_points: int = 20000, seed: int = 0):
     from physflow.viz.run_files import ScenePointCloud
 
@@ -189,27 +219,39 @@ def _execute(env, flow, cfg, recorder, timer, show):
 
 
 def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, env_kwargs: dict | None = None,
-             keyframes=None) -> tuple[dict, Path]:
+             keyframes=None, force: bool = False) -> tuple[dict, Path]:
     """Run ``cfg`` (a ``TaskConfig``) end to end; returns (results dict, run folder).
 
+    out_dir: the run folder (default ``run_folder(cfg)``); an earlier run there is replaced only
+    with ``force``, and a folder physflow did not write is never touched
+    (``physflow.run.folders``: ``RunFolderError``, raised before the env is built).
     env_kwargs: extra ``gym.make`` arguments (a custom task's object); keyframes: (M,4,4)
     object poses for the embedded video source, overriding ``goal.keyframes``.
     """
+    from physflow.run.folders import (RunFolderError, check_run_folder, clean_stale_partials, partial_folder,
+                                      swap_into_place)
     from physflow.run.outputs import StepRecorder, plot_series, write_video
     from physflow.tasks.camera import read_camera
 
     final = Path(out_dir) if out_dir is not None else run_folder(cfg)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.parent / f".{final.name}.partial-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    (tmp / "images").mkdir(parents=True)
-    (tmp / "plots").mkdir()
+    check_run_folder(final, force=force)
+    tmp = partial_folder(final)
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        clean_stale_partials(final.parent)
+        (tmp / "images").mkdir(parents=True)
+        (tmp / "plots").mkdir()
+    except OSError as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise RunFolderError(f"{final}: cannot be written ({err.strerror}: {err.filename})") from None
     timer = _Timer()
     env = None
     try:
+        _say(show_progress, f"building the {cfg.task} scene with the {cfg.robot} (30-45 s on a CPU) ...")
         with timer("setup"):
             env = make_env(cfg, **(env_kwargs or {}))
             env.reset(seed=cfg.seed)
+        _say(show_progress, f"scene ready in {timer.seconds['setup']:.1f} s")
         u = env.unwrapped
         with timer("observe"):
             spec = u.task_spec()
@@ -248,18 +290,14 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                 "task": cfg.task, "robot": cfg.robot, "seed": cfg.seed, "success": success,
                 "failure_class": failure, "message": message, "metrics": metrics, "execution": detail,
                 "seconds": {k: round(v, 3) for k, v in timer.seconds.items()},
-                "candidates": [] if flow_result is None else [
-                    {"label": c.label, "plausible": c.plausible, "error": c.error,
-                     "score": None if c.score is None else float(c.score.cost),
-                     "checks": None if c.score is None else list(c.score.reasons) or "passed"}
-                    for c in flow_result.candidates],
+                "candidates": candidate_records(flow_result),
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
             }
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
         results["seconds"]["write"] = round(timer.seconds["write"], 3)
         results["seconds"]["total"] = round(sum(v for k, v in timer.seconds.items()), 3)
         _rewrite_results(tmp, results)
-        _swap_into_place(tmp, final)
+        swap_into_place(tmp, final, force=force)
         return results, final
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -270,7 +308,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
 
 
 def _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets):
-    from physflow.viz.robot_trajectory import RobotTrajectory
+    from physflow.viz.robot_trajectory import RobotTrajectory, package_urdf_path
     from physflow.viz.run_files import write_run
 
     sim = None
@@ -283,7 +321,8 @@ def _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, 
     robot = None
     if recorder.qpos:
         desc = u.robot_description()
-        robot = RobotTrajectory(cfg.robot, str(desc.urdf_path), tuple(desc.qpos_joint_names), np.stack(recorder.qpos),
+        urdf = package_urdf_path(desc.urdf_path, ROBOT_PACKAGES)  # a run folder that works on another machine
+        robot = RobotTrajectory(cfg.robot, urdf, tuple(desc.qpos_joint_names), np.stack(recorder.qpos),
                                 20.0, u.robot_base_pose().matrix(),
                                 np.zeros((0, 4, 4)) if ee_targets is None else np.asarray(ee_targets))
     write_run(tmp, results=results, scene=_scene_cloud(frame, seed=cfg.seed), flows=flows, selected_flow=selected,
@@ -297,14 +336,3 @@ def _rewrite_results(folder: Path, results: dict) -> None:
     path = folder / "results.json"
     merged = dict(json.loads(path.read_text()), **results)
     write_text_atomic(path, json.dumps(merged, indent=2, sort_keys=True) + "\n")
-
-
-def _swap_into_place(tmp: Path, final: Path) -> None:
-    """Rename the finished ``tmp`` to ``final``; an older run there is moved aside and removed."""
-    old = None
-    if final.exists():
-        old = final.parent / f".{final.name}.old-{os.getpid()}"
-        os.rename(final, old)
-    os.rename(tmp, final)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
