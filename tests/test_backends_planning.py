@@ -13,7 +13,7 @@ def _swinging_chain(substeps: int):
     """A 0.2 m chain held at one end by a controller moving up at 0.2 m/s, swinging down under gravity."""
     b = SpringMassBuilder()
     b.add_chain((0.0, 0.0, 0.5), (0.2, 0.0, 0.5), 11, stiffness=3e3)
-    c = b.add_controller((0.0, 0.0, 0.5))
+    c = b.add_controller((0.0, 0.0, 0.501))  # 1 mm above the end: a controller spring needs a length
     b.attach_controller(c, [0])
     params = SimParams(dt=FRAME / substeps, substeps=substeps, controller_Y=3e3, dashpot_damping=5.0)
     return b.finalize(params=params)

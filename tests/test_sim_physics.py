@@ -121,7 +121,7 @@ def test_rope_hanging_from_two_controllers_sags_symmetrically():
     for k in range(n - 1):
         b.add_spring(ids[k], ids[k + 1], stiffness=2e4, rest_length=length / (n - 1))
     for end, x in ((ids[0], 0.0), (ids[-1], span)):
-        c = b.add_controller((x, 0, 1.0))
+        c = b.add_controller((x, 0, 1.001))  # 1 mm above the end: a controller spring needs a length
         b.attach_controller(c, [end])
     model = b.finalize(params=SimParams(dt=2e-5, substeps=2500, dashpot_damping=2.0, drag_damping=6.0,
                                         controller_Y=2e4, ground_height=-10.0))

@@ -13,6 +13,8 @@ import numpy as np
 from physflow.flow.candidates import CandidateMotion, NATURAL_PROFILES, _check_kinds, skip_ahead
 from physflow.flow.motion import speed_profile
 
+_HOLD_LENGTH = 1e-3  # [m] controller-to-end-particle spring length
+
 
 def _end_paths(start_ends: np.ndarray, goal_ends: np.ndarray, frame_count: int, lift: float,
                profile: str, lag: float) -> np.ndarray:
@@ -45,8 +47,11 @@ def simulate_pulled_rope(start: np.ndarray, controller_paths: np.ndarray, *, fps
         b.add_spring(int(ids[i]), int(ids[i + 1]), stiffness=stiffness)
     for i in range(n - 2):  # weak bending springs keep the chain from folding on itself
         b.add_spring(int(ids[i]), int(ids[i + 2]), stiffness=0.05 * stiffness)
+    # Each controller rides 1 mm above the path its end particle should follow: a controller
+    # spring needs a length, and a 1 mm one (k = 3e7 N/m) holds the end within microns of the path.
+    held = np.asarray(controller_paths, dtype=np.float64) + [0.0, 0.0, _HOLD_LENGTH]
     for e, pid in enumerate((ids[0], ids[-1])):
-        c = b.add_controller(controller_paths[0, e])
+        c = b.add_controller(held[0, e])
         b.attach_controller(c, particles=[int(pid)])
     substeps = max(1, int(round(1.0 / (fps * dt))))
     # The particles rest at their lowest start height (the table top plus the bead radius).
@@ -57,10 +62,10 @@ def simulate_pulled_rope(start: np.ndarray, controller_paths: np.ndarray, *, fps
     state, control = model.state(), model.control()
     solver = Solver(model, backend="warp")
     frames = [start.astype(np.float32)]
-    for t in range(1, len(controller_paths)):
-        control.set_controller_velocity((controller_paths[t] - controller_paths[t - 1]) * fps)
+    for t in range(1, len(held)):
+        control.set_controller_velocity((held[t] - held[t - 1]) * fps)
         solver.simulate(state, control, frames=1)
-        state.set_controller_positions(controller_paths[t])  # remove integration drift
+        state.set_controller_positions(held[t])  # remove integration drift
         frames.append(state.positions()[0].astype(np.float32))
     return np.stack(frames)
 

@@ -149,7 +149,9 @@ class SpringMassBuilder:
                           max_neighbours: int = 50) -> None:
         """Attach a controller to ``particles`` (indices), or to its nearest ones within ``radius``.
 
-        Attachments become controller springs (Y = ``SimParams.controller_Y``) in ``model.control()``.
+        Attachments become controller springs (Y = ``SimParams.controller_Y``) in ``model.control()``,
+        of rest length the controller's distance to the particle at ``finalize``: a controller
+        closer than ``MIN_REST_LENGTH`` to a particle it is attached to is a ``BuilderError`` there.
         """
         if not 0 <= controller < len(self._controllers):
             raise BuilderError(f"controller {controller} does not exist (have {len(self._controllers)})")
@@ -235,7 +237,12 @@ class SpringMassBuilder:
                 if idx.size == 0:
                     raise BuilderError(f"controller {c} at {pos.tolist()} has no particle within {radius} m")
             for p in idx:
-                per[c].append((int(p), max(float(np.linalg.norm(pts[p] - pos)), MIN_REST_LENGTH)))
+                rest = float(np.linalg.norm(pts[p] - pos))
+                if rest < MIN_REST_LENGTH:  # a zero-length spring has no direction; clamped, it diverges
+                    raise BuilderError(f"controller {c} at {pos.tolist()} lies on particle {int(p)} ({rest:.2e} m "
+                                       f"apart, < {MIN_REST_LENGTH} m): a controller spring needs a length; place "
+                                       "the controller beside the particle (e.g. 1 mm above it)")
+                per[c].append((int(p), rest))
         cap = params.controller_max_neighbours
         for c, lst in enumerate(per):
             if len(lst) > cap:

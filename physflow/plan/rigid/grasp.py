@@ -114,6 +114,21 @@ class Grasp:
     contacts: np.ndarray
 
 
+def check_cloud(points, name: str) -> np.ndarray:
+    """``points`` as a float (N >= 1, 3) array of finite values; else ValueError naming ``name``
+    (an empty cloud, a wrong shape, or the rows holding NaN / inf)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"{name}: expected an (N, 3) array of points [m], got shape {pts.shape}")
+    if len(pts) == 0:
+        raise ValueError(f"{name}: the cloud is empty (0 points)")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{name}: {int(bad.sum())} of {len(pts)} points are not finite (first at row "
+                         f"{int(np.argmax(bad))}: {pts[np.argmax(bad)].tolist()})")
+    return pts
+
+
 def object_points_from_depth(depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
                              cam_to_world: np.ndarray) -> np.ndarray:
     """World points (M,3) [m] of masked pixels with depth > 0. depth (H,W) [m] along the
@@ -131,13 +146,19 @@ def object_points_from_depth(depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
 
 def estimate_normals(points: np.ndarray, camera_position: np.ndarray, *, voxel: float = 0.004,
                      neighbours: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    """Voxel-downsampled points (M,3) and outward unit normals (M,3) facing the camera."""
+    """Voxel-downsampled points (M,3) and outward unit normals (M,3) facing the camera.
+
+    ``points`` (N >= 1, 3) [m] must be finite and ``camera_position`` (3,) too (ValueError)."""
     import open3d as o3d
 
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    points = check_cloud(points, "estimate_normals: points")
+    camera = np.asarray(camera_position, dtype=np.float64)
+    if camera.shape != (3,) or not np.isfinite(camera).all():
+        raise ValueError(f"estimate_normals: camera_position must be 3 finite numbers [m], got {camera.tolist()}")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     cloud = cloud.voxel_down_sample(voxel)
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(neighbours))
-    cloud.orient_normals_towards_camera_location(np.asarray(camera_position, dtype=np.float64))
+    cloud.orient_normals_towards_camera_location(camera)
     return np.asarray(cloud.points), np.asarray(cloud.normals)
 
 
@@ -147,6 +168,10 @@ def complete_by_symmetry(points: np.ndarray, normals: np.ndarray, *, top_band: f
     Returns (points, normals, axis_xy). Exact for boxes and cylinders standing upright, the
     shapes of physflow's rigid tasks; the unseen side of other shapes is only approximated.
     """
+    points = check_cloud(points, "complete_by_symmetry: points")
+    normals = check_cloud(normals, "complete_by_symmetry: normals")
+    if normals.shape != points.shape:
+        raise ValueError(f"complete_by_symmetry: normals {normals.shape} must match points {points.shape}")
     top = points[:, 2] >= points[:, 2].max() - top_band
     lo, hi = points[top, :2].min(axis=0), points[top, :2].max(axis=0)
     axis = 0.5 * (lo + hi)
@@ -181,14 +206,15 @@ def sample_grasps(
     """Antipodal grasps on a cloud with outward normals (world frame [m]), best first.
 
     friction: Coulomb μ; the cone half-angle is atan μ. preferred_approach: world direction the
-    approach should follow (default top-down). Raises NoGraspError naming the dominant rejection.
+    approach should follow (default top-down). Raises NoGraspError naming the dominant rejection,
+    ValueError for an empty cloud, NaN / inf points or normals, or mismatched shapes.
     """
     from scipy.spatial import cKDTree
 
-    pts = np.asarray(points, dtype=np.float64)
-    nrm = np.asarray(normals, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3 or nrm.shape != pts.shape:
-        raise ValueError(f"points and normals must both be (N,3); got {pts.shape}, {nrm.shape}")
+    pts = check_cloud(points, "sample_grasps: points")
+    nrm = check_cloud(normals, "sample_grasps: normals")
+    if nrm.shape != pts.shape:
+        raise ValueError(f"sample_grasps: points and normals must both be (N,3); got {pts.shape}, {nrm.shape}")
     if len(pts) < min_points_between:
         raise NoGraspError(f"only {len(pts)} object points; need >= {min_points_between}")
     pref = np.asarray(preferred_approach, dtype=float)

@@ -33,6 +33,25 @@ def rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
+def check_pose(pose, name: str, tol: float = 1e-4) -> np.ndarray:
+    """``pose`` as a (4,4) float array if it is a finite rigid transform (orthonormal rotation
+    with det +1 within ``tol``, last row 0 0 0 1); else ValueError naming ``name`` and the fault."""
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape != (4, 4):
+        raise ValueError(f"{name}: expected a (4,4) pose, got shape {pose.shape}")
+    if not np.isfinite(pose).all():
+        raise ValueError(f"{name}: the pose has non-finite entries (NaN or inf): {pose.tolist()}")
+    rot = pose[:3, :3]
+    ortho = float(np.abs(rot @ rot.T - np.eye(3)).max())
+    det = float(np.linalg.det(rot))
+    if ortho > tol or abs(det - 1.0) > tol:
+        raise ValueError(f"{name}: the rotation is not a rotation (|R R^T - I| = {ortho:.2e}, det {det:.4f}); "
+                         "scaled, sheared or mirrored poses have no IK solution")
+    if np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
+        raise ValueError(f"{name}: the last row must be 0 0 0 1, got {pose[3].tolist()}")
+    return pose
+
+
 class IKSolver:
     """IK for one chain; the CasADi residual/Jacobian function is built once.
 
@@ -96,11 +115,10 @@ class IKSolver:
         limits (seeded). Among solutions within tolerance, the one closest to ``reference``
         (default: the first seed) wins. ``accept(q) -> bool`` can reject e.g. colliding ones.
         fixed_joints: {index: value} held constant. Stops after ``max_solutions`` successes.
-        random_bounds: (lo, hi) box for the random seeds (default: the joint limits). Raises IKError with the best errors reached.
+        random_bounds: (lo, hi) box for the random seeds (default: the joint limits). Raises IKError with the best errors reached;
+        ValueError (naming it) for a target that is not a finite rigid transform or a bad seed.
         """
-        target = np.asarray(target, dtype=float)
-        if target.shape != (4, 4):
-            raise ValueError(f"target pose must be (4,4); got {target.shape}")
+        target = check_pose(target, "IKSolver.solve: target")
         chain = self.chain
         lo, hi = chain.lower.copy(), chain.upper.copy()
         lo[~np.isfinite(lo)], hi[~np.isfinite(hi)] = -np.pi, np.pi
@@ -108,6 +126,9 @@ class IKSolver:
             lo, hi = (np.asarray(b, dtype=float) for b in random_bounds)
         rng = np.random.default_rng(seed)
         tried = [] if seeds is None else [np.asarray(s, dtype=float) for s in np.atleast_2d(seeds)]
+        for i, s in enumerate(tried):
+            if s.shape != (chain.dof,) or not np.isfinite(s).all():
+                raise ValueError(f"IKSolver.solve: seeds[{i}] must be {chain.dof} finite joint values, got {s.tolist()}")
         tried += list(rng.uniform(lo, hi, size=(random_seeds, chain.dof)))
         mask = np.ones(chain.dof, dtype=bool)
         for idx, value in (fixed_joints or {}).items():
