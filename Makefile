@@ -2,18 +2,24 @@
 #   make demo      set everything up, then run the demo task (the rope task with the Panda in ManiSkill)
 #   make test      set everything up, then run the test suite
 #   make sim-demo  the simulator alone: the reference rope dragged across a table
+#   make docs      the API reference, HTML from the docstrings (pdoc), in build/api/index.html
+# Optional variables:
+#   TORCH_WHEEL=/path/to/torch-<version>+cpu-<tags>.whl   install this torch wheel first (e.g. a
+#                  CPU-only build that lies on disk: a much smaller install than the CUDA one)
+#   TORCH_INDEX=https://download.pytorch.org/whl/cpu      or take torch from this package index
+#   Without either, pip's normal choice of torch is used.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 STAMP  := $(VENV)/.physflow-installed
-# A CPU build of torch that lies on this machine's disk keeps the install small; elsewhere
-# pip's normal choice of torch is used.
-TORCH_CPU_WHEEL := $(firstword $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl))
+TORCH_WHEEL ?=
+TORCH_INDEX ?=
+DOCS_STAMP := $(VENV)/.physflow-docs-installed
 DEMO_ARGS ?=
 TEST_ARGS ?=
 
-.PHONY: setup system demo sim-demo test bench clean
+.PHONY: setup system demo sim-demo test docs bench clean
 
 setup: system $(STAMP)
 
@@ -23,16 +29,19 @@ system:
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip setuptools wheel
-ifneq ($(TORCH_CPU_WHEEL),)
-	$(PIP) install -q "$(TORCH_CPU_WHEEL)"
+ifneq ($(TORCH_WHEEL),)
+	$(PIP) install -q "$(TORCH_WHEEL)"
+else ifneq ($(TORCH_INDEX),)
+	$(PIP) install -q torch --index-url "$(TORCH_INDEX)"
 endif
 	$(PIP) install -q -e ".[test]"
 	@touch $(STAMP)
 
 DEMO_CONFIG ?= tasks/configs/straighten_rope_panda.yaml
 
+# --force: the demo replaces its own earlier run folder (never a folder physflow did not write)
 demo: setup
-	$(VENV)/bin/physflow run $(DEMO_CONFIG) $(DEMO_ARGS)
+	$(VENV)/bin/physflow run $(DEMO_CONFIG) --force $(DEMO_ARGS)
 
 sim-demo: setup
 	$(VENV)/bin/physflow demo
@@ -40,6 +49,13 @@ sim-demo: setup
 test: setup
 	@PHYSFLOW_WITH_BROWSER=1 bash scripts/install_system.sh
 	$(PY) -m pytest -n 2 --timeout 900 $(TEST_ARGS)
+
+$(DOCS_STAMP): $(STAMP)
+	$(PIP) install -q -e ".[docs]"
+	@touch $(DOCS_STAMP)
+
+docs: setup $(DOCS_STAMP)
+	$(PY) scripts/api_docs.py --out build/api
 
 bench: setup
 	$(PY) benchmarks/sim_throughput.py --device cpu --backends warp,warp-gather,taichi,newton --batch 1,16 \
