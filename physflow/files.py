@@ -76,6 +76,10 @@ def open_versioned_npz(path: str | os.PathLike, *, what: str, required, version:
         raise FileNotFoundError(f"{what}.load: no file {path}")
     if path.stat().st_size == 0:
         raise error(f"{path}: the file is empty (0 bytes), not a .npz file")
+    with open(path, "rb") as fh:
+        head = fh.read(6)
+    if not head.startswith((b"PK", b"\x93NUMPY")):  # a zip archive (.npz) or a bare .npy
+        raise error(f"{path}: not a readable .npz file (it starts with {head!r}, not a zip archive's header)")
     try:
         data = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:

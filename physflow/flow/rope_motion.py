@@ -13,7 +13,7 @@ import numpy as np
 from physflow.flow.candidates import CandidateMotion, NATURAL_PROFILES, _check_kinds, skip_ahead
 from physflow.flow.motion import speed_profile
 
-_HOLD_LENGTH = 1e-3  # [m] controller-to-end-particle spring length
+_HOLD_LENGTH = 2e-4  # [m] controller-to-end-particle spring: twice the builder's shortest (1e-4 m)
 
 
 def _end_paths(start_ends: np.ndarray, goal_ends: np.ndarray, frame_count: int, lift: float,
@@ -47,8 +47,9 @@ def simulate_pulled_rope(start: np.ndarray, controller_paths: np.ndarray, *, fps
         b.add_spring(int(ids[i]), int(ids[i + 1]), stiffness=stiffness)
     for i in range(n - 2):  # weak bending springs keep the chain from folding on itself
         b.add_spring(int(ids[i]), int(ids[i + 2]), stiffness=0.05 * stiffness)
-    # Each controller rides 1 mm above the path its end particle should follow: a controller
-    # spring needs a length, and a 1 mm one (k = 3e7 N/m) holds the end within microns of the path.
+    # Each controller rides 0.2 mm above the path its end particle should follow: a controller
+    # spring needs a length; a short one (k = Y / L = 1.5e8 N/m) holds the end within microns of
+    # the path, where a longer one would let the end swing about the controller.
     held = np.asarray(controller_paths, dtype=np.float64) + [0.0, 0.0, _HOLD_LENGTH]
     for e, pid in enumerate((ids[0], ids[-1])):
         c = b.add_controller(held[0, e])

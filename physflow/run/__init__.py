@@ -2,6 +2,7 @@
 
 The only package that combines ``physflow.flow``, ``physflow.plan`` and ``physflow.tasks``:
 ``config`` (TaskConfig from YAML), ``runner`` (one run: observe, flow, plan, execute, evaluate),
+``folders`` (what a run may write and replace: run folders, ``--force``, partial folders),
 ``observe`` (what the robot's camera and joints give the executors), ``rigid`` and ``rope`` (the
 executors wired to the env), ``plants`` (the env-facing TCP driver and the rope plant),
 ``joint_plan`` (a joint-space plan executed in the env), ``rope_video`` (the imagined rope

@@ -21,8 +21,9 @@ from typing import Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from physflow.plan.deformable.settings import DeformableMPCConfig
+from physflow.run.config_checks import flow_file_problems, inapplicable_keys, keyframes_problems
 from physflow.robots import ROBOT_UIDS
-from physflow.tasks import CUSTOM_TASK_ID, TASK_IDS, TASK_OBJECT_KINDS
+from physflow.tasks import CUSTOM_TASK_ID, TASK_IDS
 
 _MPC = DeformableMPCConfig()  # the deformable section's MPC defaults are the executor's
 
@@ -236,78 +237,6 @@ def _format_errors(err: ValidationError, where: str) -> str:
     return "\n".join(lines)
 
 
-def _rigid_key_condition(key: str, rigid: RigidConfig) -> Optional[str]:
-    """None if ``rigid.<key>`` is used with this rigid section's executor, else what it needs."""
-    trajopt, release = rigid.executor == "trajopt", rigid.release_at_end
-    if key in ("approach_height", "steps_per_waypoint", "mirror_cloud"):
-        return None if not trajopt else "executor: ee"
-    if key == "settle_steps":
-        return None if not trajopt or not release else "executor: ee, or release_at_end: false"
-    if key.startswith("trajopt_") or key in ("side_grasp_fallback", "more_grasps_fallback", "follow_steps"):
-        return None if trajopt else "executor: trajopt"
-    if key in ("replan_after_grasp", "checkpoint_at"):
-        return None if trajopt and release else "executor: trajopt with release_at_end: true"
-    return None
-
-
-def _inapplicable_keys(cfg: TaskConfig) -> list[str]:
-    """'key: why' for every key given that the task or the rigid executor would ignore."""
-    kind = TASK_OBJECT_KINDS[cfg.task]
-    found = []
-    if kind == "deformable":
-        found += [f"rigid.{k}: the {cfg.task} task runs the deformable executor; remove the rigid section"
-                  for k in sorted(cfg.rigid.model_fields_set)]
-        if "keyframes" in cfg.goal.model_fields_set:
-            found.append(f"goal.keyframes: rigid object poses, but {cfg.task} moves a rope")
-    else:
-        found += [f"deformable.{k}: the {cfg.task} task runs the rigid executor; remove the deformable section"
-                  for k in sorted(cfg.deformable.model_fields_set)]
-        for k in sorted(cfg.rigid.model_fields_set):
-            need = _rigid_key_condition(k, cfg.rigid)
-            if need is not None:
-                found.append(f"rigid.{k}: applies only with rigid.{need} (this config: executor "
-                             f"{cfg.rigid.executor}, release_at_end {str(cfg.rigid.release_at_end).lower()}); "
-                             "remove it")
-    if "file" in cfg.flow.model_fields_set and cfg.flow.source != "file":
-        found.append(f"flow.file: read only with flow.source: file (this config: {cfg.flow.source})")
-    return found
-
-
-def _check_flow_file(path: Path, task: str, where: str) -> None:
-    """Load the ``flow.file`` now (not after the env's setup) and check it suits the task."""
-    from physflow.flow.types import FlowFormatError, ObjectFlow
-
-    try:
-        flow = ObjectFlow.load(path)
-    except FlowFormatError as err:
-        raise ConfigError(f"{where}: flow.file: {err}") from None
-    kind = TASK_OBJECT_KINDS[task]
-    if (flow.object_kind == "deformable") != (kind == "deformable"):
-        want = "a deformable" if kind == "deformable" else "a rigid or articulated"
-        raise ConfigError(f"{where}: flow.file: {path} holds a {flow.object_kind} flow of {flow.object_name!r}; "
-                          f"{task} needs {want} one")
-
-
-def _check_keyframes(path: Path, where: str) -> None:
-    """``goal.keyframes`` must be a .npy of (M >= 1, 4, 4) finite rigid transforms."""
-    import numpy as np
-
-    try:
-        poses = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as err:
-        raise ConfigError(f"{where}: goal.keyframes: {path} is not a readable .npy file ({err})") from None
-    if not isinstance(poses, np.ndarray) or poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
-        got = f"shape {poses.shape}" if isinstance(poses, np.ndarray) else "an .npz archive"
-        raise ConfigError(f"{where}: goal.keyframes: {path}: expected (M >= 1, 4, 4) poses, got {got}")
-    poses = poses.astype(np.float64)
-    rot = poses[:, :3, :3]
-    bad = (~np.isfinite(poses).all(axis=(1, 2)) | (np.abs(rot @ rot.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
-           > 1e-4) | (np.abs(poses[:, 3] - [0, 0, 0, 1]).max(axis=1) > 1e-9))
-    if bad.any():
-        raise ConfigError(f"{where}: goal.keyframes: {path}: pose {int(np.argmax(bad))} is not a finite rigid "
-                          "transform (orthonormal rotation, last row 0 0 0 1)")
-
-
 def validate_config(data: dict, source: Optional[Path] = None) -> TaskConfig:
     """A ``TaskConfig`` from a mapping of keys (``source``: the file it came from, for messages
     and for resolving relative paths); raises ``ConfigError`` naming the key.
@@ -334,13 +263,13 @@ def validate_config(data: dict, source: Optional[Path] = None) -> TaskConfig:
         updates[section] = getattr(cfg, section).model_copy(update={attr: full})
     if cfg.flow.source == "file" and cfg.flow.file is None:
         raise ConfigError(f"{where}: flow.file: required when flow.source is 'file'")
-    inapplicable = _inapplicable_keys(cfg)
-    if inapplicable:
-        raise ConfigError("\n".join(f"{where}: {line}" for line in inapplicable))
-    if cfg.flow.source == "file":
-        _check_flow_file(updates["flow"].file, cfg.task, where)
-    if "goal" in updates:
-        _check_keyframes(updates["goal"].keyframes, where)
+    problems = inapplicable_keys(cfg)
+    if cfg.flow.source == "file" and not problems:
+        problems = flow_file_problems(updates["flow"].file, cfg.task)
+    if "goal" in updates and not problems:
+        problems = keyframes_problems(updates["goal"].keyframes)
+    if problems:
+        raise ConfigError("\n".join(f"{where}: {line}" for line in problems))
     updates["source_file"] = source
     return cfg.model_copy(update=updates)
 
@@ -355,8 +284,9 @@ def load_config(path) -> TaskConfig:
     try:
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as err:
-        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start}: {err.object[err.start:err.start + 1]!r}); "
-                          "save the config as UTF-8") from None
+        line = err.object[:err.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: not UTF-8 text (line {line}, byte {err.start}: "
+                          f"{err.object[err.start:err.start + 1]!r}); save the config as UTF-8") from None
     except OSError as err:
         raise ConfigError(f"{path}: could not be read ({err.strerror})") from None
     try:

@@ -59,8 +59,8 @@ def _foreign_entries(path: Path) -> list[str]:
 def check_run_folder(final: Path, *, force: bool = False) -> None:
     """Raise ``RunFolderError`` unless a run may be written to ``final`` (see the module rules)."""
     final = Path(final)
-    absolute = final.absolute()
-    cwd = Path.cwd().absolute()
+    absolute = Path(os.path.abspath(final))  # ".." folded, links kept (a link is refused below)
+    cwd = Path(os.path.abspath(Path.cwd()))
     if absolute == cwd or absolute in cwd.parents:
         raise RunFolderError(f"{final}: is the working directory or a folder above it; a run needs a folder "
                              "of its own (e.g. --out out/my_run)")

@@ -44,6 +44,12 @@ def write_video(path: Path, frames: list, fps: float) -> Path | None:
 
     if not frames:
         return None
+    shape = np.shape(frames[0])
+    bad = next((i for i, f in enumerate(frames) if np.shape(f) != shape or np.asarray(f).dtype != np.uint8), None)
+    if len(shape) != 3 or shape[2] != 3 or bad is not None:  # checked first: ffmpeg outlives a failed writer
+        i = 0 if bad is None else bad
+        raise ValueError(f"write_video: frame {i} is {np.asarray(frames[i]).dtype} {np.shape(frames[i])}; every frame "
+                         f"must be uint8 (H, W, 3) like frame 0 {shape}")
 
     def encode(tmp: str) -> None:
         with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
