@@ -269,3 +269,20 @@ def test_the_installed_command_prints_no_traceback(work):
     assert done.stderr.strip().splitlines() == ["physflow: config error:",
                                                 "cfg/cfg.yaml: flow.candidates: Input should be a valid integer (got '3')"]
     assert snapshot(work) == before
+
+
+def test_demo_output_below_a_file(work, capsys):
+    (work / "picture.png").write_bytes(b"\x89PNG")
+    _refused(work, capsys, ["demo", "--out", "picture.png/demo"],
+             r"physflow: demo output error:\npicture\.png/demo: cannot be a folder: picture\.png is a file")
+
+
+def test_ctrl_c_is_one_line_and_exit_130(work, capsys, monkeypatch):
+    import physflow.cli as cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_run", interrupted)
+    assert main(["run", _config(work, RIGID)]) == 130
+    assert capsys.readouterr().err == "physflow: interrupted (a run folder appears only once its run completes)\n"
