@@ -135,6 +135,11 @@ def test_run_folder_candidates_round_trip_and_bad_ones_are_named(tmp_path):
         load_run(tmp_path / "run")
 
 
+def test_candidates_of_an_older_run_show_label_and_cost_only():
+    old = {"candidates": [{"label": "natural-0", "plausible": True, "score": 0.4, "checks": "passed", "error": None}]}
+    assert candidate_captions(old) == [["#0 natural-0: cost 0.4"]]
+
+
 def test_summary_table_shows_each_candidate():
     from physflow.run.outputs import summary_table
 

@@ -211,6 +211,9 @@ def candidate_captions(results: dict) -> list[list[str]]:
     chosen = next((c for c in entries if c.get("selected")), None)
     out = []
     for i, c in enumerate(entries):
+        if "selected" not in c:  # written before the verdict was recorded: label and cost only
+            out.append([f"#{i} {c.get('label', '?')}" + ("" if c.get("score") is None else f": cost {c['score']:.3g}")])
+            continue
         lines = candidate_caption(
             int(c.get("index", i)), str(c.get("label", "?")), cost=c.get("score"),
             failed_checks=c.get("selector_checks") or (), selected=bool(c.get("selected")),
