@@ -23,7 +23,7 @@ from physflow.flow.calibrate import CalibrationResult, MedianScaleCalibrator
 from physflow.flow.depth import DepthEstimator, NoisyRenderedDepth
 from physflow.flow.external import TrackedCandidate, calibrate_tracked, tracks_in_world
 from physflow.flow.ground import GroundingReport, ObjectGrounder, SegmentationGrounder, ground_tracks
-from physflow.flow.images import draw_flow_image, write_png_atomic
+from physflow.flow.images import candidate_caption, draw_flow_image, write_png_atomic
 from physflow.flow.select import FlowSelector, GeometricSelector, PlausibilityScore, TargetRegion
 from physflow.flow.track import LucasKanadeTracker, PointTracker
 from physflow.flow.types import FlowFormatError, ObjectFlow, Observation, Tracks3D
@@ -74,7 +74,8 @@ class CandidateResult:
 
 @dataclass
 class FlowResult:
-    """The selected flow, every candidate, seconds per stage (summed over candidates), images.
+    """The selected flow, every candidate, seconds per stage (summed over candidates), images
+    (``candidate_<i>.png``, captioned with the selector's verdict and cost, ``candidate_caption``).
 
     selection: how the selector decided: ``method`` (``geometric`` / ``vlm``), ``choice`` (the
     selected candidate's index), ``reason``, ``fallback`` (why a VLM did not decide, or None).
@@ -199,10 +200,13 @@ class FlowGenerator:
         images: list[Path] = []
         if self.image_dir is not None:
             with self.timed("images"):
+                chosen = results[usable[best]]
                 for i in usable:  # numbered by candidate index, as ``selected`` is
                     r = results[i]
-                    img = draw_flow_image(r.first_frame, r.flow, r.intrinsics, r.world_to_camera,
-                                          label=f"#{i}")
+                    caption = candidate_caption(i, r.label, cost=r.score.cost, failed_checks=r.score.reasons,
+                                                selected=i == usable[best], selected_index=usable[best],
+                                                selected_cost=chosen.score.cost)
+                    img = draw_flow_image(r.first_frame, r.flow, r.intrinsics, r.world_to_camera, label=caption)
                     images.append(write_png_atomic(Path(self.image_dir) / f"candidate_{i}.png", img))
         chosen = usable[best]
         record = {"method": selection.method, "choice": chosen, "reason": selection.reason,

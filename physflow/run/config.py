@@ -1,8 +1,10 @@
 """Task configs: one YAML file per task and robot, validated into a typed ``TaskConfig``.
 
 Every default lives in this file (the ``Field`` defaults below are the documentation of record).
-Loading is strict: an unknown key, a wrong type, an unknown task or robot, or a file that does
-not exist raises ``ConfigError`` naming the config file and the dotted key::
+Loading is strict: an unknown key, a wrong type (``"3"`` is not an integer), an unknown task or
+robot, a key the task or its executor would ignore, a file that does not exist or a ``flow.file``
+that is not a readable flow of the task's kind raises ``ConfigError`` naming the config file and
+the dotted key::
 
     tasks/configs/rope_panda.yaml: flow.candidates: Input should be a valid integer ...
 
@@ -19,6 +21,7 @@ from typing import Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from physflow.plan.deformable.settings import DeformableMPCConfig
+from physflow.run.config_checks import flow_file_problems, inapplicable_keys, keyframes_problems
 from physflow.robots import ROBOT_UIDS
 from physflow.tasks import CUSTOM_TASK_ID, TASK_IDS
 
@@ -30,7 +33,8 @@ class ConfigError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: "3" is not an integer, 1 is not a boolean (paths and lists are coerced per field)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class CameraConfig(_Strict):
@@ -47,7 +51,7 @@ class GoalConfig(_Strict):
     pass through (replacing the task's own via poses); None: the task's goal and via poses.
     """
 
-    keyframes: Optional[Path] = None
+    keyframes: Optional[Path] = Field(None, strict=False)
 
 
 class NovaFlowConfig(_Strict):
@@ -72,7 +76,7 @@ class NovaFlowConfig(_Strict):
     use_veo: bool = False
     prompt: Optional[str] = None
     object_prompt: Optional[str] = None
-    goal_image: Optional[Path] = None
+    goal_image: Optional[Path] = Field(None, strict=False)
     poll_interval: float = Field(5.0, gt=0)
     request_timeout: float = Field(30.0, gt=0)
     save: bool = True
@@ -120,13 +124,13 @@ class FlowConfig(_Strict):
     """
 
     source: Literal["embedded", "file", "novaflow", "artifacts"] = "embedded"
-    file: Optional[Path] = None
-    artifacts: Optional[Path] = None
+    file: Optional[Path] = Field(None, strict=False)
+    artifacts: Optional[Path] = Field(None, strict=False)
     selector: Literal["geometric", "vlm"] = "geometric"
     novaflow: NovaFlowConfig = NovaFlowConfig()
     vlm: VLMConfig = VLMConfig()
     candidates: int = Field(3, ge=1, le=16)
-    implausible: tuple[Literal["through_table", "jump", "wrong_way"], ...] = ()
+    implausible: tuple[Literal["through_table", "jump", "wrong_way"], ...] = Field((), strict=False)
     frame_count: int = Field(41, ge=4, le=200)
     fps: float = Field(16.0, gt=0)
     depth_scale_error: float = Field(1.15, gt=0)
@@ -172,6 +176,9 @@ class RigidConfig(_Strict):
     follow_steps (``trajopt``): control steps the follow phase takes (0.05 s each), however many
     frames the flow has: more is slower, and an arm that trails its targets at speed (Spot's,
     by up to 2 cm) trails less.
+
+    A key the chosen executor ignores (``approach_height`` with ``trajopt``, ``follow_steps``
+    with ``ee``, ...) is refused by ``validate_config``, naming the executor it needs.
     """
 
     executor: Literal["trajopt", "ee"] = "trajopt"
@@ -240,14 +247,14 @@ class TaskConfig(_Strict):
     robot: str = "panda"
     instruction: Optional[str] = None
     seed: int = Field(0, ge=0)
-    output_dir: Path = Path("out/runs")
+    output_dir: Path = Field(Path("out/runs"), strict=False)
     camera: CameraConfig = CameraConfig()
     goal: GoalConfig = GoalConfig()
     flow: FlowConfig = FlowConfig()
     rigid: RigidConfig = RigidConfig()
     deformable: DeformableConfig = DeformableConfig()
     execution: ExecutionConfig = ExecutionConfig()
-    source_file: Optional[Path] = Field(None, exclude=True)  # set by load_config, not in YAML
+    source_file: Optional[Path] = Field(None, exclude=True, strict=False)  # set by load_config, not in YAML
 
     @field_validator("task")
     @classmethod
@@ -270,7 +277,7 @@ class TaskConfig(_Strict):
 
     def with_overrides(self, **changes) -> "TaskConfig":
         """A validated copy with top-level keys replaced (None values are ignored)."""
-        data = self.model_dump()
+        data = self.model_dump(exclude_unset=True)  # only what was given: the key checks stay exact
         data.update({k: v for k, v in changes.items() if v is not None})
         return validate_config(data, self.source_file)
 
@@ -287,28 +294,41 @@ def _format_errors(err: ValidationError, where: str) -> str:
 
 def validate_config(data: dict, source: Optional[Path] = None) -> TaskConfig:
     """A ``TaskConfig`` from a mapping of keys (``source``: the file it came from, for messages
-    and for resolving relative paths); raises ``ConfigError`` naming the key."""
+    and for resolving relative paths); raises ``ConfigError`` naming the key.
+
+    Besides types and ranges it refuses keys the run would ignore (a ``rigid`` key of the other
+    executor, a ``rigid`` section for the rope, a ``deformable`` one for a rigid task) and
+    reads ``flow.file`` / ``goal.keyframes`` now, so a bad file fails before the env is built.
+    """
     where = str(source) if source is not None else "<config>"
     try:
         cfg = TaskConfig.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_format_errors(err, where)) from None
-    base = source.parent if source is not None else Path.cwd()
-
-    def resolve(p: Optional[Path]) -> Optional[Path]:
-        return None if p is None or p.is_absolute() else base / p
-
+    # Absolute once, so a copy validated again (with_overrides) does not prefix the folder twice.
+    base = (source.parent if source is not None else Path.cwd()).absolute()
     updates = {}
     for key, section, attr in (("goal.keyframes", "goal", "keyframes"), ("flow.file", "flow", "file")):
         path = getattr(getattr(cfg, section), attr)
         if path is None:
             continue
-        full = resolve(path) or path
+        full = path if path.is_absolute() else base / path
         if not full.is_file():
             raise ConfigError(f"{where}: {key}: file not found: {full}")
         updates[section] = getattr(cfg, section).model_copy(update={attr: full})
     if cfg.flow.source == "file" and cfg.flow.file is None:
         raise ConfigError(f"{where}: flow.file: required when flow.source is 'file'")
+    problems = inapplicable_keys(cfg)
+    if cfg.flow.source == "file" and not problems:
+        problems = flow_file_problems(updates["flow"].file, cfg.task)
+    if "goal" in updates and not problems:
+        problems = keyframes_problems(updates["goal"].keyframes)
+    if problems:
+        raise ConfigError("\n".join(f"{where}: {line}" for line in problems))
+
+    def resolve(path: Optional[Path]) -> Optional[Path]:
+        return None if path is None or path.is_absolute() else base / path
+
     updates["flow"] = _check_external_flow(updates.get("flow", cfg.flow), where, resolve)
     updates["source_file"] = source
     return cfg.model_copy(update=updates)
@@ -351,9 +371,19 @@ def load_config(path) -> TaskConfig:
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = err.object[:err.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: not UTF-8 text (line {line}, byte {err.start}: "
+                          f"{err.object[err.start:err.start + 1]!r}); save the config as UTF-8") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: could not be read ({err.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    if data is None:
+        raise ConfigError(f"{path}: the file is empty; a config needs at least a task: key")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level, got {type(data).__name__}")
     if data.get("task") == CUSTOM_TASK_ID:
