@@ -15,6 +15,7 @@ WITH_COLLISION = [("warp", {"mode": "eager"}), ("warp-gather", {"mode": "eager"}
                   ("taichi", {"mode": "eager"})]
 WITHOUT_COLLISION = [("warp", {"mode": "fused"}), ("warp-gather", {}), ("taichi", {"mode": "lanes"}),
                      ("taichi", {"mode": "lanes", "lanes": 2}), ("taichi", {"mode": "gather"}),
+                     ("taichi", {"mode": "ranges"}), ("taichi", {"mode": "ranges", "threads": 1}),
                      ("newton", {"mode": "graph"}), ("newton", {"mode": "eager"})]
 
 
@@ -83,8 +84,10 @@ def test_gather_agrees_with_scatter(systems):
 @pytest.mark.parametrize("collision, case", [(True, ("warp-gather", {"mode": "eager"})),
                                              (False, ("warp-gather", {"mode": "graph"})),
                                              (False, ("taichi", {"mode": "lanes"})),
-                                             (False, ("taichi", {"mode": "gather"}))],
-                         ids=["warp-gather-collision", "warp-gather-graph", "taichi-lanes", "taichi-gather"])
+                                             (False, ("taichi", {"mode": "gather"})),
+                                             (False, ("taichi", {"mode": "ranges"}))],
+                         ids=["warp-gather-collision", "warp-gather-graph", "taichi-lanes", "taichi-gather",
+                              "taichi-ranges"])
 def test_deterministic_backends_repeat_bit_for_bit(systems, collision, case):
     model, qd, cqd, _, _ = systems[collision]
     first = _run(model, qd, cqd, *case)
@@ -93,10 +96,35 @@ def test_deterministic_backends_repeat_bit_for_bit(systems, collision, case):
     assert np.array_equal(first.particle_qd.numpy(), second.particle_qd.numpy())
 
 
+def test_taichi_ranges_bits_do_not_depend_on_the_threads(systems):
+    """The ranges of mode "ranges" give the same bits on two threads, on one, and cut into launches."""
+    from physflow.sim.backend_taichi import init_taichi
+
+    model, qd, cqd, _, _ = systems[False]
+    init_taichi(model.device)
+    import taichi as ti
+
+    threads = min(2, ti.lang.impl.current_cfg().cpu_max_num_threads)
+    runs = []
+    for probe in (False, True):
+        solver = Solver(model, backend="taichi", mode="ranges", threads=threads)
+        ranges = solver.backend._ranges
+        if probe:  # launches of 64 substeps, alternating one thread and `threads` threads
+            ranges._plan = lambda n: [(1 + (k % 2) * (threads - 1), min(64, n - 64 * k)) for k in range(-(-n // 64))]
+        else:
+            ranges._plan = lambda n: [(threads, n)]
+        state, control = model.state(), model.control()
+        state.set_velocities(qd)
+        control.set_controller_velocity(cqd)
+        solver.simulate(state, control, frames=1, substeps=SUBSTEPS)
+        runs.append(state.particle_q.numpy())
+    assert np.array_equal(runs[0], runs[1])
+
+
 def test_step_equals_one_substep_frame(systems):
     """``step`` (one substep, state_in -> state_out) matches a frame of one substep on every backend."""
     model, qd, cqd, _, _ = systems[False]
-    for backend, options in [("warp-gather", {}), ("taichi", {}), ("newton", {})]:
+    for backend, options in [("warp-gather", {}), ("taichi", {}), ("taichi", {"mode": "ranges"}), ("newton", {})]:
         solver = Solver(model, backend=backend, **options)
         a, out, control = model.state(), model.state(), model.control()
         a.set_velocities(qd)
@@ -122,6 +150,8 @@ def test_taichi_refuses_a_second_arch():
     ("taichi", {"mode": "lanes"}, "particle collision"),
     ("taichi", {"mode": "fast"}, "unknown taichi mode"),
     ("taichi", {"mode": "lanes", "lanes": 3}, "lanes=3"),
+    ("taichi", {"mode": "lanes", "threads": 2}, "threads=2 needs mode='ranges'"),
+    ("taichi", {"mode": "ranges"}, "particle collision"),
     ("warp-gather", {"mode": "fused"}, "unknown warp-gather mode"),
     ("newton", {}, "particle-particle collision"),
 ])

@@ -18,7 +18,7 @@ from .backend_gather import spring_csr
 from .model import Control, SpringMassModel, State
 from .solver import register_backend
 
-MODES = ("lanes", "gather", "eager")
+MODES = ("lanes", "gather", "eager", "ranges")
 LANE_WIDTHS = (1, 2, 4, 8, 16)
 _initialised_arch: list[str] = []  # the Taichi arch of this process ("cpu" or "cuda"), set once
 
@@ -103,12 +103,17 @@ class TaichiBackend:
             springs, drag, ground); deterministic; no particle collision. The GPU path.
         "eager": one launch per effect, the springs scattered with atomic adds (as Warp's eager),
             with particle collision on a hashed grid rebuilt per frame.
+        "ranges": one launch per frame; each world's particles split into ``threads`` contiguous
+            ranges, a CPU thread each, one spin barrier per substep (``kernels/taichi/ranges.py``);
+            deterministic; no particle collision; CPU only. The fast path for fewer worlds than cores.
         Default: "eager" with particle collision, else "lanes" on CPU and "gather" on CUDA.
     lanes: worlds per chunk in mode "lanes" (1, 2, 4, 8 or 16); default: the widest that still
         gives every CPU core a chunk.
+    threads: threads of mode "ranges"; default: Taichi's CPU thread count (the core count).
     """
 
-    def __init__(self, model: SpringMassModel, *, mode: str | None = None, lanes: int | None = None):
+    def __init__(self, model: SpringMassModel, *, mode: str | None = None, lanes: int | None = None,
+                 threads: int | None = None):
         p = model.params
         if mode is None:
             mode = "eager" if p.particle_collision else ("gather" if model.device.is_cuda else "lanes")
@@ -116,7 +121,11 @@ class TaichiBackend:
             raise ValueError(f"unknown taichi mode {mode!r}; choose one of {MODES}")
         if lanes is not None and (mode != "lanes" or lanes not in LANE_WIDTHS):
             raise ValueError(f"lanes={lanes!r} needs mode='lanes' and one of {LANE_WIDTHS}")
-        if mode in ("lanes", "gather") and p.particle_collision:
+        if threads is not None and (mode != "ranges" or threads < 1):
+            raise ValueError(f"threads={threads!r} needs mode='ranges' and at least 1")
+        if mode == "ranges" and model.device.is_cuda:
+            raise ValueError("taichi mode='ranges' runs on the CPU only; use mode='gather' on CUDA")
+        if mode in ("lanes", "gather", "ranges") and p.particle_collision:
             raise ValueError(f"taichi mode={mode!r} does not run particle collision; use mode='eager'")
         self.arch = init_taichi(model.device)
         import taichi as ti
@@ -160,6 +169,13 @@ class TaichiBackend:
             cap = model.attach_capacity
             self._lane_attach = ti.ndarray(ti.i32, max(chunks * C * cap * self._lanes, 1))
             self._lane_rest = ti.ndarray(ti.f32, max(chunks * C * cap * self._lanes, 1))
+        if mode == "ranges":
+            from .taichi_ranges import RangesFrame
+
+            pool = ti.lang.impl.current_cfg().cpu_max_num_threads
+            if (threads or 1) > pool:
+                raise ValueError(f"threads={threads} exceeds Taichi's CPU thread pool ({pool} threads)")
+            self._ranges = RangesFrame(self, threads or pool)
 
     # -- boundary: physflow arrays <-> Taichi ndarrays ----------------------------------------
     def _load(self, state: State, control: Control) -> None:
@@ -231,6 +247,9 @@ class TaichiBackend:
         if self.mode == "lanes":
             self._frame_lanes(state, control, substeps)
             return
+        if self.mode == "ranges":
+            self._ranges.run(state, control, substeps)
+            return
         self._load(state, control)
         a = 0
         for _ in range(substeps):
@@ -244,7 +263,7 @@ class TaichiBackend:
         drag = math.exp(-dt * p.drag_damping)
         g = self._ti.Vector(list(p.gravity), dt=self._ti.f32)
         N, C = m.particle_count, m.controller_count
-        if self.mode in ("lanes", "gather"):  # a lone substep (``step``) of "lanes" runs as "gather"
+        if self.mode in ("lanes", "gather", "ranges"):  # a lone substep (``step``) runs as "gather"
             self._F.simulate_substep_gather(
                 dt, self._q[a], self._qd[a], self._cq[a], self._cqd, self._offsets, self._partner, self._entry,
                 self._spring_k, self._stiffness, self._attach_particle, self._attach_rest, cy, self._inv_mass,
