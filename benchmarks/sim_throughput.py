@@ -27,11 +27,14 @@ import warp as wp
 from machine import card_name
 
 SUBSTEPS = 666
-PHYSFLOW_MODES = {"warp": ["fused", "graph", "eager", "tiled"], "warp-gather": ["eager", "graph"], "taichi": ["lanes", "gather"],
+PHYSFLOW_MODES = {"warp": ["fused", "graph", "eager", "tiled"], "warp-gather": ["eager", "graph"],
+                  "taichi": ["lanes", "lanes16", "gather", "ranges"],
                   "physflow-newton": ["semi_implicit"]}
 # Benchmark names that differ from the Solver's backend names ("newton" here is Newton's own baseline).
 PHYSFLOW_BACKENDS = {"physflow-newton": "newton"}
 MODE_OPTION = {"physflow-newton": "solver"}  # the backend option a mode sets (default "mode")
+# benchmark modes that are a backend mode with options: one chunk of 16 lanes runs on one thread
+MODE_VARIANTS = {("taichi", "lanes16"): {"mode": "lanes", "lanes": 16}}
 
 
 def rope_model(device: str, batch: int):
@@ -46,9 +49,12 @@ def physflow_frame(name: str, mode: str | None, model):
     from physflow.sim import Solver
 
     options = {} if mode is None else {MODE_OPTION.get(name, "mode"): mode}
+    options = MODE_VARIANTS.get((name, mode), options)
     solver = Solver(model, backend=PHYSFLOW_BACKENDS.get(name, name), check_every=0, **options)
     state, control = model.state(), model.control()
-    return lambda: solver.simulate(state, control, frames=1)
+    frame = lambda: solver.simulate(state, control, frames=1)
+    frame.solver = solver
+    return frame
 
 
 def newton_frame(mode: str, model):
@@ -106,6 +112,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     wp.config.log_level = wp.LOG_WARNING  # no greeting or per-module load lines
     wp.init()
+    load_start = _load_average()
     records = []
     for batch in [int(b) for b in args.batch.split(",")]:
         model = rope_model(args.device, batch)
@@ -114,13 +121,15 @@ def main(argv=None) -> int:
             for mode in (["graph", "eager"] if name == "newton" else PHYSFLOW_MODES.get(name, [None])):
                 runners[(name, mode)] = (newton_frame(mode, model) if name == "newton"
                                          else physflow_frame(name, mode, model))
+        load = _load_average()
         seconds = time_interleaved(runners, args.frames, args.min_seconds)
         for (name, mode), sec in seconds.items():
             rate = batch * model.particle_count * SUBSTEPS / sec
             records.append({"backend": name, "mode": mode, "device": args.device, "card": card_name(args.device),
                             "batch": batch, "particles": model.particle_count, "springs": model.spring_count,
                             "substeps_per_frame": SUBSTEPS, "seconds_per_frame": sec,
-                            "particle_substeps_per_s": rate})
+                            "particle_substeps_per_s": rate, "load_average_start": load,
+                            **_detail(runners[(name, mode)])})
             print(f"{name:12s} {str(mode):6s} batch {batch:5d}: {rate / 1e6:9.2f} M particle-substeps/s "
                   f"({sec * 1e3:.2f} ms/frame)", flush=True)
     best = {}
@@ -134,12 +143,34 @@ def main(argv=None) -> int:
             print(f"{name} / newton (best modes) at batch {batch}: {rate / best[('newton', batch)]:.2f}x")
     out = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "command": " ".join([os.path.basename(sys.argv[0])] + (argv if argv is not None else sys.argv[1:])),
-           "git": _git_rev(), "warp": wp.__version__, "records": records, "ratios": ratios}
+           "git": _git_rev(), "warp": wp.__version__, "machine": card_name(args.device), "cpu_count": os.cpu_count(),
+           # 1, 5 and 15 min load averages: other processes on the machine share its cores
+           "load_average_start": load_start, "load_average_end": _load_average(),
+           "records": records, "ratios": ratios}
     tmp = args.json + ".tmp"
     with open(tmp, "w") as f:
         json.dump(out, f, indent=2)
     os.replace(tmp, args.json)
     return 0
+
+
+def _detail(frame) -> dict:
+    """What a mode chose at run time: the lanes of taichi "lanes", the threads of taichi "ranges"."""
+    backend = getattr(getattr(frame, "solver", None), "backend", None)
+    if getattr(backend, "mode", None) == "lanes":
+        return {"lanes": backend._lanes}
+    if getattr(backend, "mode", None) == "ranges":
+        r = backend._ranges
+        return {"threads": r.threads, "threads_last_used": r.active,
+                "seconds_per_substep_by_threads": {str(k): v for k, v in r.seconds.items()}}
+    return {}
+
+
+def _load_average() -> list[float]:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return []
 
 
 def _git_rev() -> str:
