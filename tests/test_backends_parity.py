@@ -1,5 +1,6 @@
 """Every backend computes the physics of the NumPy reference; the gather formulation is deterministic."""
 
+import os
 import types
 
 import numpy as np
@@ -10,12 +11,13 @@ from physflow.sim import Solver
 from sim_helpers import every_effect_params, random_spring_system, reference_run
 
 SUBSTEPS = 200
+RANGES_THREADS = min(2, os.cpu_count() or 1)  # the default is one thread per 128 particles: name two
 # (backend, options): with particle collision on (every effect) and off (backends or modes without it)
 WITH_COLLISION = [("warp", {"mode": "eager"}), ("warp-gather", {"mode": "eager"}), ("warp-gather", {"mode": "graph"}),
                   ("taichi", {"mode": "eager"})]
 WITHOUT_COLLISION = [("warp", {"mode": "fused"}), ("warp-gather", {}), ("taichi", {"mode": "lanes"}),
                      ("taichi", {"mode": "lanes", "lanes": 2}), ("taichi", {"mode": "gather"}),
-                     ("taichi", {"mode": "ranges"}), ("taichi", {"mode": "ranges", "threads": 1}),
+                     ("taichi", {"mode": "ranges", "threads": RANGES_THREADS}), ("taichi", {"mode": "ranges"}),
                      ("newton", {"mode": "graph"}), ("newton", {"mode": "eager"})]
 
 
@@ -85,7 +87,7 @@ def test_gather_agrees_with_scatter(systems):
                                              (False, ("warp-gather", {"mode": "graph"})),
                                              (False, ("taichi", {"mode": "lanes"})),
                                              (False, ("taichi", {"mode": "gather"})),
-                                             (False, ("taichi", {"mode": "ranges"}))],
+                                             (False, ("taichi", {"mode": "ranges", "threads": RANGES_THREADS}))],
                          ids=["warp-gather-collision", "warp-gather-graph", "taichi-lanes", "taichi-gather",
                               "taichi-ranges"])
 def test_deterministic_backends_repeat_bit_for_bit(systems, collision, case):
@@ -104,7 +106,7 @@ def test_taichi_ranges_bits_do_not_depend_on_the_threads(systems):
     init_taichi(model.device)
     import taichi as ti
 
-    threads = min(2, ti.lang.impl.current_cfg().cpu_max_num_threads)
+    threads = min(RANGES_THREADS, ti.lang.impl.current_cfg().cpu_max_num_threads)
     runs = []
     for probe in (False, True):
         solver = Solver(model, backend="taichi", mode="ranges", threads=threads)

@@ -9,6 +9,7 @@ device of the first model; asking for another architecture later raises ``Runtim
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -66,8 +67,6 @@ def _nd(ti, dtype, values: np.ndarray, fill):
 
 def default_lanes(world_count: int) -> int:
     """Widest lane count (<= 16) that still gives each CPU core a chunk of worlds."""
-    import os
-
     cores = max(os.cpu_count() or 1, 1)
     for width in reversed(LANE_WIDTHS):
         if world_count >= width * cores:
@@ -106,17 +105,20 @@ class TaichiBackend:
         "ranges": one launch per frame; each world's particles split into ``threads`` contiguous
             ranges, a CPU thread each, one spin barrier per substep (``kernels/taichi/ranges.py``);
             deterministic; no particle collision; CPU only. The fast path for fewer worlds than cores.
-        Default: "eager" with particle collision, else "lanes" on CPU and "gather" on CUDA.
+        Default: "eager" with particle collision, else "gather" on CUDA and on CPU "ranges" for
+        fewer worlds than cores, "lanes" otherwise.
     lanes: worlds per chunk in mode "lanes" (1, 2, 4, 8 or 16); default: the widest that still
         gives every CPU core a chunk.
-    threads: threads of mode "ranges"; default: Taichi's CPU thread count (the core count).
+    threads: threads of mode "ranges"; default: Taichi's CPU thread count (the core count), at
+        most one per 128 particles of a world (narrower ranges are mostly crossing springs).
     """
 
     def __init__(self, model: SpringMassModel, *, mode: str | None = None, lanes: int | None = None,
                  threads: int | None = None):
         p = model.params
         if mode is None:
-            mode = "eager" if p.particle_collision else ("gather" if model.device.is_cuda else "lanes")
+            cpu = "ranges" if model.world_count < (os.cpu_count() or 1) else "lanes"
+            mode = "eager" if p.particle_collision else ("gather" if model.device.is_cuda else cpu)
         if mode not in MODES:
             raise ValueError(f"unknown taichi mode {mode!r}; choose one of {MODES}")
         if lanes is not None and (mode != "lanes" or lanes not in LANE_WIDTHS):
@@ -175,7 +177,7 @@ class TaichiBackend:
             pool = ti.lang.impl.current_cfg().cpu_max_num_threads
             if (threads or 1) > pool:
                 raise ValueError(f"threads={threads} exceeds Taichi's CPU thread pool ({pool} threads)")
-            self._ranges = RangesFrame(self, threads or pool)
+            self._ranges = RangesFrame(self, threads or min(pool, max(1, model.particle_count // 128)))
 
     # -- boundary: physflow arrays <-> Taichi ndarrays ----------------------------------------
     def _load(self, state: State, control: Control) -> None:
