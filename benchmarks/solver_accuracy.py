@@ -29,7 +29,8 @@ SUBSTEPS = 667          # reference substeps per frame (PhysTwin: dt 5e-5 at 30 
 REF_DT = 5e-5
 FRAME_DT = SUBSTEPS * REF_DT
 LIFT_FRAMES, LIFT_SPEED, DRAG_SPEED = 6, 0.2, 0.2   # [frames], [m/s], [m/s]
-# (solver, substeps per frame, iterations); dt = FRAME_DT / substeps
+# (solver, substeps per frame, iterations); dt = FRAME_DT / substeps; "explicit" is the --fast
+# backend (the explicit solver) at that dt, iterations ignored
 DEFAULT_CONFIGS = "xpbd:333:2,xpbd:133:4,xpbd:67:8,vbd:67:5,vbd:33:10,vbd:17:20"
 
 
@@ -93,7 +94,8 @@ def main(argv=None) -> int:
         dt = FRAME_DT / int(substeps)
         rec = {"solver": name, "dt": dt, "iterations": int(iterations)}
         try:
-            q, sec = run("newton", int(substeps), solver=name, iterations=int(iterations))
+            q, sec = (run(args.fast, int(substeps)) if name == "explicit"
+                      else run("newton", int(substeps), solver=name, iterations=int(iterations)))
             d = np.linalg.norm(q - ref_q, axis=1) * 1e3
             rec.update(diverged=False, mean_mm=float(d.mean()), max_mm=float(d.max()), seconds=sec,
                        speedup_vs_newton_explicit=newton_t / sec, speedup_vs_fastest_explicit=fast_t / sec)
