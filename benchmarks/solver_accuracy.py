@@ -24,6 +24,8 @@ import time
 
 import numpy as np
 
+from machine import cpu_name
+
 FRAMES = 30
 SUBSTEPS = 667          # reference substeps per frame (PhysTwin: dt 5e-5 at 30 fps)
 REF_DT = 5e-5
@@ -79,6 +81,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fast", default="taichi", help="fastest explicit physflow backend to compare with")
     ap.add_argument("--json", required=True, help="output file")
     args = ap.parse_args(argv)
+    load_start = os.getloadavg()
     ref_q, ref_t = run("warp", SUBSTEPS)
     _, newton_t = run("newton", SUBSTEPS)
     fast_q, fast_t = run(args.fast, SUBSTEPS)
@@ -109,6 +112,8 @@ def main(argv=None) -> int:
     out = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "command": " ".join(["solver_accuracy.py"] + (argv if argv is not None else sys.argv[1:])),
            "scene": "reference rope, 8-point gripper: lift 0.04 m then drag 0.16 m along +y, 30 frames of 1/30 s",
+           "machine": cpu_name(), "load_average_start": [round(x, 2) for x in load_start],
+           "load_average_end": [round(x, 2) for x in os.getloadavg()],
            "explicit_seconds": {"warp": ref_t, "newton": newton_t, args.fast: fast_t}, "records": records}
     tmp = args.json + ".tmp"
     with open(tmp, "w") as f:
