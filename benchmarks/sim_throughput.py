@@ -119,6 +119,8 @@ def main(argv=None) -> int:
         runners = {}
         for name in args.backends.split(","):
             for mode in (["graph", "eager"] if name == "newton" else PHYSFLOW_MODES.get(name, [None])):
+                if (name, mode) in MODE_VARIANTS and batch < MODE_VARIANTS[(name, mode)].get("lanes", 0):
+                    continue  # a chunk wider than the batch is padding
                 runners[(name, mode)] = (newton_frame(mode, model) if name == "newton"
                                          else physflow_frame(name, mode, model))
         load = _load_average()
