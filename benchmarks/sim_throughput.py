@@ -83,21 +83,30 @@ def newton_frame(mode: str, model):
     return lambda: wp.capture_launch(cap.graph)
 
 
-def time_interleaved(runners: dict, rounds: int, min_seconds: float) -> dict:
-    """Median seconds per frame of each runner, timed round-robin so load noise hits all alike."""
+def time_interleaved(runners: dict, rounds: int, min_seconds: float, cores: dict | None = None) -> dict:
+    """Median seconds per frame of each runner, timed round-robin so load noise hits all alike.
+
+    ``cores``, if given, receives per runner the median of the process's CPU time over the wall
+    time of a frame: the cores it got (other processes, and the scheduler's fair share per
+    session, can hold a multi-threaded mode to fewer cores than it has threads).
+    """
     for fn in runners.values():  # warm-up: compilation, graph capture, caches
         fn()
     wp.synchronize()
     times = {k: [] for k in runners}
+    used = {k: [] for k in runners}
     start = time.perf_counter()
     r = 0
     while r < rounds or (time.perf_counter() - start < min_seconds and r < 20 * rounds):
         for key, fn in runners.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
             wp.synchronize()
             times[key].append(time.perf_counter() - t0)
+            used[key].append((time.process_time() - c0) / times[key][-1])
         r += 1
+    if cores is not None:
+        cores.update({k: float(np.median(v)) for k, v in used.items()})
     return {k: float(np.median(v)) for k, v in times.items()}
 
 
@@ -123,17 +132,18 @@ def main(argv=None) -> int:
                     continue  # a chunk wider than the batch is padding
                 runners[(name, mode)] = (newton_frame(mode, model) if name == "newton"
                                          else physflow_frame(name, mode, model))
-        load = _load_average()
-        seconds = time_interleaved(runners, args.frames, args.min_seconds)
+        load, cores = _load_average(), {}
+        seconds = time_interleaved(runners, args.frames, args.min_seconds, cores)
         for (name, mode), sec in seconds.items():
             rate = batch * model.particle_count * SUBSTEPS / sec
             records.append({"backend": name, "mode": mode, "device": args.device, "card": card_name(args.device),
                             "batch": batch, "particles": model.particle_count, "springs": model.spring_count,
                             "substeps_per_frame": SUBSTEPS, "seconds_per_frame": sec,
-                            "particle_substeps_per_s": rate, "load_average_start": load,
+                            "particle_substeps_per_s": rate, "cores_used": cores[(name, mode)],
+                            "load_average_start": load,
                             **_detail(runners[(name, mode)])})
-            print(f"{name:12s} {str(mode):6s} batch {batch:5d}: {rate / 1e6:9.2f} M particle-substeps/s "
-                  f"({sec * 1e3:.2f} ms/frame)", flush=True)
+            print(f"{name:12s} {str(mode):7s} batch {batch:5d}: {rate / 1e6:9.2f} M particle-substeps/s "
+                  f"({sec * 1e3:.2f} ms/frame, {cores[(name, mode)]:.2f} cores)", flush=True)
     best = {}
     for r in records:
         key = (r["backend"], r["batch"])
