@@ -100,7 +100,7 @@ def test_deterministic_backends_repeat_bit_for_bit(systems, collision, case):
 
 def test_taichi_ranges_bits_do_not_depend_on_the_threads(systems):
     """The ranges of mode "ranges" give the same bits on two threads, on one, and cut into launches."""
-    from physflow.sim.backend_taichi import init_taichi
+    from physflow.sim.backends.taichi import init_taichi
 
     model, qd, cqd, _, _ = systems[False]
     init_taichi(model.device)

@@ -172,7 +172,7 @@ class TaichiBackend:
             self._lane_attach = ti.ndarray(ti.i32, max(chunks * C * cap * self._lanes, 1))
             self._lane_rest = ti.ndarray(ti.f32, max(chunks * C * cap * self._lanes, 1))
         if mode == "ranges":
-            from .taichi_ranges import RangesFrame
+            from physflow.sim.backends.taichi_ranges import RangesFrame
 
             pool = ti.lang.impl.current_cfg().cpu_max_num_threads
             if (threads or 1) > pool:

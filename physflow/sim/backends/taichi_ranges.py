@@ -63,7 +63,7 @@ class RangesFrame:
         ti, m = backend._ti, backend.model
         from physflow.kernels.taichi import ranges
 
-        from .backend_taichi import _nd
+        from physflow.sim.backends.taichi import _nd
 
         self._kernel, self._b, self.threads = ranges.simulate_frame_ranges, backend, threads
         sp, N, B, C = m.host_arrays()["spring_indices"], m.particle_count, m.world_count, m.controller_count
