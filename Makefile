@@ -4,16 +4,17 @@
 #   make sim-demo  the simulator alone: the reference rope dragged across a table
 #   make docs      the API reference, HTML from the docstrings (pdoc), in build/api/index.html
 # Optional variables:
-#   TORCH_WHEEL=/path/to/torch-<version>+cpu-<tags>.whl   install this torch wheel first (e.g. a
-#                  CPU-only build that lies on disk: a much smaller install than the CUDA one)
-#   TORCH_INDEX=https://download.pytorch.org/whl/cpu      or take torch from this package index
+#   TORCH=<torch wheel file or requirement>   install this torch first, e.g. a CPU-only wheel on disk
+#                  or "torch==2.13.0" where pip's configured sources hold a CPU build of it (a much
+#                  smaller install than the CUDA one)
+#   TORCH_INDEX=<package index URL>             or take torch from this index (PyTorch's CPU index)
 #   Without either, pip's normal choice of torch is used.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 STAMP  := $(VENV)/.physflow-installed
-TORCH_WHEEL ?=
+TORCH ?=
 TORCH_INDEX ?=
 DOCS_STAMP := $(VENV)/.physflow-docs-installed
 DEMO_ARGS ?=
@@ -29,8 +30,8 @@ system:
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip setuptools wheel
-ifneq ($(TORCH_WHEEL),)
-	$(PIP) install -q "$(TORCH_WHEEL)"
+ifneq ($(TORCH),)
+	$(PIP) install -q "$(TORCH)"
 else ifneq ($(TORCH_INDEX),)
 	$(PIP) install -q torch --index-url "$(TORCH_INDEX)"
 endif
