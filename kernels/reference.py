@@ -51,8 +51,13 @@ def eval_springs(q, qd, springs, rest, stiffness, dashpot, particle_count, f):
 
 
 def eval_controller_springs(q, qd, controller_q, controller_qd, attach_particle, attach_rest,
-                            controller_stiffness, dashpot, particle_count, controller_count, f):
-    """Forces on particles attached to kinematic controller points (slots with index -1 are empty)."""
+                            controller_stiffness, dashpot, controller_velocity_scale, particle_count,
+                            controller_count, f):
+    """Forces on particles attached to kinematic controller points (slots with index -1 are empty).
+
+    The dashpot damps ((s·v_c − v_i)·d)·d: s = 1 is the relative velocity, s = 0 PhysTwin's
+    convention (the controller's velocity taken as zero), ``SimParams.controller_damping``.
+    """
     if controller_stiffness <= PRUNED or controller_count == 0:
         return
     capacity = attach_particle.shape[0] // max(controller_q.shape[0], 1)
@@ -63,22 +68,28 @@ def eval_controller_springs(q, qd, controller_q, controller_qd, attach_particle,
     world = ctrl // controller_count
     p = attach_particle[slot] + world * particle_count
     y = np.full(slot.shape, controller_stiffness)
-    force = _pair_force(q[p], controller_q[ctrl], qd[p], controller_qd[ctrl], attach_rest[slot], y, dashpot)
+    force = _pair_force(q[p], controller_q[ctrl], qd[p], controller_velocity_scale * controller_qd[ctrl],
+                        attach_rest[slot], y, dashpot)
     np.add.at(f, p, force)
 
 
 def integrate_velocity(qd, f, inv_mass, particle_count, gravity, dt, drag_damping):
-    """Semi-implicit Euler with exponential drag: v <- (v + (f/m + g)·dt)·exp(−dt·drag)."""
+    """Semi-implicit Euler with exponential drag: v <- (v + (f/m + g)·dt)·exp(−dt·drag).
+
+    A pinned particle (inverse mass 0) gets v = 0: it holds its position.
+    """
     inv_m = np.tile(inv_mass, qd.shape[0] // particle_count)[:, None]
-    return (qd + (f * inv_m + np.asarray(gravity)) * dt) * np.exp(-dt * drag_damping)
+    v = (qd + (f * inv_m + np.asarray(gravity)) * dt) * np.exp(-dt * drag_damping)
+    return np.where(inv_m == 0.0, 0.0, v)
 
 
-def eval_particle_collisions(q, v, particle_object, particle_count, collision_dist, elasticity, friction):
+def eval_particle_collisions(q, v, particle_object, inv_mass, particle_count, collision_dist, elasticity, friction):
     """Impulses between approaching particles of different objects, averaged over contacts.
 
     For u = v_j − v_i and n = unit(x_j − x_i) with u·n < 0: the relative normal velocity is
     reversed and scaled by e, the tangential one scaled by a = max(0, 1 − μ(1+e)|u_n|/|u_t|);
-    with equal masses each side takes half: Δv_i = ((1+e)·u_n − (a − 1)·u_t)/2.
+    with equal masses each side takes half: Δv_i = ((1+e)·u_n − (a − 1)·u_t)/2. A pinned j
+    (inverse mass 0) takes no share, so i takes the whole; a pinned i keeps its velocity.
     """
     out = v.copy()
     total = q.shape[0]
@@ -87,6 +98,8 @@ def eval_particle_collisions(q, v, particle_object, particle_count, collision_di
         lo, hi = w * particle_count, (w + 1) * particle_count
         dv = np.zeros(3)
         count = 0
+        if inv_mass[i % particle_count] == 0.0:
+            continue
         for j in range(lo, hi):
             if j == i or particle_object[j % particle_count] == particle_object[i % particle_count]:
                 continue
@@ -98,7 +111,8 @@ def eval_particle_collisions(q, v, particle_object, particle_count, collision_di
                 un = np.dot(u, n) * n
                 ut = u - un
                 a = max(0.0, 1.0 - friction * (1.0 + elasticity) * np.linalg.norm(un) / max(np.linalg.norm(ut), 1e-6))
-                dv += 0.5 * ((1.0 + elasticity) * un - (a - 1.0) * ut)
+                share = 0.5 if inv_mass[j % particle_count] > 0.0 else 1.0
+                dv += share * ((1.0 + elasticity) * un - (a - 1.0) * ut)
                 count += 1
         if count:
             out[i] = v[i] + dv / count
@@ -141,11 +155,11 @@ def step(q, qd, controller_q, controller_qd, attach_particle, attach_rest, host,
     stiff = spring_stiffness(host["spring_log_stiffness"], params.spring_Y_min, params.spring_Y_max)
     eval_springs(q, qd, host["spring_indices"], host["spring_rest_length"], stiff, params.dashpot_damping, n, f)
     cy = controller_stiffness(params.controller_Y, params.spring_Y_min, params.spring_Y_max)
-    eval_controller_springs(q, qd, cq, controller_qd, attach_particle, attach_rest, cy,
-                            params.dashpot_damping, n, host["controller_count"], f)
+    eval_controller_springs(q, qd, cq, controller_qd, attach_particle, attach_rest, cy, params.dashpot_damping,
+                            params.controller_velocity_scale, n, host["controller_count"], f)
     v = integrate_velocity(qd, f, host["particle_inv_mass"], n, params.gravity, dt, params.drag_damping)
     if params.particle_collision:
-        v = eval_particle_collisions(q, v, host["particle_object"], n, params.collision_dist,
-                                     params.object_elasticity, params.object_friction)
+        v = eval_particle_collisions(q, v, host["particle_object"], host["particle_inv_mass"], n,
+                                     params.collision_dist, params.object_elasticity, params.object_friction)
     q1, v1 = integrate_ground(q, v, params.ground_height, params.ground_elasticity, params.ground_friction, dt)
     return q1, v1, cq

@@ -8,10 +8,12 @@ from physflow.kernels import reference
 from physflow.sim import SimParams, SpringMassBuilder
 
 
-def random_spring_system(seed: int, *, n: int = 40, objects: int = 2, controllers: int = 1):
+def random_spring_system(seed: int, *, n: int = 40, objects: int = 2, controllers: int = 1, pinned: int = 0):
     """A random system exercising every effect: springs off rest length, controllers, ground hits.
 
-    Returns the builder and the initial velocities (n, 3).
+    ``pinned`` > 0 pins that many particles of object 0 nearest object 1 (where the objects
+    touch) and the particle nearest controller 0 (held by it). Returns the builder and the
+    initial velocities (n, 3); pinned particles get velocities too, which must not move them.
     """
     rng = np.random.default_rng(seed)
     b = SpringMassBuilder()
@@ -27,9 +29,16 @@ def random_spring_system(seed: int, *, n: int = 40, objects: int = 2, controller
                 b.add_spring(i, j, stiffness=float(rng.uniform(1e2, 3e3)), rest_length=rest)
             except ValueError:
                 pass  # duplicate pair drawn again
-    for c in range(controllers):
-        cid = b.add_controller(rng.uniform([0.0, 0.0, 0.02], [0.1, 0.06, 0.04]))
+    controller_at = [rng.uniform([0.0, 0.0, 0.02], [0.1, 0.06, 0.04]) for _ in range(controllers)]
+    for at in controller_at:
+        cid = b.add_controller(at)
         b.attach_controller(cid, radius=0.05, max_neighbours=5)
+    if pinned:
+        pts = b.positions()
+        first = np.arange(per)
+        near_other = first[np.argsort(-pts[first, 0])[:pinned]]
+        held = np.argmin(np.linalg.norm(pts - controller_at[0], axis=1))
+        b.pin(np.append(near_other, held))
     qd = rng.normal(0.0, 0.3, size=(b.particle_count, 3))
     qd[:, 2] -= 0.8  # moving down: ground contacts within a few ms
     return b, qd

@@ -1,4 +1,8 @@
-"""Every backend computes the physics of the NumPy reference; the gather formulation is deterministic."""
+"""Every backend computes the physics of the NumPy reference; the gather formulation is deterministic.
+
+The systems pin particles (one held by the controller, some touching the other object) and are
+run with both controller-damping conventions ("relative" and PhysTwin's).
+"""
 
 import types
 
@@ -23,25 +27,35 @@ def _case_id(case):
     return "-".join([name] + [f"{k}={v}" for k, v in options.items()])
 
 
-def _system(collision: bool):
-    """Seed 0, one world, every effect; or seed 1, three worlds (different velocities), no particle collision."""
+PHYSTWIN = "phystwin"  # the no-collision system with PhysTwin's controller damping
+
+
+def _system(kind):
+    """True: seed 0, one world, every effect; False: seed 1, three worlds (different velocities), no
+    particle collision; PHYSTWIN: that one with the controller's velocity left out of its damping."""
+    collision = kind is True
     seed, worlds = (0, 1) if collision else (1, 3)
-    b, qd0 = random_spring_system(seed)
-    model = b.finalize("cpu", world_count=worlds, params=every_effect_params(particle_collision=collision))
+    b, qd0 = random_spring_system(seed, pinned=3)
+    # PhysTwin's damping differs from the relative one by c·v_c: a strong dashpot and a fast
+    # controller make that difference far larger than the parity tolerance
+    phystwin = kind == PHYSTWIN
+    params = every_effect_params(particle_collision=collision, controller_damping="phystwin" if phystwin else "relative",
+                                 dashpot_damping=60.0 if phystwin else 5.0)
+    model = b.finalize("cpu", world_count=worlds, params=params)
     rng = np.random.default_rng(seed + 10)
     qd = qd0[None] + rng.normal(0.0, 0.2, (worlds,) + qd0.shape)
-    cqd = rng.normal(0.0, 0.3, (worlds, model.controller_count, 3))
+    cqd = rng.normal(0.0, 1.0 if phystwin else 0.3, (worlds, model.controller_count, 3))
     return model, qd, cqd
 
 
 @pytest.fixture(scope="module")
 def systems():
-    """Per collision flag: (model, initial velocities, controller velocities, reference q, reference qd)."""
+    """Per kind: (model, initial velocities, controller velocities, reference q, reference qd)."""
     out = {}
-    for collision in (True, False):
-        model, qd, cqd = _system(collision)
+    for kind in (True, False, PHYSTWIN):
+        model, qd, cqd = _system(kind)
         q_ref, qd_ref = reference_run(model, model.particle_q.numpy(), qd, cqd, model.control(), SUBSTEPS)
-        out[collision] = (model, qd, cqd, q_ref, qd_ref)
+        out[kind] = (model, qd, cqd, q_ref, qd_ref)
     return out
 
 
@@ -57,20 +71,50 @@ def _rel(a, b):
     return np.linalg.norm(a - b) / np.linalg.norm(b)
 
 
-@pytest.mark.parametrize("collision, case", [(True, c) for c in WITH_COLLISION] + [(False, c) for c in WITHOUT_COLLISION],
-                         ids=[f"collision-{_case_id(c)}" for c in WITH_COLLISION]
-                         + [f"no-collision-{_case_id(c)}" for c in WITHOUT_COLLISION])
-def test_backend_matches_reference(systems, collision, case):
-    model, qd, cqd, q_ref, qd_ref = systems[collision]
+CASES = ([(True, c) for c in WITH_COLLISION] + [(False, c) for c in WITHOUT_COLLISION]
+         + [(PHYSTWIN, c) for c in WITH_COLLISION + WITHOUT_COLLISION])
+CASE_IDS = ([f"collision-{_case_id(c)}" for c in WITH_COLLISION] + [f"no-collision-{_case_id(c)}" for c in WITHOUT_COLLISION]
+            + [f"phystwin-damping-{_case_id(c)}" for c in WITH_COLLISION + WITHOUT_COLLISION])
+
+
+@pytest.mark.parametrize("kind, case", CASES, ids=CASE_IDS)
+def test_backend_matches_reference(systems, kind, case):
+    model, qd, cqd, q_ref, qd_ref = systems[kind]
     state = _run(model, qd, cqd, *case)
     assert _rel(state.particle_q.numpy(), q_ref) <= 1e-4
     assert _rel(state.particle_qd.numpy(), qd_ref) <= 1e-3
     cq_expected = model.controller_q.numpy() + cqd.reshape(-1, 3) * SUBSTEPS * model.params.dt
     np.testing.assert_allclose(state.controller_q.numpy(), cq_expected, atol=1e-6)
+    # pinned particles stay exactly where they started, at rest, whatever their initial velocity
+    pinned = np.tile(model.particle_pinned, model.world_count)
+    np.testing.assert_array_equal(state.particle_q.numpy()[pinned], model.particle_q.numpy()[pinned])
+    np.testing.assert_array_equal(state.particle_qd.numpy()[pinned], 0.0)
     # the run exercised the effects: it moved, it hit the ground, and some springs are pruned
     assert np.linalg.norm(q_ref - model.particle_q.numpy()) > 1e-3
     assert (state.velocities()[..., 2] > 0).sum() >= 3
     assert (np.exp(model.host_arrays()["spring_log_stiffness"]) <= model.params.spring_Y_min).any()
+
+
+def test_parity_systems_exercise_pins_and_both_dampings(systems):
+    """Guard: the pins and the damping convention change the reference result, so parity tests them."""
+    model, qd, cqd, q_ref, _ = systems[True]
+    host = model.host_arrays()
+    pinned = host["particle_pinned"]
+    assert pinned.sum() == 4 and (qd[0][pinned] != 0).all()
+    held = model.control().attached_particles(0)
+    assert pinned[held].any() and not pinned[held].all()  # the controller pulls on a pin and on free particles
+    q0 = model.rest_positions
+    other = host["particle_object"] != host["particle_object"][pinned][0]
+    gaps = np.linalg.norm(q0[pinned][:, None] - q0[other][None], axis=2)
+    assert (gaps < model.params.collision_dist).sum() >= 3  # pins start in contact with the other object
+    unpinned = random_spring_system(0)[0].finalize("cpu", params=model.params)
+    free = reference_run(unpinned, q0, qd, cqd, unpinned.control(), SUBSTEPS)[0]
+    assert np.abs(free - q_ref).max() > 1e-3
+    model, qd, cqd, q_phystwin, _ = systems[PHYSTWIN]
+    relative = model.params.replace(controller_damping="relative")
+    twin = random_spring_system(1, pinned=3)[0].finalize("cpu", world_count=model.world_count, params=relative)
+    q_relative = reference_run(twin, twin.particle_q.numpy(), qd, cqd, twin.control(), SUBSTEPS)[0]
+    assert _rel(q_relative, q_phystwin) > 10 * 1e-4  # ten times the parity tolerance
 
 
 def test_gather_agrees_with_scatter(systems):

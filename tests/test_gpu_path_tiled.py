@@ -21,10 +21,15 @@ def _rel_error(a, b):
     return np.linalg.norm(a - b) / np.linalg.norm(b)
 
 
-def _system(seed, controllers=2):
-    b, qd0 = random_spring_system(seed, controllers=controllers)
-    model = b.finalize("cpu", world_count=WORLDS, params=every_effect_params(particle_collision=False))
-    cqd = np.random.default_rng(seed).normal(0.0, 0.3, size=(WORLDS, controllers, 3))
+def _system(seed, controllers=2, pinned=0, damping="relative"):
+    """With ``pinned`` pins (see ``random_spring_system``); PhysTwin's damping gets a strong
+    dashpot and fast controllers, so that leaving out c·v_c shows far above the tolerance."""
+    b, qd0 = random_spring_system(seed, controllers=controllers, pinned=pinned)
+    phystwin = damping == "phystwin"
+    params = every_effect_params(particle_collision=False, controller_damping=damping,
+                                 dashpot_damping=60.0 if phystwin else 5.0)
+    model = b.finalize("cpu", world_count=WORLDS, params=params)
+    cqd = np.random.default_rng(seed).normal(0.0, 1.0 if phystwin else 0.3, size=(WORLDS, controllers, 3))
     return model, qd0, cqd
 
 
@@ -62,10 +67,12 @@ def test_spring_slots_list_every_spring_from_both_ends(multiple):
         assert len(real) <= degree[i] < len(real) + multiple
 
 
-@pytest.mark.parametrize("seed", [0, 3])
-def test_tiled_matches_reference_every_effect(seed):
-    """Springs (some pruned), two controllers with per-world velocities, drag and ground hits."""
-    model, qd0, cqd = _system(seed)
+@pytest.mark.parametrize("seed, pinned, damping", [(0, 0, "relative"), (3, 3, "phystwin")],
+                         ids=["seed0", "seed3-pinned-phystwin-damping"])
+def test_tiled_matches_reference_every_effect(seed, pinned, damping):
+    """Springs (some pruned), two controllers with per-world velocities, drag and ground hits;
+    pinned particles (one held by a controller) and PhysTwin's controller damping."""
+    model, qd0, cqd = _system(seed, pinned=pinned, damping=damping)
     substeps = 101  # odd: the final state sits in the second tile buffer
     state, control = _run_tiled(model, qd0, cqd, substeps)
     q_ref, qd_ref = _reference(model, qd0, cqd, control, substeps)
@@ -73,6 +80,15 @@ def test_tiled_matches_reference_every_effect(seed):
     assert _rel_error(state.particle_qd.numpy(), qd_ref) <= 1e-4
     cq_ref = model.controller_q.numpy() + cqd.reshape(-1, 3) * model.params.dt * substeps
     np.testing.assert_allclose(state.controller_q.numpy(), cq_ref, atol=1e-6)
+    pins = np.tile(model.particle_pinned, WORLDS)
+    assert pins.sum() == WORLDS * (pinned + 1 if pinned else 0)
+    np.testing.assert_array_equal(state.particle_q.numpy()[pins], model.particle_q.numpy()[pins])
+    if damping == "phystwin":  # the convention matters here: the relative one gives another answer
+        relative = model.params.replace(controller_damping="relative")
+        twin = random_spring_system(seed, controllers=2, pinned=pinned)[0].finalize("cpu", world_count=WORLDS,
+                                                                                     params=relative)
+        q_relative, _ = _reference(twin, qd0, cqd, twin.control(), substeps)
+        assert _rel_error(q_relative, q_ref) > 1e-3
     # the system exercised its effects: pruned springs, ground contacts, worlds that differ
     assert (np.exp(model.host_arrays()["spring_log_stiffness"]) <= model.params.spring_Y_min).any()
     b, _ = random_spring_system(seed, controllers=2)
@@ -87,7 +103,7 @@ def test_cooperative_blocks_run_the_same_kernel(monkeypatch):
     """Fibers with real barriers: several particles per thread (block 7 for 40 particles), idle
     lanes (block 64), two threads per particle (split 2, with an idle seventh lane), and the
     controller atomics where two controllers hold one particle."""
-    model, qd0, cqd = _system(3)
+    model, qd0, cqd = _system(3, pinned=3, damping="phystwin")
     attached = model.control().attach_particle.numpy().reshape(WORLDS, 2, -1)[0]
     assert np.intersect1d(attached[0][attached[0] >= 0], attached[1][attached[1] >= 0]).size >= 1
     one_lane, _ = _run_tiled(model, qd0, cqd, 50, frames=2)

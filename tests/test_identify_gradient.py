@@ -46,6 +46,30 @@ def test_taped_frames_match_the_solver(small_rope):
     assert np.abs(reference[-1] - reference[0]).max() > 0.05  # the rope did move
 
 
+def test_taped_frames_honour_pins_and_phystwin_controller_damping(small_rope):
+    """The taped stepper with the rope's far end pinned and PhysTwin's controller damping follows the
+    solver with the same settings, and those settings change the motion."""
+    problem, _ = small_rope
+    path = problem.train.controller_points
+    builder = problem.guess_builder(3e3)
+    far_end = builder.particle_count - 1
+    builder.pin([far_end])
+    model = builder.finalize("cpu", params=PARAMS.replace(controller_damping="phystwin"))
+    reference = simulate_path(model, path[:7])
+    tape = FrameTape(model, model.control(), model.spring_log_stiffness.numpy(), frames=3)
+    q, qd = model.rest_positions.copy(), np.zeros((model.particle_count, 3))
+    for t in (0, 3):
+        tape.run(q, qd, path[t:t + 4], record=False)
+        q, qd, _ = tape.final_state()
+        np.testing.assert_allclose(q, reference[t + 3], atol=2e-5)
+    np.testing.assert_allclose(q[far_end], model.rest_positions[far_end], atol=1e-7)
+    free = simulate_path(problem.guess_builder(3e3).finalize("cpu", params=PARAMS), path[:7])
+    assert np.abs(free[-1] - reference[-1]).max() > 1e-2
+    builder.pin([far_end])
+    relative = simulate_path(builder.finalize("cpu", params=PARAMS), path[:4])
+    assert np.abs(relative[3] - reference[3]).max() > 5e-5  # well above the 2e-5 the tape is held to
+
+
 @pytest.mark.parametrize("window", [1, 2])
 def test_log_stiffness_gradient_matches_central_differences(small_rope, window):
     problem, guess = small_rope

@@ -113,3 +113,23 @@ def test_identified_file_round_trips_and_simulates_the_same(problem, tmp_path):
     np.savez(tmp_path / "broken.npz", **arrays)
     with pytest.raises(IdentifiedFormatError, match="spring_rest_length"):
         IdentifiedModel.load(tmp_path / "broken.npz")
+
+
+def test_identified_file_keeps_pins_and_reads_files_without_them(problem, tmp_path):
+    builder = problem.guess_builder(3e3)
+    builder.pin([0, 3])
+    model = builder.finalize("cpu", params=PARAMS.replace(controller_damping="phystwin"))
+    twin = IdentifiedModel.from_model(model)
+    np.testing.assert_array_equal(np.flatnonzero(twin.pinned), [0, 3])
+    np.testing.assert_array_equal(twin.mass, model.particle_mass)  # finite: a pin keeps its mass
+    loaded = IdentifiedModel.load(twin.save(tmp_path / "pinned.npz"))
+    assert loaded.params.controller_damping == "phystwin"
+    rebuilt = loaded.finalize()
+    np.testing.assert_array_equal(rebuilt.particle_inv_mass.numpy()[[0, 3]], 0.0)
+    assert (rebuilt.particle_inv_mass.numpy()[[1, 2]] > 0).all()
+    with np.load(tmp_path / "pinned.npz") as data:  # a file written before pins existed
+        arrays = {k: data[k] for k in data.files if k != "pinned"}
+    np.savez(tmp_path / "old.npz", **arrays)
+    assert not IdentifiedModel.load(tmp_path / "old.npz").pinned.any()
+    with pytest.raises(IdentifiedFormatError, match=r"IdentifiedModel.pinned: expected \(10,\) bool"):
+        IdentifiedModel(**{**{f: getattr(twin, f) for f in twin.__dataclass_fields__}, "pinned": np.zeros(3, bool)})

@@ -9,6 +9,7 @@ from physflow.plan.deformable.settings import DeformableMPCConfig
 from physflow.plan.deformable.gripper import builder_from_model
 from physflow.plan.deformable.rope_rollout import GrippedRope, RopeObservation
 from physflow.plan.deformable.rope_model import end_to_end_ratio, make_scenario
+from physflow.sim import SpringMassBuilder
 
 CI = dict(num_samples=24, iterations=2, horizon=4, frames_per_step=3, max_step=0.04, extra_steps=3)
 
@@ -73,6 +74,15 @@ def test_batched_worlds_match_serial_plant(scenarios):
             plant.apply(a)
         np.testing.assert_allclose(batch.sample_trajectory(k, 2)[-1], plant.observe().positions, atol=1e-5)
         assert not np.allclose(batch.sample_trajectory(k, 2)[-1], obs.positions, atol=1e-3)
+
+
+def test_model_rebuilt_for_planning_keeps_its_pins():
+    b = SpringMassBuilder()
+    b.add_chain((0, 0, 0.1), (0.1, 0, 0.1), 5)
+    b.pin([4])
+    rebuilt = builder_from_model(b.finalize("cpu")).finalize("cpu")
+    np.testing.assert_array_equal(rebuilt.particle_pinned, [False, False, False, False, True])
+    np.testing.assert_array_equal(rebuilt.particle_mass, 1.0)
 
 
 def test_identified_model_is_accepted(scenarios):

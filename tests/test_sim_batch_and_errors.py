@@ -53,6 +53,9 @@ def test_grasp_attach_and_detach_per_world():
     (lambda b: (b.add_particles([[0, 0, 0], [0, 0, 0]]), b.add_spring(0, 1)), "rest length"),
     (lambda b: (b.add_particles([[0, 0, 0]]), b.add_spring(0, 3)), "outside"),
     (lambda b: b.finalize(), "no particles"),
+    (lambda b: b.add_particles([[0, 0, 0], [1, 0, 0]], pinned=[True]), r"pinned must be a bool or \(2,\) bools"),
+    (lambda b: b.add_particles([[0, 0, 0]], pinned=1), "pinned must be a bool"),
+    (lambda b: (b.add_particles([[0, 0, 0]]), b.pin([1])), r"pin needs particle indices in \[0, 1\)"),
 ])
 def test_bad_builder_input(make, match):
     with pytest.raises(BuilderError, match=match):

@@ -135,3 +135,66 @@ def test_rope_hanging_from_two_controllers_sags_symmetrically():
     assert np.argmin(q[:, 2]) in (n // 2 - 1, n // 2)          # lowest at the middle
     sag = 1.0 - q[:, 2].min()
     assert sag == pytest.approx(_catenary_sag(span, length), rel=0.05)
+
+
+def test_pinned_particle_holds_its_position():
+    """A pin under gravity, pulled by a spring and a controller, pushed by a set velocity and below
+    the ground, stays exactly where it is; the free particle beside it falls."""
+    b = SpringMassBuilder()
+    pin = b.add_particle([0, 0, -0.01], pinned=True)
+    free = b.add_particle([0.05, 0, -0.01])
+    b.add_spring(pin, free, stiffness=200.0, rest_length=0.03)
+    b.attach_controller(b.add_controller([0, 0.02, 0.0]), [pin])
+    model = b.finalize(params=SimParams(dt=1e-4, substeps=100, ground_height=0.0))
+    state, control = model.state(), model.control()
+    state.set_velocities([[0.5, -0.3, 1.0], [0, 0, 0]])
+    control.set_controller_velocity([[0.0, 0.3, 0.0]])
+    Solver(model).simulate(state, control, frames=10)  # 0.1 s
+    q = state.positions()[0]
+    np.testing.assert_array_equal(q[pin], model.rest_positions[pin].astype(np.float32))
+    np.testing.assert_array_equal(state.velocities()[0, pin], 0.0)
+    assert np.linalg.norm(q[free] - model.rest_positions[free]) > 0.01
+
+
+def _pinned_chain(n, rest, mass, stiffness, **params):
+    """``n`` particles of ``mass`` [kg] in a horizontal line at z = 1 m, springs of ``rest`` [m]; particle 0 pinned."""
+    b = SpringMassBuilder()
+    ids = b.add_particles(np.linspace((0, 0, 1.0), ((n - 1) * rest, 0, 1.0), n), mass=mass)
+    for k in range(n - 1):
+        b.add_spring(ids[k], ids[k + 1], stiffness=stiffness, rest_length=rest)
+    b.pin([ids[0]])
+    return b.finalize(params=SimParams(dt=1e-4, ground_height=-10.0, **params))
+
+
+def test_chain_pinned_at_one_end_swings_down_and_hangs_with_closed_form_stretch():
+    n, rest, mass, Y = 11, 0.02, 0.01, 50.0
+    model = _pinned_chain(n, rest, mass, Y, substeps=500, dashpot_damping=0.2, drag_damping=10.0)
+    state = model.state()
+    Solver(model).simulate(state, model.control(), frames=36)  # 1.8 s: released horizontal, settles
+    q = state.positions()[0]
+    # spring j holds the n − 1 − j particles below it: its stretch is (n − 1 − j)·m·g / (Y/L)
+    stretch = (n - 1 - np.arange(n - 1)) * mass * G * rest / Y
+    z = 1.0 - np.concatenate([[0.0], np.cumsum(rest + stretch)])
+    np.testing.assert_array_equal(q[0], [0.0, 0.0, 1.0])     # the pin did not move
+    assert np.abs(q[:, 0]).max() < 1e-4 and np.abs(q[:, 1]).max() < 1e-6  # straight down
+    np.testing.assert_allclose(q[:, 2], z, atol=2e-5)          # total stretch 2.2 mm
+
+
+@pytest.mark.parametrize("convention", ["relative", "phystwin"])
+def test_controller_damping_lag(convention):
+    """A particle towed at v by a controller spring (no gravity, no drag) settles at f = 0:
+    k·e + c·(s − 1)·v = 0, so it trails by e = (1 − s)·c·v·L/Y, s = 1 ("relative") or 0 ("phystwin")."""
+    Y, L, c, v = 100.0, 0.1, 20.0, 0.1
+    b = SpringMassBuilder()
+    b.add_particle([-L, 0, 1.0])
+    b.attach_controller(b.add_controller([0, 0, 1.0]), [0])
+    model = b.finalize(params=SimParams(dt=2e-4, substeps=100, gravity=(0, 0, 0), controller_Y=Y, dashpot_damping=c,
+                                        drag_damping=0.0, controller_damping=convention))
+    state, control = model.state(), model.control()
+    control.set_controller_velocity([[v, 0, 0]])
+    Solver(model).simulate(state, control, frames=50)  # 1 s, ~8 decay times
+    lag = state.controller_positions()[0, 0, 0] - state.positions()[0, 0, 0] - L
+    # a substep pulls with the controller already moved to the substep's end: v·dt less trail
+    expected = (c * v * L / Y if convention == "phystwin" else 0.0) - v * model.params.dt
+    assert lag == pytest.approx(expected, abs=2e-6)  # phystwin: 2 mm
+    assert state.velocities()[0, 0, 0] == pytest.approx(v, rel=1e-3)

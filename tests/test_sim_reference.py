@@ -63,3 +63,32 @@ def test_particle_collisions_happen_in_reference_system():
     off = _run_warp(b.finalize("cpu", params=every_effect_params(particle_collision=False)), qd0,
                     np.zeros((1, 3)), "eager", 100)[0]
     assert np.abs(on.positions() - off.positions()).max() > 1e-4
+
+
+def test_phystwin_controller_damping_drops_exactly_the_controller_velocity_term():
+    """f(relative) − f(phystwin) = Σ over a particle's controller springs of c·((v_c·d)·d), d = unit(x_c − x_i)."""
+    from physflow.kernels import reference
+
+    b, qd = random_spring_system(4)
+    model = b.finalize("cpu", params=every_effect_params(particle_collision=False))
+    control = model.control()
+    q = model.particle_q.numpy().astype(np.float64)
+    cq = model.controller_q.numpy().astype(np.float64)
+    cqd = np.array([[0.4, -0.2, 0.7]])
+    ap, ar = control.attach_particle.numpy(), control.attach_rest.numpy().astype(np.float64)
+    c, N = model.params.dashpot_damping, model.particle_count
+    forces = {}
+    for scale in (1.0, 0.0):
+        f = np.zeros_like(q)
+        reference.eval_controller_springs(q, qd, cq, cqd, ap, ar, 2e3, c, scale, N, 1, f)
+        forces[scale] = f
+    expected = np.zeros_like(q)
+    for p in ap[ap >= 0]:
+        d = (cq[0] - q[p]) / np.linalg.norm(cq[0] - q[p])
+        expected[p] += c * np.dot(cqd[0], d) * d
+    assert (ap >= 0).sum() >= 3 and np.abs(expected).max() > 0.1
+    np.testing.assert_allclose(forces[1.0] - forces[0.0], expected, rtol=1e-12, atol=1e-12)
+    assert model.params.controller_velocity_scale == 1.0
+    assert model.params.replace(controller_damping="phystwin").controller_velocity_scale == 0.0
+    with pytest.raises(ValueError, match=r"SimParams.controller_damping = 'zero' must be one of \('relative', 'phystwin'\)"):
+        model.params.replace(controller_damping="zero")

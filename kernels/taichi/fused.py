@@ -18,7 +18,8 @@ from .spring_mass import (F1, I1, PRUNED, V3, drag_velocity, ground_position, gr
 def simulate_substep_gather(
     dt: ti.f32, q: V3, qd: V3, controller_q: V3, controller_qd: V3,
     offsets: I1, partner: I1, entry_spring: I1, spring_k: F1, stiffness: F1,
-    attach_particle: I1, attach_rest: F1, controller_stiffness: ti.f32, inv_mass: F1,
+    attach_particle: I1, attach_rest: F1, controller_stiffness: ti.f32, controller_velocity_scale: ti.f32,
+    inv_mass: F1,
     dashpot: ti.f32, gravity: vec3, drag_factor: ti.f32, ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32,
     particle_count: ti.i32, controller_count: ti.i32, f: V3, q_out: V3, qd_out: V3, controller_q_out: V3,
 ):
@@ -39,7 +40,8 @@ def simulate_substep_gather(
                 if p >= 0:
                     c = k // capacity
                     i = p + w * particle_count
-                    f[i] += spring_force(q[i], controller_q_out[c], qd[i], controller_qd[c],
+                    vc = controller_qd[c] * controller_velocity_scale
+                    f[i] += spring_force(q[i], controller_q_out[c], qd[i], vc,
                                          controller_stiffness / attach_rest[k], controller_stiffness, dashpot)
     for t in range(q.shape[0]):
         base = (t // particle_count) * particle_count

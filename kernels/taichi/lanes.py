@@ -26,7 +26,7 @@ def simulate_frame_lanes(
     lanes: ti.template(), substeps: ti.i32, dt: ti.f32,
     qx: A, qy: A, qz: A, vx: A, vy: A, vz: A, cx: A, cy: A, cz: A, cvx: A, cvy: A, cvz: A,
     springs: I2, spring_k: F1, stiffness: F1, attach_particle: I1, attach_rest: F1, controller_stiffness: ti.f32,
-    inv_mass: F1, dashpot: ti.f32, gx: ti.f32, gy: ti.f32, gz: ti.f32, drag_factor: ti.f32,
+    controller_velocity_scale: ti.f32, inv_mass: F1, dashpot: ti.f32, gx: ti.f32, gy: ti.f32, gz: ti.f32, drag_factor: ti.f32,
     ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32, particle_count: ti.i32, controller_count: ti.i32,
     fx: A, fy: A, fz: A,
 ):
@@ -72,7 +72,9 @@ def simulate_frame_lanes(
                             i = p + base
                             dx, dy, dz = cx[a][l] - qx[i][l], cy[a][l] - qy[i][l], cz[a][l] - qz[i][l]
                             inv_len = 1.0 / ti.sqrt(ti.max(dx * dx + dy * dy + dz * dz, 1.0e-12))
-                            dv = (cvx[a][l] - vx[i][l]) * dx + (cvy[a][l] - vy[i][l]) * dy + (cvz[a][l] - vz[i][l]) * dz
+                            vs = controller_velocity_scale
+                            dv = ((vs * cvx[a][l] - vx[i][l]) * dx + (vs * cvy[a][l] - vy[i][l]) * dy
+                                  + (vs * cvz[a][l] - vz[i][l]) * dz)
                             yk = controller_stiffness
                             scale = yk / attach_rest[slot * lanes + l] - yk * inv_len + dashpot * dv * inv_len * inv_len
                             fx[i][l] += dx * scale
@@ -83,6 +85,10 @@ def simulate_frame_lanes(
                 ux = (vx[i] + (fx[i] * w + gx) * dt) * drag_factor
                 uy = (vy[i] + (fy[i] * w + gy) * dt) * drag_factor
                 uz = (vz[i] + (fz[i] * w + gz) * dt) * drag_factor
+                if w == 0.0:  # pinned: holds its position
+                    ux = ti.Vector.zero(ti.f32, lanes)
+                    uy = ti.Vector.zero(ti.f32, lanes)
+                    uz = ti.Vector.zero(ti.f32, lanes)
                 z = qz[i] - ground_height
                 hit = (z + uz * dt < 0.0) & (uz < -1.0e-4)
                 tangential = ti.sqrt(ux * ux + uy * uy)

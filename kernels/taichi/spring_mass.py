@@ -37,8 +37,11 @@ def spring_force(xi: vec3, xj: vec3, vi: vec3, vj: vec3, k: ti.f32, stiffness: t
 
 @ti.func
 def drag_velocity(v: vec3, f: vec3, inv_mass: ti.f32, gravity: vec3, dt: ti.f32, drag_factor: ti.f32) -> vec3:
-    """v <- (v + (f/m + g)·dt)·drag_factor with drag_factor = exp(−dt·drag)."""
-    return (v + (f * inv_mass + gravity) * dt) * drag_factor
+    """v <- (v + (f/m + g)·dt)·drag_factor with drag_factor = exp(−dt·drag); v = 0 where inv_mass = 0 (pinned)."""
+    out = (v + (f * inv_mass + gravity) * dt) * drag_factor
+    if inv_mass == 0.0:
+        out = vec3(0.0)
+    return out
 
 
 @ti.func
@@ -139,9 +142,12 @@ def eval_springs_gather(q: V3, qd: V3, offsets: I1, partner: I1, entry_spring: I
 
 @ti.kernel
 def eval_controller_springs(q: V3, qd: V3, controller_q: V3, controller_qd: V3, attach_particle: I1,
-                            attach_rest: F1, controller_stiffness: ti.f32, dashpot: ti.f32, particle_count: ti.i32,
-                            controller_count: ti.i32, f: V3):
-    """Forces [N] on particles attached to controller points; one thread per world, slots in order (no atomics)."""
+                            attach_rest: F1, controller_stiffness: ti.f32, dashpot: ti.f32,
+                            controller_velocity_scale: ti.f32, particle_count: ti.i32, controller_count: ti.i32, f: V3):
+    """Forces [N] on particles attached to controller points; one thread per world, slots in order (no atomics).
+
+    The dashpot damps ((s·v_c − v_i)·d)·d, s = ``controller_velocity_scale`` (Warp twin).
+    """
     capacity = attach_particle.shape[0] // ti.max(controller_q.shape[0], 1)
     world_count = q.shape[0] // particle_count
     for w in range(world_count):
@@ -151,7 +157,7 @@ def eval_controller_springs(q: V3, qd: V3, controller_q: V3, controller_qd: V3, 
                 if p >= 0:
                     c = k // capacity
                     i = p + w * particle_count
-                    f[i] += spring_force(q[i], controller_q[c], qd[i], controller_qd[c],
+                    f[i] += spring_force(q[i], controller_q[c], qd[i], controller_qd[c] * controller_velocity_scale,
                                          controller_stiffness / attach_rest[k], controller_stiffness, dashpot)
 
 
@@ -165,11 +171,12 @@ def integrate_velocity(qd: V3, f: V3, inv_mass: F1, particle_count: ti.i32, grav
 
 @ti.kernel
 def eval_particle_collisions(cell_start: I1, cell_count: I1, cell_particles: I1, cell_size: ti.f32, q: V3, v: V3,
-                             particle_object: I1, particle_count: ti.i32, collision_dist: ti.f32,
+                             particle_object: I1, inv_mass: F1, particle_count: ti.i32, collision_dist: ti.f32,
                              elasticity: ti.f32, friction: ti.f32, v_out: V3):
     """Impulses between approaching particles of different objects in one world, averaged (Warp twin).
 
     Candidates come from the 27 grid cells around x_i (grid of ``grid.py``, cell size >= collision_dist).
+    A pinned i (inv_mass 0) keeps its velocity; a pinned j leaves i the whole impulse.
     """
     table = cell_start.shape[0]
     for t in range(q.shape[0]):
@@ -179,11 +186,12 @@ def eval_particle_collisions(cell_start: I1, cell_count: I1, cell_particles: I1,
         dv = vec3(0.0)
         count = 0
         c = cell_of(xi, cell_size)
+        free = inv_mass[t % particle_count] > 0.0
         for ox, oy, oz in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
             h = cell_hash(c[0] + ox, c[1] + oy, c[2] + oz, wi, table)
             for m in range(cell_start[h], cell_start[h] + cell_count[h]):
                 j = cell_particles[m]
-                if j != t and j // particle_count == wi and particle_object[j % particle_count] != oi:
+                if free and j != t and j // particle_count == wi and particle_object[j % particle_count] != oi:
                     dx = q[j] - xi
                     dist = dx.norm()
                     u = v[j] - vi
@@ -192,7 +200,8 @@ def eval_particle_collisions(cell_start: I1, cell_count: I1, cell_particles: I1,
                         un = u.dot(n) * n
                         ut = u - un
                         a = ti.max(0.0, 1.0 - friction * (1.0 + elasticity) * un.norm() / ti.max(ut.norm(), 1.0e-6))
-                        dv += 0.5 * ((1.0 + elasticity) * un - (a - 1.0) * ut)
+                        share = ti.select(inv_mass[j % particle_count] > 0.0, 0.5, 1.0)
+                        dv += share * ((1.0 + elasticity) * un - (a - 1.0) * ut)
                         count += 1
         if count > 0:
             vi += dv / ti.cast(count, ti.f32)

@@ -23,6 +23,7 @@ def simulate_frame_fused(
     controller_q: wp.array(dtype=wp.vec3), controller_qd: wp.array(dtype=wp.vec3),
     springs: wp.array2d(dtype=wp.int32), spring_k: wp.array(dtype=float), stiffness: wp.array(dtype=float),
     attach_particle: wp.array(dtype=wp.int32), attach_rest: wp.array(dtype=float), controller_stiffness: float,
+    controller_velocity_scale: float,
     inv_mass: wp.array(dtype=float), dashpot: float, gravity: wp.vec3, drag_factor: float,
     ground_height: float, elasticity: float, friction: float,
     particle_count: int, controller_count: int, f: wp.array(dtype=wp.vec3),
@@ -54,7 +55,7 @@ def simulate_frame_fused(
                 if p >= 0:
                     c = k // capacity
                     i = p + base
-                    force = spring_force(q[i], controller_q[c], qd[i], controller_qd[c],
+                    force = spring_force(q[i], controller_q[c], qd[i], controller_qd[c] * controller_velocity_scale,
                                          controller_stiffness / attach_rest[k], controller_stiffness, dashpot)
                     f[i] = f[i] + force
         for i in range(particle_count):

@@ -51,7 +51,8 @@ def eval_springs_gather(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3),
 def eval_controller_springs_per_world(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3),
                                       controller_q: wp.array(dtype=wp.vec3), controller_qd: wp.array(dtype=wp.vec3),
                                       attach_particle: wp.array(dtype=wp.int32), attach_rest: wp.array(dtype=float),
-                                      controller_stiffness: float, dashpot: float, particle_count: int,
+                                      controller_stiffness: float, dashpot: float,
+                                      controller_velocity_scale: float, particle_count: int,
                                       controller_count: int, f: wp.array(dtype=wp.vec3)):
     """Controller-spring forces [N], one thread per world walking its slots in order (no atomics).
 
@@ -65,7 +66,7 @@ def eval_controller_springs_per_world(q: wp.array(dtype=wp.vec3), qd: wp.array(d
             if p >= 0:
                 c = k // capacity
                 i = p + w * particle_count
-                f[i] = f[i] + spring_force(q[i], controller_q[c], qd[i], controller_qd[c],
+                f[i] = f[i] + spring_force(q[i], controller_q[c], qd[i], controller_qd[c] * controller_velocity_scale,
                                            controller_stiffness / attach_rest[k], controller_stiffness, dashpot)
 
 

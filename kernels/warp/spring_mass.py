@@ -28,7 +28,12 @@ def spring_force(xi: wp.vec3, xj: wp.vec3, vi: wp.vec3, vj: wp.vec3, k: float, s
 
 @wp.func
 def drag_velocity(v: wp.vec3, f: wp.vec3, inv_mass: float, gravity: wp.vec3, dt: float, drag_factor: float):
-    """Semi-implicit Euler with exponential drag: v <- (v + (f/m + g)·dt)·exp(−dt·drag); drag_factor = exp(−dt·drag)."""
+    """Semi-implicit Euler with exponential drag: v <- (v + (f/m + g)·dt)·exp(−dt·drag); drag_factor = exp(−dt·drag).
+
+    A pinned particle (inv_mass 0) gets v = 0, so the position update leaves it where it is.
+    """
+    if inv_mass == 0.0:
+        return wp.vec3(0.0)
     return (v + (f * inv_mass + gravity) * dt) * drag_factor
 
 
@@ -102,11 +107,13 @@ def eval_springs(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3), spring
 def eval_controller_springs(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3),
                             controller_q: wp.array(dtype=wp.vec3), controller_qd: wp.array(dtype=wp.vec3),
                             attach_particle: wp.array(dtype=wp.int32), attach_rest: wp.array(dtype=float),
-                            controller_stiffness: float, dashpot: float, particle_count: int,
-                            controller_count: int, f: wp.array(dtype=wp.vec3)):
+                            controller_stiffness: float, dashpot: float, controller_velocity_scale: float,
+                            particle_count: int, controller_count: int, f: wp.array(dtype=wp.vec3)):
     """Forces [N] on particles attached to kinematic controller points; launched over attachment slots.
 
     Slot k belongs to controller k // capacity (world-major); an empty slot holds particle −1.
+    The dashpot damps ((s·v_c − v_i)·d)·d with s = ``controller_velocity_scale`` (1: relative
+    velocity, 0: PhysTwin's controller taken at rest; ``SimParams.controller_damping``).
     """
     k = wp.tid()
     p = attach_particle[k]
@@ -114,8 +121,8 @@ def eval_controller_springs(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.ve
         capacity = attach_particle.shape[0] // controller_q.shape[0]
         c = k // capacity
         i = p + (c // controller_count) * particle_count
-        force = spring_force(q[i], controller_q[c], qd[i], controller_qd[c], controller_stiffness / attach_rest[k],
-                             controller_stiffness, dashpot)
+        force = spring_force(q[i], controller_q[c], qd[i], controller_qd[c] * controller_velocity_scale,
+                             controller_stiffness / attach_rest[k], controller_stiffness, dashpot)
         wp.atomic_add(f, i, force)
 
 
@@ -130,13 +137,14 @@ def integrate_velocity(qd: wp.array(dtype=wp.vec3), f: wp.array(dtype=wp.vec3), 
 
 @wp.kernel
 def eval_particle_collisions(grid: wp.uint64, q: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
-                             particle_object: wp.array(dtype=wp.int32), particle_count: int,
-                             collision_dist: float, elasticity: float, friction: float,
+                             particle_object: wp.array(dtype=wp.int32), inv_mass: wp.array(dtype=float),
+                             particle_count: int, collision_dist: float, elasticity: float, friction: float,
                              v_out: wp.array(dtype=wp.vec3)):
     """Impulses between approaching particles of different objects in one world, averaged.
 
-    u = v_j − v_i, n = unit(x_j − x_i), u·n < 0: Δv_i = ((1+e)·u_n − (a − 1)·u_t)/2 with
-    a = max(0, 1 − μ(1+e)|u_n|/|u_t|) (equal masses share the impulse).
+    u = v_j − v_i, n = unit(x_j − x_i), u·n < 0: Δv_i = s·((1+e)·u_n − (a − 1)·u_t) with
+    a = max(0, 1 − μ(1+e)|u_n|/|u_t|) and s = 1/2 (equal masses share the impulse), or s = 1
+    when j is pinned (inv_mass 0); a pinned i keeps its velocity.
     """
     i = wp.tid()
     xi = q[i]
@@ -147,8 +155,9 @@ def eval_particle_collisions(grid: wp.uint64, q: wp.array(dtype=wp.vec3), v: wp.
     count = int(0)
     query = wp.hash_grid_query(grid, xi, collision_dist)
     j = int(0)
+    free = inv_mass[i % particle_count] > 0.0
     while wp.hash_grid_query_next(query, j):
-        if j != i and j // particle_count == wi and particle_object[j % particle_count] != oi:
+        if free and j != i and j // particle_count == wi and particle_object[j % particle_count] != oi:
             dx = q[j] - xi
             dist = wp.length(dx)
             u = v[j] - vi
@@ -157,7 +166,8 @@ def eval_particle_collisions(grid: wp.uint64, q: wp.array(dtype=wp.vec3), v: wp.
                 un = wp.dot(u, n) * n
                 ut = u - un
                 a = wp.max(0.0, 1.0 - friction * (1.0 + elasticity) * wp.length(un) / wp.max(wp.length(ut), 1.0e-6))
-                dv = dv + 0.5 * ((1.0 + elasticity) * un - (a - 1.0) * ut)
+                share = wp.where(inv_mass[j % particle_count] > 0.0, 0.5, 1.0)
+                dv = dv + share * ((1.0 + elasticity) * un - (a - 1.0) * ut)
                 count += 1
     if count > 0:
         v_out[i] = vi + dv / float(count)

@@ -172,6 +172,7 @@ def _make_frame_kernel(NP: int, NC: int, width: int, launch_bounds, SPLIT: int):
         controller_q: wp.array(dtype=wp.vec3), controller_qd: wp.array(dtype=wp.vec3),
         degree: wp.array(dtype=wp.int32), other: wp.array2d(dtype=wp.int32), ky: wp.array2d(dtype=wp.vec2),
         attach_particle: wp.array(dtype=wp.int32), attach_rest: wp.array(dtype=float), controller_stiffness: float,
+        controller_velocity_scale: float,
         inv_mass: wp.array(dtype=float), dashpot: float, gravity: wp.vec3, drag_factor: float,
         ground_height: float, elasticity: float, friction: float,
         particle_count: int, controller_count: int,
@@ -227,7 +228,8 @@ def _make_frame_kernel(NP: int, NC: int, width: int, launch_bounds, SPLIT: int):
                     if p >= 0:
                         c = slot // capacity
                         me = state[src, p]
-                        force = spring_force(position(me), cpos[src, c], velocity(me), controller_qd[cbase + c],
+                        force = spring_force(position(me), cpos[src, c], velocity(me),
+                                             controller_qd[cbase + c] * controller_velocity_scale,
                                              controller_stiffness / attach_rest[cbase * capacity + slot],
                                              controller_stiffness, dashpot)
                     wp.tile_scatter_add(fctrl, src, wp.max(p, 0), force, p >= 0)
@@ -344,6 +346,7 @@ class TiledFrame:
             self.kernel, dim=[m.world_count], block_dim=self.block_dim, device=m.device,
             inputs=[int(substeps), p.dt, state.particle_q, state.particle_qd, state.controller_q,
                     control.controller_qd, self.table.degree, self.table.other, self.table.ky,
-                    control.attach_particle, control.attach_rest, cy, m.particle_inv_mass, p.dashpot_damping,
+                    control.attach_particle, control.attach_rest, cy, p.controller_velocity_scale,
+                    m.particle_inv_mass, p.dashpot_damping,
                     wp.vec3(*p.gravity), float(np.exp(-p.dt * p.drag_damping)), p.ground_height,
                     p.ground_elasticity, p.ground_friction, m.particle_count, m.controller_count])

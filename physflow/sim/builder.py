@@ -32,11 +32,14 @@ class SpringMassBuilder:
     """Collects a spring-mass object in Python lists; ``finalize(device)`` makes the static model.
 
     Stiffness is PhysTwin's Y [N] (force per unit strain); a spring of rest length L acts as k = Y/L.
+    Pinned particles (``add_particles(..., pinned=True)`` or ``pin``) get inverse mass 0, as Newton
+    pins them, and hold their position: see ``SpringMassModel``.
     """
 
     def __init__(self):
         self._points: list[np.ndarray] = []
         self._mass: list[np.ndarray] = []
+        self._pinned: list[np.ndarray] = []
         self._object: list[np.ndarray] = []
         self._springs: dict[tuple[int, int], tuple[float, float]] = {}
         self._controllers: list[np.ndarray] = []
@@ -60,28 +63,44 @@ class SpringMassBuilder:
         """All particle positions added so far, (N, 3) [m]."""
         return np.concatenate(self._points) if self._points else np.zeros((0, 3))
 
-    def add_particles(self, points, *, mass: float | np.ndarray = 1.0, object_id: int | None = None) -> np.ndarray:
+    def add_particles(self, points, *, mass: float | np.ndarray = 1.0, object_id: int | None = None,
+                      pinned: bool | np.ndarray = False) -> np.ndarray:
         """Add particles at ``points`` (N, 3) [m] with ``mass`` [kg]; returns their indices.
 
         Particles of one call form one object (for particle–particle collision) unless
-        ``object_id`` names an existing one.
+        ``object_id`` names an existing one. ``pinned``: a bool, or (N,) bools, for particles
+        that hold their position (inverse mass 0; ``mass`` is kept for the record).
         """
         pts = _as_points(points, "points")
         m = np.broadcast_to(np.asarray(mass, dtype=np.float64), (len(pts),)).copy()
         if not np.isfinite(m).all() or (m <= 0).any():
             raise BuilderError(f"mass must be finite and > 0, got min {m.min()!r}")
+        pin = np.asarray(pinned)
+        if pin.dtype != np.bool_ or pin.shape not in ((), (len(pts),)):
+            raise BuilderError(f"pinned must be a bool or ({len(pts)},) bools, got {pin.dtype} of shape {pin.shape}")
         if object_id is None:
             object_id = self._object_count
         self._object_count = max(self._object_count, object_id + 1)
         start = self.particle_count
         self._points.append(pts)
         self._mass.append(m)
+        self._pinned.append(np.broadcast_to(pin, (len(pts),)).copy())
         self._object.append(np.full(len(pts), object_id, dtype=np.int32))
         return np.arange(start, start + len(pts))
 
-    def add_particle(self, position, *, mass: float = 1.0, object_id: int | None = None) -> int:
+    def add_particle(self, position, *, mass: float = 1.0, object_id: int | None = None, pinned: bool = False) -> int:
         """Add one particle; returns its index."""
-        return int(self.add_particles(position, mass=mass, object_id=object_id)[0])
+        return int(self.add_particles(position, mass=mass, object_id=object_id, pinned=bool(pinned))[0])
+
+    def pin(self, ids) -> None:
+        """Pin particles already added (indices): they hold their position from then on."""
+        idx = np.asarray(ids, dtype=np.int64).ravel()
+        n = self.particle_count
+        if idx.size == 0 or idx.min() < 0 or idx.max() >= n:
+            raise BuilderError(f"pin needs particle indices in [0, {n}), got {idx.tolist()[:10]}")
+        flat = np.concatenate(self._pinned)
+        flat[idx] = True
+        self._pinned = [flat]  # one block is enough: only the concatenation is ever read
 
     # -- springs -----------------------------------------------------------------------------
     def add_spring(self, i: int, j: int, *, stiffness: float = 3e4, rest_length: float | None = None) -> None:
@@ -217,7 +236,8 @@ class SpringMassBuilder:
         attach = self._resolve_attachments(pts, params)
         return SpringMassModel(
             device=device, world_count=world_count, params=params,
-            rest_positions=pts, mass=np.concatenate(self._mass), particle_object=np.concatenate(self._object),
+            rest_positions=pts, mass=np.concatenate(self._mass), pinned=np.concatenate(self._pinned),
+            particle_object=np.concatenate(self._object),
             spring_indices=springs, spring_rest_length=values[:, 0], spring_log_stiffness=np.log(values[:, 1]),
             controller_positions=np.array(self._controllers, dtype=np.float64).reshape(-1, 3),
             attachments=attach, requires_grad=requires_grad,

@@ -21,17 +21,24 @@ class SpringMassModel:
     Per-world arrays are flat and world-major (index = world · particle_count + i); topology is
     shared. Warp arrays:
         particle_q: initial positions [m], (world_count·particle_count,) vec3
-        particle_inv_mass: 1/m [1/kg], (particle_count,)
+        particle_inv_mass: 1/m [1/kg], (particle_count,); 0 for a pinned particle
         particle_object: object id per particle, (particle_count,) int32
         spring_indices: (spring_count, 2) int32
         spring_rest_length: [m], (spring_count,)
         spring_log_stiffness: log Y, Y in [N], (spring_count,)
         controller_q: initial controller positions [m], (world_count·controller_count,) vec3
+    NumPy: ``particle_mass`` [kg] (N,) as built (pinned ones too), ``particle_pinned`` (N,) bool.
+
+    Pinned particles: inverse mass 0, the way Newton pins. Every backend sets a pinned particle's
+    velocity to zero in each substep, so no force, gravity, drag, contact or velocity set on the
+    state moves it: it stays where the state puts it. (Newton's own integrator keeps a zero-mass
+    particle's velocity instead, so the two agree for a pinned particle at rest.) A free
+    particle colliding with a pinned one takes the whole impulse instead of half.
     """
 
     def __init__(self, *, device, world_count, params: SimParams, rest_positions, mass, particle_object,
                  spring_indices, spring_rest_length, spring_log_stiffness, controller_positions, attachments,
-                 requires_grad=False):
+                 pinned=None, requires_grad=False):
         self.device = wp.get_device(device)
         self.world_count = int(world_count)
         self.params = params
@@ -43,7 +50,11 @@ class SpringMassModel:
         B = self.world_count
         self.rest_positions = np.asarray(rest_positions, dtype=np.float64)
         self.particle_q = _vec3(np.tile(self.rest_positions, (B, 1)), self.device)
-        self.particle_inv_mass = wp.array((1.0 / np.asarray(mass)).astype(np.float32), dtype=float, device=self.device)
+        self.particle_mass = np.asarray(mass, dtype=np.float64).copy()
+        self.particle_pinned = (np.zeros(self.particle_count, bool) if pinned is None
+                                else np.asarray(pinned, dtype=bool).copy())
+        inv_mass = np.where(self.particle_pinned, 0.0, 1.0 / self.particle_mass)
+        self.particle_inv_mass = wp.array(inv_mass.astype(np.float32), dtype=float, device=self.device)
         self.particle_object = wp.array(np.asarray(particle_object, dtype=np.int32), dtype=wp.int32, device=self.device)
         self.spring_indices = wp.array(np.asarray(spring_indices, dtype=np.int32).reshape(-1, 2), dtype=wp.int32,
                                        device=self.device)
@@ -80,6 +91,8 @@ class SpringMassModel:
             "spring_rest_length": self.spring_rest_length.numpy().astype(np.float64),
             "spring_log_stiffness": self.spring_log_stiffness.numpy().astype(np.float64),
             "particle_inv_mass": self.particle_inv_mass.numpy().astype(np.float64),
+            "particle_mass": self.particle_mass.copy(),
+            "particle_pinned": self.particle_pinned.copy(),
             "particle_object": self.particle_object.numpy(),
         }
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-__all__ = ["SimParams"]
+__all__ = ["SimParams", "CONTROLLER_DAMPING"]
+
+CONTROLLER_DAMPING = ("relative", "phystwin")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -20,6 +22,12 @@ class SimParams:
         drag_damping: exponential drag rate [1/s]: v <- v·exp(-dt·drag).
         spring_Y_min, spring_Y_max: clamp of exp(log Y); a spring with exp(log Y) <= Y_min is pruned.
         controller_Y: stiffness Y of the springs that attach particles to controller points.
+        controller_damping: the velocity the dashpot of a controller spring damps [m/s]:
+            "relative" (default): the true relative velocity along the spring, ((v_c − v_i)·d)·d,
+            so a particle carried along with its controller is not braked;
+            "phystwin": the controller's velocity taken as zero, (−v_i·d)·d, as PhysTwin's
+            simulator does (its published parameters were fitted that way). The two differ
+            by c·((v_c·d)·d) per spring [N per unit mass], c = dashpot_damping.
         controller_radius, controller_max_neighbours: default attachment search for grasps.
         ground_height: height of the ground plane (the table surface) [m].
         ground_elasticity, ground_friction: restitution e in [0,1] and friction mu in [0,2].
@@ -37,6 +45,7 @@ class SimParams:
     spring_Y_min: float = 0.0
     spring_Y_max: float = 1e5
     controller_Y: float = 3e4
+    controller_damping: str = "relative"
     controller_radius: float = 0.04
     controller_max_neighbours: int = 50
     ground_height: float = 0.0
@@ -56,6 +65,11 @@ class SimParams:
         """Duration of one frame [s]."""
         return self.dt * self.substeps
 
+    @property
+    def controller_velocity_scale(self) -> float:
+        """Weight of the controller's velocity in its springs' dashpot: 1 ("relative") or 0 ("phystwin")."""
+        return 1.0 if self.controller_damping == "relative" else 0.0
+
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first parameter outside its valid range."""
         checks = [
@@ -67,6 +81,8 @@ class SimParams:
             ("spring_Y_min", self.spring_Y_min >= 0, "must be >= 0"),
             ("spring_Y_max", self.spring_Y_max > self.spring_Y_min, "must be > spring_Y_min"),
             ("controller_Y", self.controller_Y >= 0, "must be >= 0"),
+            ("controller_damping", self.controller_damping in CONTROLLER_DAMPING,
+             f"must be one of {CONTROLLER_DAMPING}"),
             ("controller_radius", self.controller_radius > 0, "must be > 0"),
             ("controller_max_neighbours", self.controller_max_neighbours >= 1, "must be >= 1"),
             ("ground_elasticity", 0.0 <= self.ground_elasticity <= 1.0, "must lie in [0, 1]"),

@@ -75,7 +75,7 @@ def gripper_builder(source, spec: GripperSpec):
 
 
 def builder_from_model(model):
-    """A ``SpringMassBuilder`` holding a model's object (rest pose, masses, per-spring Y).
+    """A ``SpringMassBuilder`` holding a model's object (rest pose, masses, pins, per-spring Y).
 
     Used to re-instantiate an identified model with B worlds and the gripper's controller
     points; the model's own controllers are not copied.
@@ -84,14 +84,14 @@ def builder_from_model(model):
 
     arrays = model.host_arrays()
     builder = SpringMassBuilder()
-    mass = 1.0 / arrays["particle_inv_mass"]
+    mass, pinned = arrays["particle_mass"], arrays["particle_pinned"]
     obj = arrays["particle_object"]
     rest = np.asarray(model.rest_positions)
     for object_id in np.unique(obj):
         sel = np.flatnonzero(obj == object_id)
         if not np.array_equal(sel, np.arange(sel[0], sel[-1] + 1)):
             raise ValueError("builder_from_model needs each object's particles to be contiguous")
-        builder.add_particles(rest[sel], mass=mass[sel], object_id=int(object_id))
+        builder.add_particles(rest[sel], mass=mass[sel], object_id=int(object_id), pinned=pinned[sel])
     stiffness = np.exp(arrays["spring_log_stiffness"])
     for (i, j), length, y in zip(arrays["spring_indices"], arrays["spring_rest_length"], stiffness):
         builder.add_spring(int(i), int(j), stiffness=float(y), rest_length=float(length))

@@ -73,8 +73,8 @@ class WarpGatherBackend(WarpBackend):
             cy = _controller_stiffness(p.controller_Y, p.spring_Y_min, p.spring_Y_max)
             wp.launch(G.eval_controller_springs_per_world, dim=B, device=d,
                       inputs=[a.particle_q, a.particle_qd, b.controller_q, control.controller_qd,
-                              control.attach_particle, control.attach_rest, cy, p.dashpot_damping, N,
-                              m.controller_count], outputs=[self._f])
+                              control.attach_particle, control.attach_rest, cy, p.dashpot_damping,
+                              p.controller_velocity_scale, N, m.controller_count], outputs=[self._f])
         csr = [self._offsets, self._partner, self._entry, self._spring_k, self._stiffness, p.dashpot_damping, N]
         drag = math.exp(-dt * p.drag_damping)
         g = wp.vec3(*p.gravity)
@@ -89,8 +89,8 @@ class WarpGatherBackend(WarpBackend):
         wp.launch(K.integrate_velocity, dim=B * N, device=d,
                   inputs=[a.particle_qd, self._f, m.particle_inv_mass, N, g, dt, drag], outputs=[self._v])
         wp.launch(K.eval_particle_collisions, dim=B * N, device=d,
-                  inputs=[self._grid.id, a.particle_q, self._v, m.particle_object, N, p.collision_dist,
-                          p.object_elasticity, p.object_friction], outputs=[self._v2])
+                  inputs=[self._grid.id, a.particle_q, self._v, m.particle_object, m.particle_inv_mass, N,
+                          p.collision_dist, p.object_elasticity, p.object_friction], outputs=[self._v2])
         wp.launch(K.integrate_ground, dim=B * N, device=d,
                   inputs=[a.particle_q, self._v2, p.ground_height, p.ground_elasticity, p.ground_friction, dt],
                   outputs=[b.particle_q, b.particle_qd])

@@ -12,6 +12,9 @@ dt (e.g. 1e-3 s instead of 5e-5 s) but not the same physics: springs become comp
 constraints (XPBD) or implicit springs (VBD). Controller points become kinematic Newton
 particles (mass 0, not ACTIVE) per world, tied to the particles they hold by springs; drag and the impulse
 ground are applied after each step as above. Particle–particle collision is not run.
+``SimParams.controller_damping`` sets the controller particles' velocities XPBD damps with;
+VBD damps the change of a spring's length over the step with the controller held where the
+substep ends, which is PhysTwin's convention ("phystwin") whatever that setting says.
 """
 
 from __future__ import annotations
@@ -34,15 +37,18 @@ SOLVERS = ("semi_implicit", "xpbd", "vbd")
 @wp.kernel
 def drag_and_ground(q0: wp.array(dtype=wp.vec3), stride: int, offset: int, count: int, drag_factor: float,
                     ground_height: float, elasticity: float, friction: float, dt: float,
-                    q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
+                    inv_mass: wp.array(dtype=float), q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
     """After a Newton step from q0: v <- v·exp(−dt·drag), then the impulse ground and x = x0 + v0·toi + v1·(dt − toi).
 
     Acts on Newton particle w·stride + offset + i for i < count (the object particles of world w).
+    A pinned particle (physflow inverse mass 0; Newton keeps its velocity) gets v = 0 and stays at x0.
     """
     t = wp.tid()
     k = (t // count) * stride + offset + t % count
     x = q0[k]
     v0 = qd_out[k] * drag_factor
+    if inv_mass[t % count] == 0.0:
+        v0 = wp.vec3(0.0)
     v1 = ground_velocity(x, v0, ground_height, elasticity, friction, dt)
     q_out[k] = ground_position(x, v0, v1, ground_height, dt)
     qd_out[k] = v1
@@ -122,12 +128,12 @@ def spring_graph_colors(spring_indices, particle_count: int) -> list[np.ndarray]
 def build_newton_model(model: SpringMassModel, *, with_controllers: bool, device):
     """A ``newton.Model``: per world the N particles and S springs of ``model`` (pruned ones kept,
     with ke = kd = 0 set per frame), and with_controllers: C kinematic particles and C·capacity
-    attachment springs. Particle–particle contact is off."""
+    attachment springs. Pinned particles get mass 0. Particle–particle contact is off."""
     import newton
 
     p, h = model.params, model.host_arrays()
     builder = newton.ModelBuilder(up_axis=newton.Axis.Z, gravity=tuple(p.gravity))
-    mass = 1.0 / h["particle_inv_mass"]
+    mass = np.where(h["particle_pinned"], 0.0, h["particle_mass"])  # Newton pins with mass 0
     C = model.controller_count if with_controllers else 0
     for _ in range(model.world_count):
         builder.begin_world()
@@ -212,6 +218,7 @@ class NewtonBackend:
         self._x0 = wp.zeros_like(self._s[0].particle_q)  # positions at the start of a planning step
         n = max(model.world_count * model.controller_count, 1)
         self._cq = [wp.zeros(n, dtype=wp.vec3, device=d) for _ in range(2)]
+        self._zero_cqd = wp.zeros(n, dtype=wp.vec3, device=d)
         self._stiffness = wp.zeros(max(model.spring_count, 1), dtype=float, device=d)
         self._spring_k = wp.zeros(max(model.spring_count, 1), dtype=float, device=d)
 
@@ -290,14 +297,17 @@ class NewtonBackend:
             wp.launch(K.move_controllers, dim=B * C, device=d,
                       inputs=[self._cq[a], control.controller_qd, dt], outputs=[self._cq[b]])
             if self._C:  # kinematic Newton particles, placed where the substep ends (as the Warp kernels do)
+                # XPBD damps with these velocities: zero ones give PhysTwin's controller damping
+                cqd = control.controller_qd if p.controller_velocity_scale else self._zero_cqd
                 for s in (s0, s1):
                     self._copy_controllers(self._cq[b], s.particle_q)
-                    self._copy_controllers(control.controller_qd, s.particle_qd)
+                    self._copy_controllers(cqd, s.particle_qd)
             else:
                 cy = _controller_stiffness(p.controller_Y, p.spring_Y_min, p.spring_Y_max)
                 wp.launch(K.eval_controller_springs, dim=len(control.attach_particle), device=d,
                           inputs=[s0.particle_q, s0.particle_qd, self._cq[b], control.controller_qd,
-                                  control.attach_particle, control.attach_rest, cy, p.dashpot_damping, N, C],
+                                  control.attach_particle, control.attach_rest, cy, p.dashpot_damping,
+                                  p.controller_velocity_scale, N, C],
                           outputs=[s0.particle_f])
         x0 = s0.particle_q
         if self.solver_name != "semi_implicit":  # XPBD and VBD overwrite state_in's positions
@@ -306,7 +316,8 @@ class NewtonBackend:
         self.solver.step(s0, s1, None, None, dt)
         wp.launch(drag_and_ground, dim=B * N, device=d,
                   inputs=[x0, self._stride, 0, N, math.exp(-dt * p.drag_damping), p.ground_height,
-                          self._ground_elasticity, p.ground_friction, dt], outputs=[s1.particle_q, s1.particle_qd])
+                          self._ground_elasticity, p.ground_friction, dt, m.particle_inv_mass],
+                  outputs=[s1.particle_q, s1.particle_qd])
 
     def _copy_controllers(self, src: wp.array, dst: wp.array) -> None:
         wp.launch(copy_strided, dim=self.model.world_count * self._C, device=self.model.device,

@@ -17,7 +17,8 @@ __all__ = ["to_newton_model"]
 def to_newton_model(model: SpringMassModel, *, world_count: int | None = None, device=None, gravity: bool = True):
     """A ``newton.Model`` with ``world_count`` copies (default: the model's) of the object.
 
-    Pruned springs (exp(log Y) <= Y_min) are left out; particle–particle contact is off
+    Pinned particles get mass 0 (Newton keeps their velocity: at rest they stay put). Pruned
+    springs (exp(log Y) <= Y_min) are left out; particle–particle contact is off
     (``particle_grid = None``); controller points are not converted.
     """
     import newton
@@ -29,7 +30,7 @@ def to_newton_model(model: SpringMassModel, *, world_count: int | None = None, d
     ke = np.clip(y, p.spring_Y_min, p.spring_Y_max) / h["spring_rest_length"]
     g = tuple(p.gravity) if gravity else (0.0, 0.0, 0.0)
     single = newton.ModelBuilder(up_axis=newton.Axis.Z, gravity=g)
-    mass = 1.0 / h["particle_inv_mass"]
+    mass = np.where(h["particle_pinned"], 0.0, h["particle_mass"])  # mass 0: Newton's pin
     for x, m in zip(model.rest_positions, mass):
         single.add_particle(tuple(map(float, x)), (0.0, 0.0, 0.0), float(m), radius=0.001)
     for (i, j), k, on in zip(h["spring_indices"], ke, keep):

@@ -207,7 +207,8 @@ class TaichiBackend:
         g = p.gravity
         self._L.simulate_frame_lanes(
             L, substeps, p.dt, *self._lane_q, *self._lane_c, self._springs, self._spring_k, self._stiffness,
-            self._lane_attach, self._lane_rest, cy, self._inv_mass, p.dashpot_damping, g[0], g[1], g[2],
+            self._lane_attach, self._lane_rest, cy, p.controller_velocity_scale, self._inv_mass, p.dashpot_damping,
+            g[0], g[1], g[2],
             math.exp(-p.dt * p.drag_damping), p.ground_height, p.ground_elasticity, p.ground_friction, N, C,
             *self._lane_f)
         state.particle_q.assign(from_lanes([a.to_numpy() for a in self._lane_q[:3]], B, N))
@@ -247,7 +248,8 @@ class TaichiBackend:
         if self.mode in ("lanes", "gather"):  # a lone substep (``step``) of "lanes" runs as "gather"
             self._F.simulate_substep_gather(
                 dt, self._q[a], self._qd[a], self._cq[a], self._cqd, self._offsets, self._partner, self._entry,
-                self._spring_k, self._stiffness, self._attach_particle, self._attach_rest, cy, self._inv_mass,
+                self._spring_k, self._stiffness, self._attach_particle, self._attach_rest, cy,
+                p.controller_velocity_scale, self._inv_mass,
                 p.dashpot_damping, g, drag, p.ground_height, p.ground_elasticity, p.ground_friction, N, C,
                 self._f, self._q[b], self._qd[b], self._cq[b])
             return
@@ -256,13 +258,13 @@ class TaichiBackend:
         K.eval_springs(self._q[a], self._qd[a], self._springs, self._spring_k, self._stiffness, p.dashpot_damping, N,
                        self._f)
         K.eval_controller_springs(self._q[a], self._qd[a], self._cq[b], self._cqd, self._attach_particle,
-                                  self._attach_rest, cy, p.dashpot_damping, N, C, self._f)
+                                  self._attach_rest, cy, p.dashpot_damping, p.controller_velocity_scale, N, C, self._f)
         K.integrate_velocity(self._qd[a], self._f, self._inv_mass, N, g, dt, drag, self._v)
         v = self._v
         if p.particle_collision:
             K.eval_particle_collisions(self._cell_start, self._cell_count, self._cell_particles, p.collision_dist,
-                                       self._q[a], self._v, self._object, N, p.collision_dist, p.object_elasticity,
-                                       p.object_friction, self._v2)
+                                       self._q[a], self._v, self._object, self._inv_mass, N, p.collision_dist,
+                                       p.object_elasticity, p.object_friction, self._v2)
             v = self._v2
         K.integrate_ground(self._q[a], v, p.ground_height, p.ground_elasticity, p.ground_friction, dt, self._q[b],
                            self._qd[b])

@@ -102,8 +102,8 @@ class WarpBackend:
             cy = _controller_stiffness(p.controller_Y, p.spring_Y_min, p.spring_Y_max)
             wp.launch(K.eval_controller_springs, dim=len(control.attach_particle), device=d,
                       inputs=[a.particle_q, a.particle_qd, b.controller_q, control.controller_qd,
-                              control.attach_particle, control.attach_rest, cy, p.dashpot_damping, N,
-                              m.controller_count], outputs=[self._f])
+                              control.attach_particle, control.attach_rest, cy, p.dashpot_damping,
+                              p.controller_velocity_scale, N, m.controller_count], outputs=[self._f])
         drag = math.exp(-dt * p.drag_damping)
         wp.launch(K.integrate_velocity, dim=B * N, device=d,
                   inputs=[a.particle_qd, self._f, m.particle_inv_mass, N, wp.vec3(*p.gravity), dt, drag],
@@ -111,8 +111,8 @@ class WarpBackend:
         v = self._v
         if self._grid is not None:
             wp.launch(K.eval_particle_collisions, dim=B * N, device=d,
-                      inputs=[self._grid.id, a.particle_q, self._v, m.particle_object, N, p.collision_dist,
-                              p.object_elasticity, p.object_friction], outputs=[self._v2])
+                      inputs=[self._grid.id, a.particle_q, self._v, m.particle_object, m.particle_inv_mass, N,
+                              p.collision_dist, p.object_elasticity, p.object_friction], outputs=[self._v2])
             v = self._v2
         wp.launch(K.integrate_ground, dim=B * N, device=d,
                   inputs=[a.particle_q, v, p.ground_height, p.ground_elasticity, p.ground_friction, dt],
@@ -163,7 +163,8 @@ class WarpBackend:
         wp.launch(simulate_frame_fused, dim=m.world_count, device=m.device,
                   inputs=[substeps, p.dt, state.particle_q, state.particle_qd, state.controller_q,
                           control.controller_qd, m.spring_indices, self._spring_k, self._stiffness,
-                          control.attach_particle, control.attach_rest, cy, m.particle_inv_mass,
+                          control.attach_particle, control.attach_rest, cy, p.controller_velocity_scale,
+                          m.particle_inv_mass,
                           p.dashpot_damping, wp.vec3(*p.gravity), math.exp(-p.dt * p.drag_damping),
                           p.ground_height, p.ground_elasticity, p.ground_friction,
                           m.particle_count, m.controller_count, self._f])

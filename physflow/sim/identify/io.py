@@ -26,6 +26,7 @@ __all__ = ["IdentifiedModel", "IDENTIFIED_FORMAT_VERSION", "IdentifiedFormatErro
 IDENTIFIED_FORMAT_VERSION = 1
 _ARRAYS = ("rest_positions", "mass", "particle_object", "spring_indices", "spring_rest_length",
            "spring_log_stiffness", "controller_positions", "attach_controller", "attach_particle")
+_OPTIONAL_ARRAYS = ("pinned",)  # files written before pins existed have none: nothing is pinned
 
 
 class IdentifiedFormatError(ValueError):
@@ -44,6 +45,7 @@ class IdentifiedModel:
         attach_controller, attach_particle: (A,) the controller and particle of each attachment.
         fitted: the fitted globals by name (stage 1, and stage 2's contact scalars).
         info: free-form numbers and histories (losses per iteration, seconds per stage), JSON-able.
+        pinned: (N,) bool, the particles that hold their position (None: none).
     """
 
     params: SimParams
@@ -58,6 +60,7 @@ class IdentifiedModel:
     attach_particle: np.ndarray
     fitted: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    pinned: np.ndarray | None = None
 
     def __post_init__(self):
         self.rest_positions = np.asarray(self.rest_positions, dtype=np.float64).reshape(-1, 3)
@@ -70,9 +73,11 @@ class IdentifiedModel:
         self.controller_positions = np.asarray(self.controller_positions, dtype=np.float64).reshape(-1, 3)
         self.attach_controller = np.asarray(self.attach_controller, dtype=np.int64).ravel()
         self.attach_particle = np.asarray(self.attach_particle, dtype=np.int64).ravel()
+        self.pinned = np.zeros(N, bool) if self.pinned is None else np.asarray(self.pinned)
         S = len(self.spring_indices)
         checks = [
             ("mass", self.mass.shape == (N,), f"({N},)"),
+            ("pinned", self.pinned.shape == (N,) and self.pinned.dtype == np.bool_, f"({N},) bool"),
             ("particle_object", self.particle_object.shape == (N,), f"({N},)"),
             ("spring_rest_length", self.spring_rest_length.shape == (S,), f"({S},)"),
             ("spring_log_stiffness", self.spring_log_stiffness.shape == (S,) and
@@ -100,7 +105,8 @@ class IdentifiedModel:
         ap = ctrl.attach_particle.numpy()[: model.controller_count * cap].reshape(-1, cap)
         cs, ks = np.nonzero(ap >= 0)
         return cls(params=model.params, rest_positions=model.rest_positions,
-                   mass=1.0 / host["particle_inv_mass"], particle_object=host["particle_object"],
+                   mass=host["particle_mass"], pinned=host["particle_pinned"],
+                   particle_object=host["particle_object"],
                    spring_indices=host["spring_indices"], spring_rest_length=host["spring_rest_length"],
                    spring_log_stiffness=host["spring_log_stiffness"] if log_stiffness is None else log_stiffness,
                    controller_positions=model.controller_q.numpy()[: model.controller_count],
@@ -119,7 +125,8 @@ class IdentifiedModel:
             if not np.array_equal(sel, np.arange(sel[0], sel[-1] + 1)):
                 raise IdentifiedFormatError("IdentifiedModel.particle_object: each object's particles must be "
                                             "contiguous")
-            b.add_particles(self.rest_positions[sel], mass=self.mass[sel], object_id=int(object_id))
+            b.add_particles(self.rest_positions[sel], mass=self.mass[sel], object_id=int(object_id),
+                            pinned=self.pinned[sel])
         for (i, j), rest, y in zip(self.spring_indices, self.spring_rest_length, self.stiffness):
             b.add_spring(int(i), int(j), stiffness=float(y), rest_length=float(rest))
         if controllers:
@@ -142,7 +149,7 @@ class IdentifiedModel:
         from physflow.files import write_npz_atomic
 
         meta = {"params": dataclasses.asdict(self.params), "fitted": self.fitted, "info": self.info}
-        arrays = {name: getattr(self, name) for name in _ARRAYS}
+        arrays = {name: getattr(self, name) for name in (*_ARRAYS, *_OPTIONAL_ARRAYS)}
         arrays["format_version"] = np.int64(IDENTIFIED_FORMAT_VERSION)
         arrays["meta_json"] = np.str_(json.dumps(meta, default=_json_default))
         return write_npz_atomic(path, arrays)
@@ -161,7 +168,7 @@ class IdentifiedModel:
             if version != IDENTIFIED_FORMAT_VERSION:
                 raise IdentifiedFormatError(f"{path}: format_version {version}, this physflow reads "
                                             f"{IDENTIFIED_FORMAT_VERSION}")
-            arrays = {k: data[k] for k in _ARRAYS}
+            arrays = {k: data[k] for k in (*_ARRAYS, *_OPTIONAL_ARRAYS) if k in data.files}
             meta = json.loads(str(data["meta_json"]))
         p = dict(meta["params"])
         p["gravity"] = tuple(p["gravity"])

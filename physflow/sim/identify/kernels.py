@@ -22,14 +22,16 @@ def substep_gather(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3),
                    adj_other: wp.array(dtype=wp.int32), spring_k: wp.array(dtype=float),
                    stiffness: wp.array(dtype=float), att_offset: wp.array(dtype=wp.int32),
                    att_controller: wp.array(dtype=wp.int32), att_rest: wp.array(dtype=float),
-                   controller_stiffness: float, inv_mass: wp.array(dtype=float), gravity: wp.vec3, dt: float,
+                   controller_stiffness: float, controller_velocity_scale: float, inv_mass: wp.array(dtype=float),
+                   gravity: wp.vec3, dt: float,
                    ground_height: float, globals: wp.array(dtype=float),
                    q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
     """One substep of particle i (world 0): the same equations as the per-effect kernels.
 
     Springs of i are adj_spring[adj_offset[i]:adj_offset[i+1]] with the other end adj_other;
     controller springs att_*[att_offset[i]:att_offset[i+1]] to controller_q[controller_offset + k]
-    (the controllers already moved to the end of the substep).
+    (the controllers already moved to the end of the substep), their dashpot damping
+    ((s·v_c − v_i)·d)·d with s = ``controller_velocity_scale`` (``SimParams.controller_damping``).
     globals = [dashpot c, drag [1/s], ground restitution e, ground friction mu].
     """
     i = wp.tid()
@@ -46,8 +48,9 @@ def substep_gather(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3),
     if controller_stiffness > PRUNED:
         for a in range(att_offset[i], att_offset[i + 1]):
             k = att_controller[a]
-            f = f + spring_force(x, controller_q[controller_offset + k], v, controller_qd[controller_qd_offset + k],
-                                 controller_stiffness / att_rest[a], controller_stiffness, c)
+            vc = controller_qd[controller_qd_offset + k] * controller_velocity_scale
+            f = f + spring_force(x, controller_q[controller_offset + k], v, vc, controller_stiffness / att_rest[a],
+                                 controller_stiffness, c)
     v0 = drag_velocity(v, f, inv_mass[i], gravity, dt, wp.exp(-dt * globals[1]))
     v1 = ground_velocity(x, v0, ground_height, globals[2], globals[3], dt)
     q_out[i] = ground_position(x, v0, v1, ground_height, dt)

@@ -120,7 +120,8 @@ class FrameTape:
         wp.launch(IK.substep_gather, dim=m.particle_count, device=d,
                   inputs=[self.q[s], self.qd[s], self.controller_q, (s + 1) * C, self.controller_qd,
                           (s // self.substeps) * C, *self.adj, self.spring_k, self.stiffness, *self.att,
-                          self.controller_Y, m.particle_inv_mass, wp.vec3(*p.gravity), p.dt, p.ground_height,
+                          self.controller_Y, p.controller_velocity_scale, m.particle_inv_mass, wp.vec3(*p.gravity),
+                          p.dt, p.ground_height,
                           self.globals],
                   outputs=[self.q[s + 1], self.qd[s + 1]])
 
