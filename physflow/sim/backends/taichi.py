@@ -4,11 +4,13 @@ The model, state and control stay physflow's (Warp arrays); the backend keeps Ta
 of the same data and copies the state in and out once per ``simulate_frame`` call (once per
 ``step`` call), never per substep. Taichi is initialised lazily, once per process, on the
 device of the first model; asking for another architecture later raises ``RuntimeError``.
+A backend frees its Taichi arrays when it is collected (Taichi itself frees only scalar ones).
 """
 
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 
@@ -50,8 +52,29 @@ def init_taichi(device) -> str:
     return have
 
 
-def _vec_nd(ti, n: int):
-    return ti.Vector.ndarray(3, ti.f32, max(n, 1))
+def _vector_ndarray(ti, owned: list, width: int, n: int):
+    """An ndarray of ``n`` (at least 1) vectors of ``width`` floats, recorded in ``owned`` to be freed."""
+    nd = ti.Vector.ndarray(width, ti.f32, max(n, 1))
+    owned.append(nd)
+    return nd
+
+
+def _free_vector_ndarrays(prog, arrays: list) -> None:
+    """Free the device memory of Taichi vector ndarrays (made under ``prog``).
+
+    Taichi 1.7 frees a scalar ndarray when Python collects it, but ``VectorNdarray`` has no
+    ``__del__``: without this each backend's state arrays stay allocated until the process ends.
+    A class that frees itself, or a program that was reset meanwhile, is left alone.
+    """
+    from taichi.lang import impl
+
+    runtime = impl.get_runtime()
+    if runtime is None or runtime.prog is not prog:
+        return
+    for nd in arrays:
+        if getattr(type(nd), "__del__", None) is None:
+            prog.delete_ndarray(nd.arr)
+    arrays.clear()
 
 
 def _nd(ti, dtype, values: np.ndarray, fill):
@@ -127,11 +150,14 @@ class TaichiBackend:
         self.model, self.mode = model, mode
         B, N, C = model.world_count, model.particle_count, model.controller_count
         h = model.host_arrays()
-        self._q = [_vec_nd(ti, B * N) for _ in range(2)]
-        self._qd = [_vec_nd(ti, B * N) for _ in range(2)]
-        self._cq = [_vec_nd(ti, B * C) for _ in range(2)]
-        self._cqd = _vec_nd(ti, B * C)
-        self._f, self._v, self._v2 = (_vec_nd(ti, B * N) for _ in range(3))
+        owned: list = []
+        weakref.finalize(self, _free_vector_ndarrays, ti.lang.impl.get_runtime().prog, owned)
+        vec3 = lambda n: _vector_ndarray(ti, owned, 3, n)  # noqa: E731
+        self._q = [vec3(B * N) for _ in range(2)]
+        self._qd = [vec3(B * N) for _ in range(2)]
+        self._cq = [vec3(B * C) for _ in range(2)]
+        self._cqd = vec3(B * C)
+        self._f, self._v, self._v2 = (vec3(B * N) for _ in range(3))
         self._attach_particle = _nd(ti, ti.i32, model._attach_particle0, -1)
         self._attach_rest = _nd(ti, ti.f32, model._attach_rest0.astype(np.float32), 1.0)
         self._springs = _nd(ti, ti.i32, h["spring_indices"].astype(np.int32).reshape(-1, 2), 0)
@@ -153,7 +179,7 @@ class TaichiBackend:
             self._lanes = lanes or default_lanes(B)
             chunks = -(-B // self._lanes)
             self._chunks = chunks
-            vec = lambda n: ti.Vector.ndarray(self._lanes, ti.f32, max(n, 1))
+            vec = lambda n: _vector_ndarray(ti, owned, self._lanes, n)  # noqa: E731
             self._lane_q = [vec(chunks * N) for _ in range(6)]   # qx, qy, qz, vx, vy, vz
             self._lane_f = [vec(chunks * N) for _ in range(3)]
             self._lane_c = [vec(chunks * C) for _ in range(6)]   # controller x, y, z, vx, vy, vz
