@@ -27,12 +27,36 @@ def test_springs_join_grid_neighbours_within_radius():
     assert len(capped) < 40 and np.bincount(capped.ravel(), minlength=25).min() >= 1
 
 
-def test_thinning_keeps_one_point_per_voxel():
+def test_thinning_keeps_one_point_per_voxel_the_one_nearest_its_centre():
     rng = np.random.default_rng(0)
     cloud = rng.uniform(0, 0.02, size=(2000, 3))
     kept = thin_points(cloud, 0.01)
-    cells = np.floor(kept / 0.01).astype(int)
-    assert len(kept) == 8 and len(np.unique(cells, axis=0)) == 8
+    # voxel centres at the cloud's lowest corner + k·0.01, k = 0, 1, 2 per axis: 27 voxels
+    cells = np.floor((cloud - cloud.min(0)) / 0.01 + 0.5).astype(int)
+    centre = cloud.min(0) + cells * 0.01
+    expected = []
+    for cell in np.unique(cells, axis=0):
+        members = np.flatnonzero((cells == cell).all(1))
+        expected.append(members[np.argmin(np.linalg.norm(cloud[members] - centre[members], axis=1))])
+    assert len(expected) == 27
+    np.testing.assert_array_equal(kept, cloud[np.sort(expected)])
+
+
+@pytest.mark.parametrize("pitch, origin", [(0.01, (0.0, 0.0, 0.0)), (0.01, (0.1234, -0.5, 0.07)),
+                                           (0.003, (0.3, 0.3, 0.3)), (0.007, (-1.0, 2.0, 0.5))])
+def test_thinning_a_regular_grid_at_its_pitch_keeps_every_point(pitch, origin):
+    """Grid points lie on voxel borders of a lattice through the origin, where 0.03/0.01 = 2.9999...
+    used to drop every other point; a grid of pitch = spacing must come back whole."""
+    i, j, k = np.meshgrid(np.arange(12), np.arange(9), np.arange(7), indexing="ij")
+    grid = np.asarray(origin) + np.c_[i.ravel(), j.ravel(), k.ravel()] * pitch
+    np.testing.assert_array_equal(thin_points(grid, pitch), grid)
+    shifted = grid + np.array([5.0, -3.0, 0.25])  # anywhere in space
+    assert len(thin_points(shifted, pitch)) == len(grid)
+    # at 3 x the pitch a voxel keeps the grid point at its centre (every third one per axis), the
+    # last, part-filled voxel the point nearest its centre: x 0 3 6 9 11, y 0 3 6 8, z 0 3 6
+    ijk = np.c_[i.ravel(), j.ravel(), k.ravel()]
+    keep = np.isin(ijk[:, 0], [0, 3, 6, 9, 11]) & np.isin(ijk[:, 1], [0, 3, 6, 8]) & np.isin(ijk[:, 2], [0, 3, 6])
+    np.testing.assert_array_equal(thin_points(grid, 3 * pitch), grid[keep])
 
 
 def test_deformable_from_points_builds_the_spring_mass_model():

@@ -87,12 +87,19 @@ def _check_cloud(points, what: str = "points") -> np.ndarray:
 
 
 def thin_points(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Keep one point per ``spacing``-sized voxel (the one nearest the voxel centre)."""
+    """Keep one point per ``spacing``-sized voxel (the one nearest the voxel centre), in input order.
+
+    The voxel centres form a lattice of pitch ``spacing`` [m] through the cloud's lowest corner
+    (min x, min y, min z), so voxel k along an axis spans min + (k ± 1/2)·spacing. A regular grid
+    of that pitch then has each point at a voxel centre, far from the borders where rounding
+    would put two neighbours in one voxel, and is kept whole; and the result moves with the cloud.
+    """
     pts = _check_cloud(points)
     if not spacing > 0:
         raise CustomObjectError(f"spacing must be > 0, got {spacing}")
-    cell = np.floor(pts / spacing).astype(np.int64)
-    dist = np.linalg.norm(pts - (cell + 0.5) * spacing, axis=1)
+    scaled = (pts - pts.min(axis=0)) / spacing
+    cell = np.floor(scaled + 0.5).astype(np.int64)
+    dist = np.linalg.norm(scaled - cell, axis=1)
     order = np.lexsort((dist, cell[:, 2], cell[:, 1], cell[:, 0]))
     _, first = np.unique(cell[order], axis=0, return_index=True)
     return pts[np.sort(order[first])]
