@@ -6,7 +6,7 @@ import pytest
 
 from physflow.sim import SimParams
 from physflow.sim.identify import IdentifyConfig, fit_springs, frame_targets, identify, simulate_path, spring_smoother
-from physflow.sim.identify.loss import LossWeights, tracking_error
+from physflow.sim.identify.loss import LossWeights, tracking_error, trajectory_loss
 from physflow.sim.identify.params import ParamRange, ParamSpace, StiffnessRegions
 from physflow.sim.identify.synthetic import rope_problem
 from physflow.sim.identify.tape import FrameTape
@@ -74,15 +74,23 @@ def test_stage1_with_regions_returns_a_region_pattern(rope):
     problem, _ = rope
     space = ParamSpace([ParamRange("spring_Y", 1e2, 3e4, log=True)])
     config = IdentifyConfig(cma_iterations=3, cma_population=6, adam_epochs=0, stiffness_regions=3)
-    result = identify(problem.guess_builder(3e3), problem.train, params=PARAMS, space=space,
-                      initial={"spring_Y": 3e3}, config=config)
+    # a guess 3x too soft (3e3 is already near the best uniform fit, which CMA-ES cannot beat here)
+    result = identify(problem.guess_builder(1e3), problem.train, params=PARAMS, space=space,
+                      initial={"spring_Y": 1e3}, config=config)
     model = problem.builder.finalize("cpu", params=PARAMS)
     label = StiffnessRegions(model.rest_positions, model.spring_indices.numpy(), 3, seed=0).label
     y = result.stiffness
     for k in range(3):
         np.testing.assert_allclose(y[label == k], y[label == k][0], rtol=1e-5)
     assert result.fitted["spring_Y"] == pytest.approx(np.exp(np.mean(np.log(y))), rel=1e-5)
-    assert result.info["stage1_history"][-1] <= result.info["stage1_history"][0]
+    # the history's last entry is the objective of the model returned (recomputed here), and
+    # CMA-ES improved on the guess
+    history = result.info["stage1_history"]
+    fitted = result.finalize(controllers=True)
+    idx = problem.train.check_model(fitted.rest_positions, fitted.controller_count, fitted.params.frame_dt)
+    loss = trajectory_loss(simulate_path(fitted, problem.train.controller_points), problem.train, idx)
+    assert loss == pytest.approx(history[-1], rel=1e-5)
+    assert len(history) == 4 and history[-1] < 0.5 * history[0]  # seed-fixed: 3.6e-4 -> 7.9e-5 m
 
 
 def test_whole_window_gradient_matches_central_differences(rope):

@@ -56,20 +56,31 @@ def test_point_mass_reaches_target(kind):
 
 
 @pytest.mark.parametrize("kind", ["mppi", "icem"])
-def test_optimise_near_gradient_optimum_and_history_monotone(kind):
+def test_optimise_near_gradient_optimum_and_history_is_the_running_best(kind):
     from scipy.optimize import minimize
 
     settings = PlannerSettings(horizon=15, action_dim=2, action_low=-1.0, action_high=1.0, iterations=12,
                                num_samples=64, seed=0)
+    iteration_best = []
+
+    def recording(x0, actions):  # what each iteration's candidates really cost
+        out = ROLLOUT(x0, actions)
+        iteration_best.append(out.costs.min())
+        return out
+
     if kind == "mppi":
-        planner = MPPI(ROLLOUT, settings, noise_sigma=0.6, noise_kind="filtered", noise_decay=0.5)
+        planner = MPPI(recording, settings, noise_sigma=0.6, noise_kind="filtered", noise_decay=0.5)
     else:
-        planner = ICEM(ROLLOUT, settings, num_elites=8, beta=2.0)
+        planner = ICEM(recording, settings, num_elites=8, beta=2.0)
     result = planner.optimise(np.zeros(4))
     reference = minimize(lambda a: ROLLOUT(np.zeros(4), a.reshape(1, 15, 2)).costs[0], np.zeros(30),
                          bounds=[(-1, 1)] * 30, method="L-BFGS-B").fun
     assert result.cost < 1.3 * reference
-    assert np.all(np.diff(result.cost_history) <= 0)
+    # the history is the best cost seen after each iteration, and later iterations found better plans
+    assert len(iteration_best) == 12
+    np.testing.assert_array_equal(result.cost_history, np.minimum.accumulate(iteration_best))
+    assert result.cost_history[-1] < 0.9 * result.cost_history[0]
+    assert result.cost == result.cost_history[-1]
     # the returned trajectory is the rollout of the returned actions
     again = ROLLOUT(np.zeros(4), result.actions[None])
     assert again.costs[0] == pytest.approx(result.cost)
@@ -96,6 +107,28 @@ def test_warm_start_shift():
     planner.shift()
     np.testing.assert_array_equal(planner.nominal[:-1], result.actions[1:])
     np.testing.assert_array_equal(planner.nominal[-1], np.zeros(2))
+
+
+@pytest.mark.parametrize("kind", ["mppi", "icem"])
+def test_next_step_starts_from_the_shifted_plan(kind):
+    """After a step, one short iteration from the next state is at least as good as the shifted plan
+    (its warm start, evaluated among the candidates), which a cold start does not reach."""
+    def short(seed):
+        settings = PlannerSettings(horizon=15, action_dim=2, action_low=-1.0, action_high=1.0, iterations=1,
+                                   num_samples=8, seed=seed)
+        return MPPI(ROLLOUT, settings, noise_sigma=0.6) if kind == "mppi" else ICEM(ROLLOUT, settings, num_elites=4)
+
+    planner = make(kind)
+    first = planner.optimise(np.zeros(4))
+    x1 = point_mass(np.zeros((1, 4)), first.actions[:1])[0]
+    planner.shift()
+    shifted = planner.nominal.copy()
+    shifted_cost = ROLLOUT(x1, shifted[None]).costs[0]
+    warm = short(1)
+    warm.reset(nominal=shifted)
+    cold = short(1)
+    assert warm.optimise(x1).cost <= shifted_cost
+    assert cold.optimise(x1).cost > 1.2 * shifted_cost  # seed-fixed: 1.44x (MPPI), 1.29x (iCEM)
 
 
 def test_project_keeps_samples_feasible():

@@ -75,8 +75,13 @@ def test_warm_start_and_reuse_are_consistent(panda):
     q0 = IKSolver(chain).solve(targets[0], seeds=PANDA_HOME[None]).q
     first = opt.solve(targets, q0)
     again = opt.solve(targets, q0, q_init=first.q)
-    assert again.iterations <= first.iterations
+    assert again.iterations < first.iterations  # from its own optimum: 1 iteration instead of 9
     assert np.nanmax(again.position_error) <= 0.005
+    # one iteration from the optimum stays on it; one from the default start is far from it
+    warm = opt.solve(targets, q0, q_init=first.q, max_iterations=1, escalations=0)
+    cold = opt.solve(targets, q0, max_iterations=1, escalations=0)
+    assert np.abs(warm.q - first.q).max() < 1e-6
+    assert np.abs(cold.q - first.q).max() > 0.05  # [rad]
 
 
 def test_spot_whole_body_reaches_beyond_arm_with_base():
