@@ -106,7 +106,11 @@ def test_custom_object_example_runs(tmp_path):
     results = example.main(["--out", str(tmp_path / "bracket"), "--fast"])
     saved = json.loads((tmp_path / "bracket" / "results.json").read_text())
     assert saved["success"] == results["success"] and saved["task"] == "PhysflowCustomRigid-v1"
-    if results["success"]:
-        assert results["metrics"]["position_error"] <= 0.02
-    else:
-        assert results["failure_class"] in ("video", "tracking", "grasp", "execution")
+    # seed 0 succeeds: the bracket ends within 2 cm of a goal 25 cm from where it started
+    # (the example's start (-0.06, -0.10), goal (0.06, 0.12))
+    assert results["success"], results["message"]
+    assert results["metrics"]["position_error"] <= 0.02
+    from physflow.viz.robot_trajectory import RobotTrajectory
+
+    q = RobotTrajectory.load(tmp_path / "bracket" / "robot.npz").joint_positions[:, :7]
+    assert (q.max(axis=0) - q.min(axis=0)).max() > 0.2  # the arm moved
