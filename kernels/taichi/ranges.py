@@ -37,11 +37,14 @@ def simulate_frame_ranges(
     threads: ti.template(), substeps: ti.i32, dt: ti.f32, sync_base: ti.i32, start: ti.i32,
     q: V3, qd: V3, cq: V3, cqd: V3, bounds: I1, offsets: I1, split: I1, partner: I1, entry_spring: I1,
     spring_k: F1, stiffness: F1, entry_k: F1, entry_y: F1, attach_particle: I1, attach_rest: F1,
-    controller_stiffness: ti.f32, inv_mass: F1, dashpot: ti.f32, gravity: vec3, drag_factor: ti.f32,
-    ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32, particle_count: ti.i32, controller_count: ti.i32,
+    controller_stiffness: ti.f32, controller_velocity_scale: ti.f32, inv_mass: F1, dashpot: ti.f32, gravity: vec3,
+    drag_factor: ti.f32, ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32, particle_count: ti.i32, controller_count: ti.i32,
     f: V3, sync: I1,
 ) -> ti.i32:
-    """Advance every world by ``substeps`` substeps of dt [s]; the result is in slot (start + substeps) % 2."""
+    """Advance every world by ``substeps`` substeps of dt [s]; the result is in slot (start + substeps) % 2.
+
+    The controller dashpot damps ((s·v_c − v_i)·d)·d, s = ``controller_velocity_scale`` (1: the true
+    relative velocity, 0: PhysTwin's convention); a pinned particle (inv_mass 0) keeps v = 0."""
     N, K = particle_count, controller_count
     M = f.shape[0]
     B = M // N
@@ -78,7 +81,7 @@ def simulate_frame_ranges(
                                     c = slot // capacity
                                     i = base + p
                                     f[i] = f[i] + spring_force(q[a * M + i], cq[a * KB + c] + cqd[c] * dt,
-                                                               qd[a * M + i], cqd[c],
+                                                               qd[a * M + i], cqd[c] * controller_velocity_scale,
                                                                controller_stiffness / attach_rest[slot],
                                                                controller_stiffness, dashpot)
                         for i in range(lo, hi):

@@ -110,7 +110,7 @@ class RangesFrame:
         b._K.compute_spring_stiffness(b._log_y, b._rest, p.spring_Y_min, p.spring_Y_max, b._stiffness, b._spring_k)
         cy = _controller_stiffness(p.controller_Y, p.spring_Y_min, p.spring_Y_max)
         args = (b._spring_k, b._stiffness, self._entry_k, self._entry_y, b._attach_particle, b._attach_rest, cy,
-                b._inv_mass, p.dashpot_damping, b._ti.Vector(list(p.gravity), dt=b._ti.f32),
+                p.controller_velocity_scale, b._inv_mass, p.dashpot_damping, b._ti.Vector(list(p.gravity), dt=b._ti.f32),
                 float(np.exp(-p.dt * p.drag_damping)), p.ground_height, p.ground_elasticity, p.ground_friction,
                 m.particle_count, m.controller_count, self._f, self._sync)
         done, before = 0, self.active
