@@ -58,22 +58,69 @@ def _run(args) -> int:
     return 0
 
 
+def _eval_error(message: str) -> int:
+    print(f"physflow eval: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _eval_parallel(args):
+    """The ``RaySettings`` of --workers / --ray-address (None: serial, and Ray is not imported)."""
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if args.cpus_per_trial <= 0 or args.gpus_per_trial < 0:
+        raise ValueError(f"--cpus-per-trial must be > 0 and --gpus-per-trial >= 0, got "
+                         f"{args.cpus_per_trial:g} and {args.gpus_per_trial:g}")
+    if args.ray_address is not None and not args.ray_address.strip():
+        raise ValueError("--ray-address is empty (use auto or HOST:PORT)")
+    if args.ray_address is None and (args.workers or 1) == 1:
+        return None
+    from physflow.run.eval_ray import RaySettings
+
+    return RaySettings(workers=args.workers, address=args.ray_address, cpus_per_trial=args.cpus_per_trial,
+                       gpus_per_trial=args.gpus_per_trial)
+
+
 def _eval(args) -> int:
     from physflow.run.config import ConfigError, load_config
+    from physflow.run.eval_sweep import SweepError, parse_sets
+    from physflow.run.eval_trials import EvalInputError, plan_trials
 
     try:
+        sweep = parse_sets(args.set)
+        if args.robot is not None and "robot" in (k for k, _ in sweep):
+            raise SweepError("--set robot: conflicts with --robot; give one of them")
         configs = [load_config(p) for p in args.configs]
         if args.robot is not None:
             configs = [c.with_overrides(robot=args.robot) for c in configs]
+        plan_trials(configs, trials=args.trials, first_seed=args.first_seed, out_dir=Path(args.out), sweep=sweep)
+        parallel = _eval_parallel(args)
     except ConfigError as err:
         return _config_error(err)
+    except (SweepError, EvalInputError, ValueError) as err:
+        return _eval_error(str(err))
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        return _eval_error(f"--out {out}: cannot be made a folder ({err.strerror or err})")
     _quiet_libraries()
     from physflow.run.evaluate import evaluate
 
-    report = evaluate(configs, trials=args.trials, out_dir=Path(args.out), first_seed=args.first_seed,
-                      show_progress=not args.no_progress)
+    try:
+        report = evaluate(configs, trials=args.trials, out_dir=out, first_seed=args.first_seed, sweep=sweep,
+                          parallel=parallel, show_progress=not args.no_progress)
+    except EvalInputError as err:
+        return _eval_error(str(err))
+    except KeyboardInterrupt:
+        print(f"physflow eval: interrupted; the finished trials are in {out / 'runs'}, rerun to resume",
+              file=sys.stderr)
+        return 130
     print(report.text)
     print(f"wrote {report.folder}")
+    if report.errors:
+        print(f"physflow eval: {report.errors} of {len(report.trials)} trials crashed (failure class error; "
+              "see summary.json)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -113,7 +160,15 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--first-seed", type=int, default=0, help="seed of the first trial (default: 0)")
     ev.add_argument("--robot", choices=ROBOT_UIDS, default=None, help="override every config's robot")
     ev.add_argument("--out", default="out/eval", help="evaluation folder; rerunning skips finished trials")
-    ev.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ev.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2,...",
+                    help="sweep a config key (dotted, e.g. flow.candidates=1,3); repeatable: the grid of all values")
+    ev.add_argument("--workers", type=int, default=None,
+                    help="trials at once on a local Ray instance started here (default: 1, serial, no Ray)")
+    ev.add_argument("--ray-address", default=None, metavar="ADDR",
+                    help="run the trials on a running Ray cluster (auto or HOST:PORT)")
+    ev.add_argument("--cpus-per-trial", type=float, default=1.0, help="CPUs each Ray task declares (default: 1)")
+    ev.add_argument("--gpus-per-trial", type=float, default=0.0, help="GPUs each Ray task declares (default: 0)")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar (the per-trial lines remain)")
     ev.set_defaults(func=_eval)
 
     _add_view(sub)
