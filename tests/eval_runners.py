@@ -36,20 +36,22 @@ class CheapRunner:
     """``run_task(cfg, out_dir=..., show_progress=...)``-compatible.
 
     raise_seeds: seeds whose run raises ``RuntimeError`` (an ordinary trial error).
-    die_seeds: seeds whose process dies mid-trial, after writing part of the folder; die: ``exit``
-    (``os._exit(17)``) or ``raise`` (``SystemExit``). once_dir: die only on a trial's first attempt.
+    die_seeds: seeds whose process dies mid-trial, every time, after writing part of the folder;
+    die_once_seeds: the same on a trial's first attempt only (a marker file in ``once_dir``).
+    die: ``exit`` (``os._exit(17)``) or ``raise`` (``SystemExit`` past the runner).
     sleep: seconds each trial takes.
     """
 
-    def __init__(self, *, raise_seeds=(), die_seeds=(), die: str = "exit", once_dir=None, sleep: float = 0.0):
-        self.raise_seeds, self.die_seeds = set(raise_seeds), set(die_seeds)
+    def __init__(self, *, raise_seeds=(), die_seeds=(), die_once_seeds=(), once_dir=None, die: str = "exit",
+                 sleep: float = 0.0):
+        self.raise_seeds, self.die_seeds, self.die_once_seeds = set(raise_seeds), set(die_seeds), set(die_once_seeds)
         self.die, self.once_dir, self.sleep = die, once_dir, float(sleep)
 
     def _dies(self, cfg) -> bool:
-        if cfg.seed not in self.die_seeds:
-            return False
-        if self.once_dir is None:
+        if cfg.seed in self.die_seeds:
             return True
+        if cfg.seed not in self.die_once_seeds:
+            return False
         marker = Path(self.once_dir) / f"{cfg.name}_{cfg.flow.candidates}_seed{cfg.seed}"
         if marker.exists():
             return False
