@@ -111,6 +111,10 @@ def _eval(args) -> int:
                           parallel=parallel, show_progress=not args.no_progress)
     except EvalInputError as err:
         return _eval_error(str(err))
+    except ConnectionError as err:  # Ray's, for an address where no cluster answers
+        if parallel is None:
+            raise
+        return _eval_error(f"--ray-address {args.ray_address}: {err}")
     except KeyboardInterrupt:
         print(f"physflow eval: interrupted; the finished trials are in {out / 'runs'}, rerun to resume",
               file=sys.stderr)

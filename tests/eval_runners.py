@@ -23,6 +23,10 @@ TESTS_DIR = str(Path(__file__).resolve().parent)
 RUNTIME_ENV = {"env_vars": {"PYTHONPATH": TESTS_DIR}}
 
 
+class Abort(BaseException):
+    """Raised past ``run_trial``'s ``except Exception``: the task fails, the worker lives."""
+
+
 def expected_success(cfg) -> bool:
     """The stand-in's verdict: success unless seed + flow.candidates is a multiple of 3."""
     return (cfg.seed + cfg.flow.candidates) % 3 != 0
@@ -38,7 +42,8 @@ class CheapRunner:
     raise_seeds: seeds whose run raises ``RuntimeError`` (an ordinary trial error).
     die_seeds: seeds whose process dies mid-trial, every time, after writing part of the folder;
     die_once_seeds: the same on a trial's first attempt only (a marker file in ``once_dir``).
-    die: ``exit`` (``os._exit(17)``) or ``raise`` (``SystemExit`` past the runner).
+    die: ``exit`` (``os._exit(17)``), ``raise`` (``SystemExit``) or ``abort`` (a ``BaseException``
+    that is no ``Exception``, so it passes the evaluation's per-trial handler and fails the task).
     sleep: seconds each trial takes.
     """
 
@@ -72,6 +77,8 @@ class CheapRunner:
         if self._dies(cfg):
             if self.die == "exit":
                 os._exit(17)
+            if self.die == "abort":
+                raise Abort(f"abort at seed {cfg.seed}")
             raise SystemExit(5)
         (tmp / "video.mp4").write_bytes(rng.bytes(5000))
         success = expected_success(cfg)

@@ -42,8 +42,10 @@ def _hidden(folder):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("die", ["exit", "raise"])
-def test_dead_worker_is_retried_once_then_recorded(local_ray, cup, tmp_path, die):
+@pytest.mark.parametrize("die, said", [("exit", "the worker died (WorkerCrashedError: "),
+                                       ("raise", "the worker died (WorkerCrashedError: "),
+                                       ("abort", "the task raised (RayTaskError(Abort): eval_runners.Abort: abort at seed ")])
+def test_dead_worker_is_retried_once_then_recorded(local_ray, cup, tmp_path, die, said):
     scratch, out = tmp_path / "scratch", tmp_path / "eval"
     # seed 1's worker dies every time, seed 2's only on the first attempt
     runner = CheapRunner(die_seeds={1}, die_once_seeds={2}, once_dir=tmp_path / "marks", die=die)
@@ -52,13 +54,12 @@ def test_dead_worker_is_retried_once_then_recorded(local_ray, cup, tmp_path, die
     by_seed = {t["seed"]: t for t in report.trials}
     assert [t["seed"] for t in report.trials] == [0, 1, 2]
     assert by_seed[1]["failure_class"] == "error" and by_seed[1]["success"] is False
-    assert by_seed[1]["error"].startswith("worker died twice running the trial (WorkerCrashedError: ")
+    assert by_seed[1]["error"].startswith("failed twice on Ray: " + said), by_seed[1]["error"]
     for s in (0, 2):
         assert by_seed[s]["success"] == expected_success(cup.with_overrides(seed=s))
         assert by_seed[s]["failure_class"] != "error"
     for s in (1, 2):  # one retry each
-        assert [n.startswith(f"PlaceCup_panda seed {s}: the worker died (WorkerCrashedError: ")
-                for n in report.notes].count(True) == 1, report.notes
+        assert [n.startswith(f"PlaceCup_panda seed {s}: {said}") for n in report.notes].count(True) == 1, report.notes
     assert len(report.notes) == 2
     assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(
         by_seed[s]["folder"].removeprefix("runs/") for s in (0, 2))

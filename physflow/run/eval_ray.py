@@ -3,7 +3,10 @@
 Each trial is one task declaring ``cpus_per_trial`` CPUs (and ``gpus_per_trial`` GPUs). A task
 runs its trial in a scratch folder of its own machine and returns the run folder's files as
 bytes; the driver writes them into ``OUT/runs/`` (a hidden sibling renamed into place), so a
-cluster run leaves the same folders as a local one and no worker needs the driver's disk.
+cluster run leaves the same folders as a local one and no worker needs the driver's disk. A
+config's input files (``flow.file``, ``goal.keyframes``) are read where the trial runs: on a
+cluster they must be at the same path on every node (a node without them gives an ``error``
+trial naming the file and the node).
 
 A worker that dies mid-trial (killed, out of memory, its node lost, or the task raising past
 the runner) sends nothing back, so it leaves no run folder; its trial is submitted once more,
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import socket
 import tempfile
 from collections import deque
 from dataclasses import dataclass
@@ -52,8 +56,22 @@ class RaySettings:
     scratch_dir: str | None = None
 
 
+def _missing_input(trial: Trial) -> str | None:
+    """The config's input file this machine lacks, as an error message (None: all there)."""
+    for key in ("flow.file", "goal.keyframes"):
+        section, name = key.split(".")
+        path = getattr(getattr(trial.cfg, section), name)
+        if path is not None and not Path(path).is_file():
+            return (f"FileNotFoundError: {key} {path} is not on node {socket.gethostname()}; a config's input "
+                    "files must be at the same path on every node")
+    return None
+
+
 def trial_task(trial: Trial, runner, scratch_dir: str | None) -> dict:
     """Run one trial on a worker; its outcome and, if it wrote one, its run folder's files."""
+    missing = _missing_input(trial)
+    if missing is not None:
+        return {"outcome": error_outcome(trial, missing, None), "dirs": [], "files": []}
     root = Path(scratch_dir or tempfile.gettempdir())
     root.mkdir(parents=True, exist_ok=True)
     clean_dead_scratch(root)
@@ -93,9 +111,12 @@ def _slots(settings: RaySettings) -> int:
     return max(1, int(have.get("CPU", 1) // settings.cpus_per_trial))
 
 
-def _died(err: Exception) -> str:
-    first = str(err).strip().splitlines()
-    return f"{type(err).__name__}: {first[0] if first else ''}"
+def _failure(err: Exception) -> str:
+    """``the worker died (WorkerCrashedError: ...)`` or, for a task that raised past the runner,
+    ``the task raised (...)``: Ray's error in one line."""
+    lines = [line for line in str(err).strip().splitlines() if line.strip()]
+    what = "the task raised" if isinstance(err, ray.exceptions.RayTaskError) else "the worker died"
+    return f"{what} ({type(err).__name__}: {lines[-1 if what == 'the task raised' else 0] if lines else ''})"
 
 
 def run_on_ray(trials: list[Trial], runner, settings: RaySettings, progress) -> dict[int, dict]:
@@ -126,10 +147,10 @@ def run_on_ray(trials: list[Trial], runner, settings: RaySettings, progress) -> 
                 payload = ray.get(ready[0])
             except ray.exceptions.RayError as err:
                 if attempt == 0:
-                    progress.note(f"{trial.describe()}: the worker died ({_died(err)}); trying it once more")
+                    progress.note(f"{trial.describe()}: {_failure(err)}; trying it once more")
                     queue.appendleft((i, 1))
                     continue
-                entry = error_outcome(trial, f"worker died twice running the trial ({_died(err)})", None)
+                entry = error_outcome(trial, f"failed twice on Ray: {_failure(err)}", None)
             else:
                 if payload["files"]:
                     write_folder(trial.folder, payload["dirs"], payload["files"])
