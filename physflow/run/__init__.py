@@ -5,6 +5,8 @@ The only package that combines ``physflow.flow``, ``physflow.plan`` and ``physfl
 ``observe`` (what the robot's camera and joints give the executors), ``rigid`` and ``rope`` (the
 executors wired to the env), ``plants`` (the env-facing TCP driver and the rope plant),
 ``joint_plan`` (a joint-space plan executed in the env), ``rope_video`` (the imagined rope
-motions), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``), ``demo`` (the
-simulator alone), ``custom`` (your own rigid object through the pipeline).
+motions), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``, with ``eval_trials``:
+trial identity and resume, ``eval_sweep``: ``--set`` grids, ``eval_tables``: summary files,
+``eval_progress``: the bar, ``eval_folders``: run folders on disk, ``eval_ray``: trials as Ray
+tasks), ``demo`` (the simulator alone), ``custom`` (your own rigid object through the pipeline).
 """

@@ -90,6 +90,8 @@ def plan_trials(configs, *, trials: int, first_seed: int, out_dir: Path, sweep=(
     Raises ``EvalInputError`` for trials < 1, a negative seed, or two inputs that give the same
     config (they would share run folders and be counted twice); ``SweepError`` for a bad value.
     """
+    if not configs:
+        raise EvalInputError("no config to evaluate")
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise EvalInputError(f"--trials must be a whole number >= 1, got {trials}")
     if isinstance(first_seed, bool) or not isinstance(first_seed, int) or first_seed < 0:

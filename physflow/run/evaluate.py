@@ -18,6 +18,20 @@ on a local instance started here or on a cluster, and their run folders come bac
 Ray is imported only then. Outputs in OUT are the same either way (``physflow.run.eval_tables``):
 ``summary.md``, ``summary.json`` (every trial's outcome) and ``failures.png``, each written
 atomically.
+
+From the command line::
+
+    physflow eval tasks/configs/place_cup_panda.yaml --trials 10                 # serial
+    physflow eval tasks/configs/*.yaml --trials 10 --workers 2                   # local Ray
+    physflow eval cfg.yaml --set flow.candidates=1,3 --set rigid.follow_steps=80,120
+    physflow eval cfg.yaml --trials 100 --ray-address auto --cpus-per-trial 2    # a cluster
+
+A cluster is one started with ``ray start --head`` (and ``ray start --address HEAD:PORT`` on
+the other nodes), each with this physflow installed; ``--ray-address auto`` finds one started
+on this machine. Ray authenticates with the token in ``~/.ray/auth_token`` where its cluster
+does; a driver naming an address then needs ``RAY_AUTH_MODE=token``, as any Ray driver does.
+The exit code is 0, 1 when any trial crashed (``error``), 2 for a bad request (nothing run),
+130 after Ctrl-C (the finished trials stay; rerun to resume).
 """
 
 from __future__ import annotations
