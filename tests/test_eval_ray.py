@@ -154,3 +154,23 @@ def test_physflow_eval_ray_address_on_a_cluster_started_with_ray_start(tmp_path)
         assert stored["seed"] == t["seed"] and (out / t["folder"] / "video.mp4").stat().st_size == 5000
     assert "[3/3] PlaceCup_panda seed" in done.stderr  # one line per finished trial, in finishing order
     assert all(f"PlaceCup_panda seed {s}: " in done.stderr for s in range(3))
+
+
+@pytest.mark.slow
+def test_trials_asking_for_a_gpu_the_machine_lacks_are_refused(tmp_path, capsys, monkeypatch):
+    import physflow.run.runner as runner_module
+    from physflow.cli import main
+
+    import ray
+
+    if ray.is_initialized() or shutil.which("nvidia-smi"):
+        pytest.skip("needs a fresh local Ray instance on a machine without a GPU")
+    monkeypatch.setattr(runner_module, "run_task", CheapRunner())
+    (tmp_path / "cup.yaml").write_text(CONFIGS["cup.yaml"])
+    out = tmp_path / "eval"
+    code = main(["eval", str(tmp_path / "cup.yaml"), "--workers", "2", "--gpus-per-trial", "1", "--out", str(out),
+                 "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "physflow eval: error: each trial asks for 1 GPU, the Ray cluster has 0\n" in err, err
+    assert list(out.iterdir()) == []  # no trial ran

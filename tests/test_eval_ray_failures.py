@@ -5,7 +5,6 @@ runs, and a rerun finishes the evaluation with no trial lost or counted twice.""
 import json
 import os
 import signal
-import threading
 import time
 
 import pytest
@@ -77,8 +76,8 @@ def test_interrupted_ray_evaluation_resumes_without_loss_or_duplicates(local_ray
 
     def ctrl_c_after_two(self, entry, describe):
         real_finished(self, entry, describe)
-        if self.done == 2:  # Ctrl-C arrives while the driver waits on the next trials
-            threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+        if self.done == 2:  # Ctrl-C while the driver collects results, two trials still running
+            os.kill(os.getpid(), signal.SIGINT)
 
     monkeypatch.setattr(progress_module.EvalProgress, "finished", ctrl_c_after_two)
     started = time.perf_counter()
@@ -86,7 +85,7 @@ def test_interrupted_ray_evaluation_resumes_without_loss_or_duplicates(local_ray
         evaluate([cup], trials=6, out_dir=out, show_progress=False, runner=CheapRunner(sleep=1.5), parallel=settings)
     assert time.perf_counter() - started < 60
     kept = sorted(p.name for p in (out / "runs").iterdir())
-    assert 2 <= len(kept) < 6
+    assert len(kept) == 2  # the two running trials were cancelled, not written
     for name in kept:  # only complete runs
         data = json.loads((out / "runs" / name / "results.json").read_text())
         assert name.endswith(f"_seed{data['seed']}") and (out / "runs" / name / "video.mp4").stat().st_size == 5000
