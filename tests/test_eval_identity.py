@@ -109,3 +109,34 @@ def test_summary_files_are_replaced_atomically(tmp_path, monkeypatch):
     assert (out / "failures.png").read_bytes() == before["failures.png"]  # the old plot, whole
     assert len(json.loads((out / "summary.json").read_text())) == 2  # written before the plot failed
     assert sorted(p.name for p in out.iterdir()) == ["failures.png", "runs", "summary.json", "summary.md"]
+
+
+def test_folders_of_the_layout_without_config_ids_are_said_not_read(tmp_path):
+    out = tmp_path / "eval"
+    cfg = _config(tmp_path)
+    evaluate([cfg], trials=1, out_dir=out, show_progress=False, runner=CheapRunner())
+    new = trial_folder(out, cfg, 0)
+    legacy = out / "runs" / "PlaceCup_panda_seed0"
+    new.rename(legacy)
+    report = evaluate([cfg], trials=1, out_dir=out, show_progress=False, runner=CheapRunner())
+    assert report.trials[0]["skipped"] is False
+    assert report.notes == [f"PlaceCup_panda seed 0: runs/PlaceCup_panda_seed0 is of the layout without config ids; "
+                            f"not read back, running the trial into runs/{new.name}"]
+    assert legacy.is_dir() and new.is_dir()
+
+
+def test_a_changed_flow_file_gives_new_trials(tmp_path):
+    out = tmp_path / "eval"
+    flow = tmp_path / "flow.npz"
+    flow.write_bytes(b"first")
+    (tmp_path / "cup.yaml").write_text(CUP.replace("CANDIDATES", "1") + "goal: {keyframes: flow.npz}\n")
+    before = load_config(tmp_path / "cup.yaml")
+    evaluate([before], trials=1, out_dir=out, show_progress=False, runner=CheapRunner())
+    old = trial_folder(out, before, 0)  # the id reads the file's content: take it before the edit
+    flow.write_bytes(b"second")  # same name, other content
+    after = load_config(tmp_path / "cup.yaml")
+    assert trial_folder(out, after, 0) != old and old.is_dir()
+    report = evaluate([after], trials=1, out_dir=out, show_progress=False, runner=CheapRunner())
+    assert report.trials[0]["skipped"] is False
+    assert report.notes == [f"PlaceCup_panda seed 0: config changed since runs/{old.name} "
+                            "(an input file's content); running it under the new config"]

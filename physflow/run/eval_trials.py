@@ -197,8 +197,12 @@ def sibling_note(trial: Trial, runs: list[Path], planned_ids: set[str]) -> str |
             best = (folder, diff)
     if best is None:
         return None
-    what = "; ".join(best[1][:3]) or "input file content"
-    return f"{trial.describe()}: config changed since runs/{best[0].name} ({what}); running it under the new config"
+    folder, diff = best
+    if not diff and pattern.fullmatch(folder.name).group(1) is None:
+        return (f"{trial.describe()}: runs/{folder.name} is of the layout without config ids; not read back, "
+                f"running the trial into runs/{trial.folder.name}")
+    what = "; ".join(diff[:3]) or "an input file's content"
+    return f"{trial.describe()}: config changed since runs/{folder.name} ({what}); running it under the new config"
 
 
 def outcome(trial: Trial, results: dict, *, skipped: bool) -> dict:
