@@ -39,8 +39,8 @@ from physflow.run.eval_trials import EvalInputError, Trial, error_outcome, run_t
 class RaySettings:
     """How a parallel evaluation runs.
 
-    workers: trials at once (None: as many as the cluster's CPUs take when it starts, for an
-    ``address``). address: None for a local instance started here (``workers x cpus_per_trial``
+    workers: trials at once (None: as many as the cluster's CPUs take when it starts, this
+    machine's for a local instance). address: None for a local instance started here (``workers x cpus_per_trial``
     CPUs), ``"auto"`` or ``"HOST:PORT"`` for a running cluster. runtime_env: Ray's (e.g.
     ``{"env_vars": {"PYTHONPATH": ...}}`` where a custom runner's module must be importable).
     object_store_mb: the local instance's object store [MiB]. scratch_dir: where tasks write
@@ -54,6 +54,20 @@ class RaySettings:
     runtime_env: dict | None = None
     object_store_mb: int = 512
     scratch_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.workers is not None and (isinstance(self.workers, bool) or self.workers < 1):
+            raise ValueError(f"RaySettings: workers must be >= 1 or None, got {self.workers}")
+        if self.cpus_per_trial <= 0 or self.gpus_per_trial < 0:
+            raise ValueError(f"RaySettings: cpus_per_trial must be > 0 and gpus_per_trial >= 0, got "
+                             f"{self.cpus_per_trial} and {self.gpus_per_trial}")
+
+    @property
+    def local_cpus(self) -> int:
+        """CPUs of the local instance: workers x cpus_per_trial (workers None: this machine's)."""
+        if self.workers is None:
+            return os.cpu_count() or 1
+        return max(1, round(self.workers * self.cpus_per_trial))
 
 
 def _missing_input(trial: Trial) -> str | None:
@@ -94,7 +108,8 @@ def _connect(settings: RaySettings) -> bool:
     if settings.address is not None:
         ray.init(address=settings.address, **common)
     else:
-        ray.init(num_cpus=max(1, round(settings.workers * settings.cpus_per_trial)),
+        # "local": a new instance even where RAY_ADDRESS is set or `ray start` runs on this machine
+        ray.init(address="local", num_cpus=settings.local_cpus,
                  num_gpus=None if settings.gpus_per_trial > 0 else 0, include_dashboard=False,
                  object_store_memory=settings.object_store_mb * 1024 * 1024, **common)
     return True
@@ -160,6 +175,8 @@ def run_on_ray(trials: list[Trial], runner, settings: RaySettings, progress) -> 
     except BaseException:
         for ref in in_flight:
             ray.cancel(ref, force=True)
+        if in_flight:  # until their workers are gone, so that their scratch folders can go too
+            ray.wait(list(in_flight), num_returns=len(in_flight), timeout=10)
         raise
     finally:
         if started_here:
