@@ -7,6 +7,9 @@ The only package that combines ``physflow.flow``, ``physflow.plan`` and ``physfl
 executors wired to the env), ``plants`` (the env-facing TCP driver and the rope plant),
 ``joint_plan`` (a joint-space plan executed in the env), ``rope_video`` (the imagined rope
 motions), ``flow_sources`` (the NovaFlow server or artifact folder as the video source, and the
-configured selector), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``), ``demo`` (the
-simulator alone), ``custom`` (your own rigid object through the pipeline).
+configured selector), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``, with
+``eval_trials``: trial identity and resume, ``eval_sweep``: ``--set`` grids, ``eval_tables``:
+summary files, ``eval_progress``: the bar, ``eval_folders``: run folders on disk, ``eval_ray``:
+trials as Ray tasks), ``demo`` (the simulator alone), ``custom`` (your own rigid object through
+the pipeline).
 """
