@@ -133,3 +133,19 @@ def test_serial_eval_never_imports_ray(cup, tmp_path):
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert len(json.loads((tmp_path / "e" / "summary.json").read_text())) == 2
+
+
+def test_ray_address_where_nothing_listens_is_exit_2(cup, tmp_path, capsys, monkeypatch):
+    import socket
+
+    monkeypatch.setattr(runner_module, "run_task", CheapRunner())
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # free once closed: nothing listens there
+    out = tmp_path / "eval"
+    code = main(["eval", str(cup), "--ray-address", f"127.0.0.1:{port}", "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith(f"physflow eval: error: --ray-address 127.0.0.1:{port}: nothing answers at "
+                          f"127.0.0.1:{port} ([Errno 111] Connection refused)"), err
+    assert list(out.iterdir()) == []

@@ -99,6 +99,17 @@ def trial_task(trial: Trial, runner, scratch_dir: str | None) -> dict:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
+def _check_reachable(address: str) -> None:
+    """Fail fast where nothing listens at ``HOST:PORT`` (Ray itself retries for minutes)."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        return  # "auto", "ray://..." and the like: Ray's to resolve
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+    except OSError as err:
+        raise ConnectionError(f"nothing answers at {address} ({err})") from None
+
+
 def _connect(settings: RaySettings) -> bool:
     """Start or join Ray; True if this call started it (and so shuts it down)."""
     if ray.is_initialized():
@@ -106,6 +117,7 @@ def _connect(settings: RaySettings) -> bool:
     common = dict(runtime_env=settings.runtime_env, log_to_driver=False, configure_logging=True,
                   logging_level="warning")
     if settings.address is not None:
+        _check_reachable(settings.address)
         ray.init(address=settings.address, **common)
     else:
         # "local": a new instance even where RAY_ADDRESS is set or `ray start` runs on this machine
