@@ -178,6 +178,28 @@ class ExecutionConfig(_Strict):
     video_fps: float = Field(10.0, gt=0)
 
 
+class OracleConfig(_Strict):
+    """Simulator truths the run may read (``physflow.run.oracle.TRUTHS`` says what each one is).
+
+    A switch on: the run reads that truth and lists it in ``results.json`` ``privileged``; off:
+    the perceived replacement runs, where one exists (a path with none raises
+    ``physflow.run.oracle.OracleRequired``). A switch is on by default until its perceived
+    replacement has been measured to keep the tasks working; turn the others on for ablations.
+    """
+
+    grounding: bool = True
+    robot_hidden: bool = True
+    sensor_depth: bool = True
+    video_depth: bool = True
+    video_goal: bool = True
+    selector_goal: bool = True
+    obstacles: bool = True
+    table_height: bool = True
+    handle_pose: bool = True
+    rope_particles: bool = True
+    object_at_rest: bool = True
+
+
 class TaskConfig(_Strict):
     """One task x robot run. See each section's class for its keys and units."""
 
@@ -192,6 +214,7 @@ class TaskConfig(_Strict):
     rigid: RigidConfig = RigidConfig()
     deformable: DeformableConfig = DeformableConfig()
     execution: ExecutionConfig = ExecutionConfig()
+    oracle: OracleConfig = OracleConfig()
     source_file: Optional[Path] = Field(None, exclude=True)  # set by load_config, not in YAML
 
     @field_validator("task")
@@ -254,6 +277,12 @@ def validate_config(data: dict, source: Optional[Path] = None) -> TaskConfig:
         updates[section] = getattr(cfg, section).model_copy(update={attr: full})
     if cfg.flow.source == "file" and cfg.flow.file is None:
         raise ConfigError(f"{where}: flow.file: required when flow.source is 'file'")
+    from physflow.run.oracle import TRUTHS, unreplaced
+
+    missing = unreplaced(cfg)
+    if missing:
+        raise ConfigError("\n".join(f"{where}: oracle.{k}: cannot be off for {cfg.task} with these settings: no "
+                                     f"perceived replacement for {TRUTHS[k]}" for k in missing))
     updates["source_file"] = source
     return cfg.model_copy(update=updates)
 

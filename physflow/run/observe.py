@@ -27,10 +27,18 @@ def tcp_pose(env) -> np.ndarray:
     return _np(u.agent.tcp.pose.to_transformation_matrix())[0].astype(np.float64)
 
 
-def executor_observation(env) -> ExecutorObservation:
-    """Read a physflow task env now: the sensor camera (robot hidden), task spec, robot state."""
+def executor_observation(env, truths=None) -> ExecutorObservation:
+    """Read a physflow task env now: the sensor camera (robot hidden), task spec, robot state.
+
+    truths: the run's ``physflow.run.oracle.Truths``; this reads ``robot_hidden``,
+    ``sensor_depth``, ``grounding``, ``obstacles`` and ``table_height``. None: every truth (tests and benchmarks of the
+    executors on true observations).
+    """
     from physflow.tasks.camera import read_camera
 
+    if truths is not None:
+        for name in ("robot_hidden", "sensor_depth", "grounding", "obstacles", "table_height"):
+            truths.require(name, "the executor's observation")
     u = getattr(env, "unwrapped", env)
     spec = u.task_spec()
     u.set_robot_visible(False)

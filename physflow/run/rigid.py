@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+MAX_SETTLE_STEPS = 160  # control steps (8 s) the released object is given to come to rest
+
 
 @dataclass
 class RigidExecution:
@@ -50,18 +52,19 @@ def control_mode_for(cfg) -> str:
     return "pd_joint_pos" if cfg.rigid.executor == "trajopt" else "pd_ee_delta_pose"
 
 
-def execute_rigid(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecution:
+def execute_rigid(env, flow, cfg, truths, *, on_step=None, progress=None) -> RigidExecution:
     """Grasp, follow the flow's object motion, place and release, with ``cfg.rigid.executor``.
 
+    truths: the run's ``physflow.run.oracle.Truths`` (what the observations may read).
     on_step: called with the env after every control step; progress: ``(done, total)`` per
     flow waypoint ("ee") or per planned control step ("trajopt").
     """
     if cfg.rigid.executor == "trajopt":
-        return _execute_trajopt(env, flow, cfg, on_step=on_step, progress=progress)
-    return _execute_ee(env, flow, cfg, on_step=on_step, progress=progress)
+        return _execute_trajopt(env, flow, cfg, truths, on_step=on_step, progress=progress)
+    return _execute_ee(env, flow, cfg, truths, on_step=on_step, progress=progress)
 
 
-def _execute_ee(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecution:
+def _execute_ee(env, flow, cfg, truths, *, on_step=None, progress=None) -> RigidExecution:
     """The "ee" executor: EeExecutor's TCP targets tracked by the end-effector controller."""
     from physflow.plan.rigid.ee import EeExecutor
     from physflow.plan.types import PlanningError
@@ -78,9 +81,12 @@ def _execute_ee(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecutio
         motion = executor.motion(flow, articulated)
     except PlanningError as err:
         return RigidExecution(None, np.zeros((0, 4, 4)), failure=err.kind, message=str(err))
-    handle = (spec.goal.handle_position, spec.goal.open_direction) if articulated else None
+    handle = None
+    if articulated:
+        truths.require("handle_pose", "the ee executor's drawer grasp")
+        handle = (spec.goal.handle_position, spec.goal.open_direction)
     try:
-        grasp = executor.grasp(executor_observation(env), handle=handle)
+        grasp = executor.grasp(executor_observation(env, truths), handle=handle)
     except PlanningError as err:
         return RigidExecution(None, motion, failure=err.kind, message=str(err))
     targets = motion @ grasp
@@ -146,7 +152,7 @@ class _SteppedEnv:
         return out
 
 
-def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExecution:
+def _execute_trajopt(env, flow, cfg, truths, *, on_step=None, progress=None) -> RigidExecution:
     """The "trajopt" executor: RigidExecutor.plan on the current observation, execute_plan."""
     from physflow.plan.rigid.closed_loop import follow_cut, split_follow
     from physflow.plan.rigid.kabsch import resample_poses
@@ -157,7 +163,7 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
     u = env.unwrapped
     executor = rigid_executor(u.robot_uids, cfg)
     hold = executor.settings.hold_steps
-    seen = executor_observation(env)
+    seen = executor_observation(env, truths)
     try:
         plan = executor.plan(seen, flow)
     except PlanningError as err:
@@ -198,11 +204,11 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
     def on_phase_end(p, name):
         new = None
         if name == "close" and r.replan_after_grasp:
-            new = _replan_after_grasp(env, executor, p, seen)
+            new = _replan_after_grasp(env, executor, p, seen, truths)
             if new is not None and checkpoint is not None:
                 new = split_follow(new, checkpoint, hold)
         elif name == "follow" and checkpoint is not None:
-            new = _replan_rest(env, executor, p, seen)
+            new = _replan_rest(env, executor, p, seen, truths)
         if new is not None:
             follow_of(new)
             result.ee_targets = new.ee_targets
@@ -214,14 +220,20 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
         follow_of(plan)
 
     # A released object is given 3 s, then up to 8 s in all until it is at rest (a hung mug nudged
-    # by the retreating fingers swings for a while); success is judged after that.
-    settle, at_rest = 60, getattr(u, "object_at_rest", None)
+    # by the retreating fingers swings for a while); success is judged after that. Without the
+    # simulator's word on rest, the whole 8 s.
+    settle, at_rest = 60, None
     if not cfg.rigid.release_at_end:
         plan = _holding_plan(plan, cfg.rigid.settle_steps)
         track["total"] = sum(len(s.q) for s in plan.segments)
-        settle, at_rest = 1, None  # execute_plan ends with an open-gripper settle phase; keep it to one step
+        settle = 1  # execute_plan ends with an open-gripper settle phase; keep it to one step
+    elif getattr(u, "object_at_rest", None) is not None:
+        if truths.use("object_at_rest"):
+            at_rest = u.object_at_rest
+        else:
+            settle = MAX_SETTLE_STEPS
     done = execute_plan(_SteppedEnv(env, after_step), plan, settle_steps=settle, at_rest=at_rest,
-                        max_settle_steps=160, on_phase_end=on_phase_end if r.release_at_end else None)
+                        max_settle_steps=MAX_SETTLE_STEPS, on_phase_end=on_phase_end if r.release_at_end else None)
     moved = float(np.linalg.norm(track["motion"][track["n"] // 2, :3, 3]))
     if not done.success and result.object_lag > max(0.03, 0.5 * moved):
         result.failure, result.message = "grasp", f"object lagged the flow by {result.object_lag:.3f} m mid-way"
@@ -231,13 +243,13 @@ def _execute_trajopt(env, flow, cfg, *, on_step=None, progress=None) -> RigidExe
     return result
 
 
-def _replan_after_grasp(env, executor, plan, seen):
+def _replan_after_grasp(env, executor, plan, seen, truths):
     """The plan's follow re-planned for the object's shift while the jaws closed, seen by the
     camera (``RigidExecutor.replan_after_grasp``); None to keep the plan (see ``_replan``)."""
-    return _replan(env, seen, np.eye(4), lambda shift: executor.replan_after_grasp(plan, shift))
+    return _replan(env, seen, np.eye(4), lambda shift: executor.replan_after_grasp(plan, shift), truths)
 
 
-def _replan_rest(env, executor, plan, seen):
+def _replan_rest(env, executor, plan, seen, truths):
     """At the follow's checkpoint (``rigid.checkpoint_at``): the rest re-planned for the object's
     offset from the flow's pose there, seen by the camera (``RigidExecutor.replan_rest``); None
     to keep the plan (see ``_replan``)."""
@@ -246,10 +258,10 @@ def _replan_rest(env, executor, plan, seen):
 
     cut = follow_cut(plan, executor.settings.hold_steps)
     expected = resample_poses(plan.object_poses, len(plan.segment("follow").result.q))[cut - 1]
-    return _replan(env, seen, expected, lambda error: executor.replan_rest(plan, error))
+    return _replan(env, seen, expected, lambda error: executor.replan_rest(plan, error), truths)
 
 
-def _replan(env, seen, expected: np.ndarray, replan):
+def _replan(env, seen, expected: np.ndarray, replan, truths):
     """``replan(error)`` for the object's offset from ``expected`` that the camera sees now
     (``physflow.plan.rigid.closed_loop.observed_offset``), or None to keep the plan: no
     plausible offset, or the re-plan is infeasible."""
@@ -257,7 +269,7 @@ def _replan(env, seen, expected: np.ndarray, replan):
     from physflow.plan.types import PlanningError
     from physflow.run.observe import executor_observation
 
-    error = observed_offset(seen, executor_observation(env), expected)
+    error = observed_offset(seen, executor_observation(env, truths), expected)
     if error is None:
         return None
     try:

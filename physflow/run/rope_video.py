@@ -90,14 +90,22 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     return motions
 
 
-def video_source(env, cfg, keyframes=None):
+def video_source(env, cfg, keyframes=None, truths=None):
     """The embedded video source of ``physflow.flow.task_video`` for this config; for the rope
-    with ``flow.rope_motion: one_end`` its motions are :func:`rope_motions`."""
+    with ``flow.rope_motion: one_end`` its motions are :func:`rope_motions`. ``truths``: the
+    run's ``physflow.run.oracle.Truths`` (default: the config's switches)."""
     from physflow.flow.task_video import ImaginedTaskVideoSource
+    from physflow.run.oracle import Truths
 
+    truths = Truths.from_config(cfg) if truths is None else truths
     spec = env.unwrapped.task_spec()
+    truths.require("robot_hidden", "the imagined video")
     motions = None
-    if spec.object_kind == "deformable" and cfg.flow.rope_motion == "one_end":
+    if spec.object_kind != "deformable" or cfg.flow.rope_motion != "one_end":
+        truths.require("video_goal", "the imagined video")
+    else:
+        truths.require("rope_particles", "the imagined rope pull")
+
         def motions():
             return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed)
     return ImaginedTaskVideoSource(env, frame_count=cfg.flow.frame_count, fps=cfg.flow.fps,

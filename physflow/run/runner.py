@@ -83,24 +83,30 @@ def _bar(enabled: bool, total: int, desc: str):
     return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
 
 
-def flow_generator(cfg, source, image_dir: Path | None = None):
-    """The config's :class:`physflow.flow.generator.FlowGenerator` over a video ``source``."""
+def flow_generator(cfg, source, image_dir: Path | None = None, truths=None):
+    """The config's :class:`physflow.flow.generator.FlowGenerator` over a video ``source``;
+    ``truths``: the run's ``physflow.run.oracle.Truths`` (default: the config's switches)."""
     from physflow.flow.depth import NoisyRenderedDepth
     from physflow.flow.generator import FlowGenerator
+    from physflow.flow.ground import SegmentationGrounder
     from physflow.flow.track import LucasKanadeTracker
+    from physflow.run.oracle import Truths
 
+    truths = Truths.from_config(cfg) if truths is None else truths
     f = cfg.flow
+    truths.require("video_depth", "the embedded depth model")
+    truths.require("grounding", "the imagined video's grounding")
     return FlowGenerator(source, depth=NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed),
                          tracker=LucasKanadeTracker(grid=f.track_grid, reseed=f.reseed, mask_motion=f.track_mask_motion),
-                         min_visible=f.min_visible,
+                         grounder=SegmentationGrounder(), min_visible=f.min_visible,
                          min_track_frames=max(3, f.frame_count // 16) if f.reseed > 0 else None,
                          image_dir=image_dir)
 
 
-def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
+def _generate_flow(env, cfg, frame, truths, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
     """(FlowResult or None, selected flow or None, failure class or None, message)."""
-    from physflow.flow.task_video import task_request
     from physflow.flow.types import FlowFormatError, ObjectFlow
+    from physflow.run.flow_request import flow_request
     from physflow.run.rope_video import video_source
 
     if cfg.flow.source == "file":
@@ -109,11 +115,11 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, 
         return None, flow, None, f"flow from {cfg.flow.file}"
     if keyframes is None and cfg.goal.keyframes is not None:
         keyframes = np.load(cfg.goal.keyframes)
-    source = video_source(env, cfg, keyframes)
+    source = video_source(env, cfg, keyframes, truths)
     bar = _bar(show, cfg.flow.candidates + len(cfg.flow.implausible), "flow candidates")
-    generator = flow_generator(cfg, source, image_dir)
+    generator = flow_generator(cfg, source, image_dir, truths)
     try:
-        result = generator.generate(task_request(env, frame), on_candidate=lambda _: bar.update(1))
+        result = generator.generate(flow_request(env, frame, truths), on_candidate=lambda _: bar.update(1))
     except FlowFormatError as err:
         return None, None, "tracking", str(err)
     finally:
@@ -148,7 +154,7 @@ def _scene_cloud(frame, max_points: int = 20000, seed: int = 0):
     return ScenePointCloud(pts, cols) if len(pts) else None
 
 
-def _execute(env, flow, cfg, recorder, timer, show):
+def _execute(env, flow, cfg, truths, recorder, timer, show):
     """(execution details dict, plot series dict, failure class or None, message)."""
     kind = env.unwrapped.task_spec().object_kind
     if kind == "deformable":
@@ -156,7 +162,7 @@ def _execute(env, flow, cfg, recorder, timer, show):
 
         bar = _bar(show, cfg.deformable.max_steps, "MPC steps")
         with timer("execute"):
-            log, plant = execute_rope(env, flow, cfg, on_step=recorder,
+            log, plant = execute_rope(env, flow, cfg, truths, on_step=recorder,
                                       progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
         bar.close()
         held = log.particles_held
@@ -176,7 +182,7 @@ def _execute(env, flow, cfg, recorder, timer, show):
 
     bar = _bar(show, flow.frame_count, "tracking waypoints")
     with timer("execute"):
-        ex = execute_rigid(env, flow, cfg, on_step=recorder,
+        ex = execute_rigid(env, flow, cfg, truths, on_step=recorder,
                            progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
     bar.close()
     detail = {"grasp_found": ex.grasp is not None, "object_lag_m": None if np.isnan(ex.object_lag) else ex.object_lag,
@@ -195,6 +201,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
     env_kwargs: extra ``gym.make`` arguments (a custom task's object); keyframes: (M,4,4)
     object poses for the embedded video source, overriding ``goal.keyframes``.
     """
+    from physflow.run.oracle import Truths
     from physflow.run.outputs import StepRecorder, plot_series, write_video
     from physflow.tasks.camera import read_camera
 
@@ -205,6 +212,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
     (tmp / "images").mkdir(parents=True)
     (tmp / "plots").mkdir()
     timer = _Timer()
+    truths = Truths.from_config(cfg)
     env = None
     try:
         with timer("setup"):
@@ -215,11 +223,12 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
             spec = u.task_spec()
             frame = read_camera(env, spec.camera_name)
         recorder = StepRecorder(cfg.execution.video, cfg.execution.video_every)
-        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, tmp / "images", timer, show_progress,
-                                                               keyframes)
+        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, truths, tmp / "images", timer,
+                                                               show_progress, keyframes)
         detail, plots = {}, {}
         if flow is not None and failure in (None, "video"):
-            detail, plots, exec_failure, exec_message = _execute(env, flow, cfg, recorder, timer, show_progress)
+            detail, plots, exec_failure, exec_message = _execute(env, flow, cfg, truths, recorder, timer,
+                                                                 show_progress)
             if failure is None:
                 failure, message = exec_failure, exec_message
         with timer("evaluate"):
@@ -254,6 +263,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                      "checks": None if c.score is None else list(c.score.reasons) or "passed"}
                     for c in flow_result.candidates],
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
+                "privileged": truths.used,
             }
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
         results["seconds"]["write"] = round(timer.seconds["write"], 3)

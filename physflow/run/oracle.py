@@ -1,0 +1,105 @@
+"""Simulator truths a run may use, and the record of the ones it did (``results.json`` ``privileged``).
+
+A robot has its camera's RGB-D, its joints, the instruction and what models return; anything
+read from the simulator beyond that is an *oracle*. Each truth the run path can read has one
+switch under the config's ``oracle:`` section (``physflow.run.config.OracleConfig``); the code
+that reads a truth asks :class:`Truths` first::
+
+    if truths.use("grounding"):      # switch on: the truth is read, and recorded
+        mask = renderer_mask(...)
+    else:                            # switch off: the perceived replacement
+        mask = perceived_mask(...)
+
+A truth with no perceived replacement on some path is asked for with :meth:`Truths.require`,
+which raises :class:`OracleRequired` (a config error) when its switch is off. The run's
+``privileged`` list is :attr:`Truths.used`: the truths actually read, in ``TRUTHS`` order.
+
+What the evaluation reads (``env.evaluate()``, the object's lag behind the flow that tells a
+``grasp`` failure from an ``execution`` one) judges the run and is not listed: it changes no
+action.
+"""
+
+from __future__ import annotations
+
+TRUTHS = {
+    "grounding": "the renderer's segmentation of the object: observed frame, every imagined frame, "
+                 "the executors' object cloud",
+    "robot_hidden": "the camera renders without the robot, and the renderer's robot labels mark its pixels",
+    "sensor_depth": "the observed depth is the renderer's exact depth (no sensor noise, holes or quantisation)",
+    "video_depth": "the imagined video's depth is its rendered depth times one global factor",
+    "video_goal": "the imagined video is conditioned on the true goal (rigid goal and via poses, the "
+                  "drawer's goal opening, the rope's goal or start particles)",
+    "selector_goal": "the selector's target region is the observed object moved to the true goal",
+    "obstacles": "the collision world is the task's true boxes",
+    "table_height": "the table's height is the task's, not the observed plane's",
+    "handle_pose": "the ee executor grasps the drawer handle at its true position",
+    "rope_particles": "the rope's true particles: planning model, imagined pulls, MPC observation",
+    "object_at_rest": "the final settle lasts until the simulator says the object is at rest",
+}
+
+
+class OracleRequired(ValueError):
+    """An oracle switch is off where no perceived replacement exists; names the ``oracle.`` key."""
+
+
+class Truths:
+    """The oracle switches of one run and the truths it has read.
+
+    Args:
+        switches: {truth name: allowed}, one entry per name of ``TRUTHS`` (e.g.
+            ``OracleConfig.model_dump()``).
+    """
+
+    def __init__(self, switches: dict) -> None:
+        unknown = sorted(set(switches) - set(TRUTHS))
+        missing = sorted(set(TRUTHS) - set(switches))
+        if unknown or missing:
+            raise ValueError(f"Truths: unknown switches {unknown}, missing {missing}; known {list(TRUTHS)}")
+        self.switches = {k: bool(v) for k, v in switches.items()}
+        self._used: set[str] = set()
+
+    @classmethod
+    def from_config(cls, cfg) -> "Truths":
+        """The switches of a ``TaskConfig``'s ``oracle`` section."""
+        return cls(cfg.oracle.model_dump())
+
+    def use(self, name: str) -> bool:
+        """True (and ``name`` recorded as used) if the truth may be read; False: perceive it."""
+        if name not in TRUTHS:
+            raise KeyError(f"Truths.use: unknown truth {name!r}; known {list(TRUTHS)}")
+        if self.switches[name]:
+            self._used.add(name)
+            return True
+        return False
+
+    def require(self, name: str, where: str) -> None:
+        """Record ``name`` as used; raise ``OracleRequired`` if its switch is off (``where``: the
+        path that has no perceived replacement for it, for the message)."""
+        if not self.use(name):
+            raise OracleRequired(f"oracle.{name}: {where} has no perceived replacement for it "
+                                 f"({TRUTHS[name]}); set oracle.{name}: true")
+
+    @property
+    def used(self) -> list[str]:
+        """The truths read so far, in ``TRUTHS`` order (``results.json`` ``privileged``)."""
+        return [k for k in TRUTHS if k in self._used]
+
+
+def _perceived_paths() -> dict:
+    """truth -> predicate(cfg): whether a run of ``cfg`` with the switch off has a perceived
+    replacement for it (or never reads it)."""
+    from physflow.tasks import ROPE_TASK_ID
+
+    drawer = "PhysflowOpenDrawer-v1"
+    return {
+        "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
+        "rope_particles": lambda cfg: cfg.task != ROPE_TASK_ID,
+        "object_at_rest": lambda cfg: True,  # the released object is given the whole settle time
+    }
+
+
+def unreplaced(cfg) -> list[str]:
+    """The ``oracle.`` switches ``cfg`` turns off on a path that has no perceived replacement."""
+    paths = _perceived_paths()
+    return [name for name, on in cfg.oracle.model_dump().items()
+            if not on and not paths.get(name, lambda c: False)(cfg)]

@@ -1,0 +1,61 @@
+"""The ``oracle:`` section and the ``privileged`` record: which simulator truths a run read."""
+
+from pathlib import Path
+
+import pytest
+
+from physflow.run.config import ConfigError, OracleConfig, load_config
+from physflow.run.oracle import TRUTHS, OracleRequired, Truths
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "tasks" / "configs"
+
+
+def test_a_truth_is_recorded_when_read_and_only_then():
+    truths = Truths(dict(OracleConfig(grounding=False).model_dump()))
+    assert truths.used == []
+    assert truths.use("video_goal") is True and truths.use("obstacles") is True
+    assert truths.use("grounding") is False  # off: the caller perceives it instead
+    truths.use("video_goal")
+    assert truths.used == ["video_goal", "obstacles"]  # TRUTHS order, once each
+
+
+def test_require_of_a_switched_off_truth_names_the_key():
+    truths = Truths(dict(OracleConfig(rope_particles=False).model_dump()))
+    with pytest.raises(OracleRequired, match=r"oracle\.rope_particles: the rope MPC has no perceived replacement"):
+        truths.require("rope_particles", "the rope MPC")
+    assert truths.used == []
+    truths.require("table_height", "the rope MPC")
+    assert truths.used == ["table_height"]
+
+
+def test_unknown_or_missing_switches_are_errors():
+    with pytest.raises(KeyError, match="unknown truth 'camera'"):
+        Truths(OracleConfig().model_dump()).use("camera")
+    with pytest.raises(ValueError, match=r"missing \['video_goal'\]"):
+        Truths({k: True for k in TRUTHS if k != "video_goal"})
+
+
+def test_config_has_one_switch_per_truth_and_rejects_unknown_ones(tmp_path):
+    assert set(OracleConfig.model_fields) == set(TRUTHS)
+    path = tmp_path / "cfg.yaml"
+    path.write_text("task: PhysflowPlaceCup-v1\noracle: {segmentation: false}\n")
+    with pytest.raises(ConfigError, match=r"cfg.yaml: oracle.segmentation: unknown key"):
+        load_config(path)
+
+
+def test_a_switch_off_without_a_perceived_replacement_fails_at_load(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text("task: PhysflowStraightenRope-v1\noracle: {rope_particles: false}\n")
+    with pytest.raises(ConfigError, match=r"cfg.yaml: oracle.rope_particles: cannot be off for PhysflowStraightenRope"):
+        load_config(path)
+    # the drawer's handle is read by the ee executor only
+    path.write_text("task: PhysflowOpenDrawer-v1\nrigid: {executor: ee}\noracle: {handle_pose: false}\n")
+    with pytest.raises(ConfigError, match=r"oracle.handle_pose"):
+        load_config(path)
+    path.write_text("task: PhysflowOpenDrawer-v1\noracle: {handle_pose: false, object_at_rest: false}\n")
+    assert load_config(path).oracle.handle_pose is False
+
+
+def test_shipped_configs_load_with_their_oracles():
+    for f in sorted(CONFIG_DIR.glob("*.yaml")):
+        assert isinstance(load_config(f).oracle, OracleConfig)
