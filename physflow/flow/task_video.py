@@ -47,16 +47,19 @@ class ImaginedTaskVideoSource:
         seed: seed of the variations.
         motions: a callable returning the ``CandidateMotion`` list to render instead of the
             task's own (e.g. the rope pulled by one end, ``physflow.run.rope_video``).
+        show_robot: render the robot too, standing where it stands (a video model conditioned
+            on the robot's camera image sees it); False hides it.
     """
 
     def __init__(self, env, *, frame_count: int = DEFAULT_FRAME_COUNT, fps: float = DEFAULT_FPS,
                  count: int = 4, implausible: tuple[str, ...] = (), keyframes=None, seed: int = 0,
-                 motions: Callable[[], list[CandidateMotion]] | None = None) -> None:
+                 motions: Callable[[], list[CandidateMotion]] | None = None, show_robot: bool = False) -> None:
         self.env = getattr(env, "unwrapped", env)
         self.spec = self.env.task_spec()
         self.frame_count, self.fps, self.count = int(frame_count), float(fps), int(count)
         self.implausible, self.keyframes, self.seed = tuple(implausible), keyframes, int(seed)
         self._motions = motions
+        self.show_robot = bool(show_robot)
 
     def motions(self) -> list[CandidateMotion]:
         """The candidate motions to render: natural variations, then the implausible kinds."""
@@ -82,7 +85,8 @@ class ImaginedTaskVideoSource:
             yield VideoCandidate(motion.label, self.render(motion), motion.plausible)
 
     def render(self, motion: CandidateMotion) -> RGBDVideo:
-        """Render one motion from the task's sensor camera, robot hidden; the scene is restored."""
+        """Render one motion from the task's sensor camera (robot hidden unless ``show_robot``);
+        the scene is restored."""
         from physflow.tasks.camera import read_camera
 
         env, spec = self.env, self.spec
@@ -107,7 +111,7 @@ class ImaginedTaskVideoSource:
                 env.set_rope_particles(particles[t])
         frames = []
         try:
-            env.set_robot_visible(False)
+            env.set_robot_visible(self.show_robot)
             for t in range(self.frame_count):
                 set_frame(t)
                 frames.append(read_camera(env, spec.camera_name))

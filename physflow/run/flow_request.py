@@ -1,20 +1,43 @@
 """The flow generator's request for a task env's episode: the object, the first frame, the target.
 
-With the oracle switches on, it is ``physflow.flow.task_video.task_request``: the object's mask
-from the renderer's segmentation (``grounding``), the target region from the true goal
-(``selector_goal``), the table height from the task (``table_height``), robot pixels left out of
-calibration by the renderer's robot labels (``robot_hidden``), the renderer's exact depth as the
-reference for calibration (``sensor_depth``).
+Built from the run's first ``RobotView`` and its ``Perception``: the object's points come from
+its grounded mask, the calibration's reference is the observed depth without the robot's own
+pixels. The target region (where the selector wants the object to end up) is, with the
+``selector_goal`` oracle, the observed object moved to the true goal (rigid: goal pose;
+drawer: goal opening) or the rope's goal particles.
 """
 
 from __future__ import annotations
 
+import numpy as np
 
-def flow_request(env, frame, truths):
-    """The :class:`physflow.flow.generator.FlowRequest` of ``env``'s episode seen in ``frame``
-    (a ``physflow.tasks.camera.CameraFrame``), reading only the truths ``truths`` allows."""
-    from physflow.flow.task_video import task_request
 
-    for name in ("grounding", "selector_goal", "table_height", "robot_hidden", "sensor_depth"):
-        truths.require(name, "the flow request")
-    return task_request(env, frame)
+def oracle_target(spec, points: np.ndarray):
+    """The ``TargetRegion`` of the true goal: ``points`` (M, 3) of the object moved there."""
+    from physflow.flow.select import TargetRegion
+
+    goal = spec.goal
+    if spec.object_kind == "rigid":
+        move = goal.goal.matrix() @ np.linalg.inv(goal.start.matrix())
+        target = points @ move[:3, :3].T + move[:3, 3]
+    elif spec.object_kind == "articulated":
+        target = points + (goal.goal_opening - goal.start_opening) * np.asarray(goal.open_direction)
+    else:
+        target = np.asarray(goal.goal_particles)
+    return TargetRegion(target, radius=0.02)
+
+
+def flow_request(view, perception):
+    """The :class:`physflow.flow.generator.FlowRequest` of the episode seen in ``view`` (the
+    run's first ``RobotView``), reading only what ``perception``'s oracle switches allow."""
+    from physflow.flow.generator import FlowRequest
+
+    mask = perception.object_mask(view)
+    points = view.backproject(mask)
+    perception.truths.require("selector_goal", "the selector's target")
+    target = oracle_target(perception.u.task_spec(), points)
+    return FlowRequest(
+        object_name=perception.object_name, object_kind=perception.object_kind, instruction=perception.instruction,
+        reference_depth=view.depth, table_height=perception.table_height(view), reference_valid=~view.robot,
+        target=target, object_points=points if len(points) else None,
+    )

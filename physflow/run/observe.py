@@ -1,4 +1,4 @@
-"""What the executors read from a physflow task env: camera, task spec and robot state.
+"""What the executors read from a physflow task env: camera, object, obstacles and robot state.
 
 The env-facing side of ``physflow.plan.types.ExecutorObservation``: executors take the
 observation, never the env.
@@ -27,32 +27,26 @@ def tcp_pose(env) -> np.ndarray:
     return _np(u.agent.tcp.pose.to_transformation_matrix())[0].astype(np.float64)
 
 
-def executor_observation(env, truths=None) -> ExecutorObservation:
-    """Read a physflow task env now: the sensor camera (robot hidden), task spec, robot state.
+def executor_observation(env, perception=None) -> ExecutorObservation:
+    """Read a physflow task env now: the robot's camera, the object's mask, the collision world,
+    the table and the robot's joints, as ``perception`` (the run's ``physflow.run.perception.
+    Perception``) gives them. None: every oracle on (tests and benchmarks of the executors on
+    true observations)."""
+    from physflow.run.perception import Perception
 
-    truths: the run's ``physflow.run.oracle.Truths``; this reads ``robot_hidden``,
-    ``sensor_depth``, ``grounding``, ``obstacles`` and ``table_height``. None: every truth (tests and benchmarks of the
-    executors on true observations).
-    """
-    from physflow.tasks.camera import read_camera
-
-    if truths is not None:
-        for name in ("robot_hidden", "sensor_depth", "grounding", "obstacles", "table_height"):
-            truths.require(name, "the executor's observation")
     u = getattr(env, "unwrapped", env)
-    spec = u.task_spec()
-    u.set_robot_visible(False)
-    try:
-        frame = read_camera(env, spec.camera_name)
-    finally:
-        u.set_robot_visible(True)
+    if perception is None:
+        from physflow.run.config import validate_config
+        from physflow.run.oracle import TRUTHS
+
+        cfg = validate_config({"task": u.TASK_ID, "robot": u.robot_uids, "oracle": dict.fromkeys(TRUTHS, True)})
+        perception = Perception(u, cfg)
+    view = perception.observe()
     desc = u.robot_description()
-    mask = np.isin(frame.segmentation, spec.segmentation_ids)
     return ExecutorObservation(
-        depth=frame.depth.astype(np.float64), object_mask=mask, K=frame.K, cam_to_world=frame.cam_to_world,
-        robot_qpos=dict(zip(desc.qpos_joint_names, robot_qpos(env).tolist())),
-        robot_base=u.robot_base_pose().matrix(),
-        obstacles=tuple((np.asarray(b.centre), np.asarray(b.half_size)) for b in spec.obstacles),
-        table_height=float(spec.table_height),
-        object_kind="articulated" if spec.object_kind == "articulated" else "rigid",
+        depth=view.depth.astype(np.float64), object_mask=perception.object_mask(view), K=view.K,
+        cam_to_world=view.cam_to_world, robot_qpos=dict(zip(desc.qpos_joint_names, robot_qpos(env).tolist())),
+        robot_base=u.robot_base_pose().matrix(), obstacles=perception.obstacles(view),
+        table_height=perception.table_height(view),
+        object_kind="articulated" if perception.object_kind == "articulated" else "rigid",
     )

@@ -24,7 +24,7 @@ from __future__ import annotations
 TRUTHS = {
     "grounding": "the renderer's segmentation of the object: observed frame, every imagined frame, "
                  "the executors' object cloud",
-    "robot_hidden": "the camera renders without the robot, and the renderer's robot labels mark its pixels",
+    "robot_hidden": "the camera (observations and imagined videos) renders without the robot",
     "sensor_depth": "the observed depth is the renderer's exact depth (no sensor noise, holes or quantisation)",
     "video_depth": "the imagined video's depth is its rendered depth times one global factor",
     "video_goal": "the imagined video is conditioned on the true goal (rigid goal and via poses, the "
@@ -95,6 +95,8 @@ def _perceived_paths() -> dict:
         "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
         "rope_particles": lambda cfg: cfg.task != ROPE_TASK_ID,
         "object_at_rest": lambda cfg: True,  # the released object is given the whole settle time
+        "robot_hidden": lambda cfg: True,  # the robot in view, its pixels from its kinematics
+        "sensor_depth": lambda cfg: True,  # StereoDepthNoise
     }
 
 

@@ -52,19 +52,20 @@ def control_mode_for(cfg) -> str:
     return "pd_joint_pos" if cfg.rigid.executor == "trajopt" else "pd_ee_delta_pose"
 
 
-def execute_rigid(env, flow, cfg, truths, *, on_step=None, progress=None) -> RigidExecution:
+def execute_rigid(env, flow, cfg, perception, *, on_step=None, progress=None) -> RigidExecution:
     """Grasp, follow the flow's object motion, place and release, with ``cfg.rigid.executor``.
 
-    truths: the run's ``physflow.run.oracle.Truths`` (what the observations may read).
+    perception: the run's ``physflow.run.perception.Perception`` (camera, object, obstacles, and
+    the oracle switches).
     on_step: called with the env after every control step; progress: ``(done, total)`` per
     flow waypoint ("ee") or per planned control step ("trajopt").
     """
     if cfg.rigid.executor == "trajopt":
-        return _execute_trajopt(env, flow, cfg, truths, on_step=on_step, progress=progress)
-    return _execute_ee(env, flow, cfg, truths, on_step=on_step, progress=progress)
+        return _execute_trajopt(env, flow, cfg, perception, on_step=on_step, progress=progress)
+    return _execute_ee(env, flow, cfg, perception, on_step=on_step, progress=progress)
 
 
-def _execute_ee(env, flow, cfg, truths, *, on_step=None, progress=None) -> RigidExecution:
+def _execute_ee(env, flow, cfg, perception, *, on_step=None, progress=None) -> RigidExecution:
     """The "ee" executor: EeExecutor's TCP targets tracked by the end-effector controller."""
     from physflow.plan.rigid.ee import EeExecutor
     from physflow.plan.types import PlanningError
@@ -83,10 +84,10 @@ def _execute_ee(env, flow, cfg, truths, *, on_step=None, progress=None) -> Rigid
         return RigidExecution(None, np.zeros((0, 4, 4)), failure=err.kind, message=str(err))
     handle = None
     if articulated:
-        truths.require("handle_pose", "the ee executor's drawer grasp")
+        perception.truths.require("handle_pose", "the ee executor's drawer grasp")
         handle = (spec.goal.handle_position, spec.goal.open_direction)
     try:
-        grasp = executor.grasp(executor_observation(env, truths), handle=handle)
+        grasp = executor.grasp(executor_observation(env, perception), handle=handle)
     except PlanningError as err:
         return RigidExecution(None, motion, failure=err.kind, message=str(err))
     targets = motion @ grasp
@@ -152,7 +153,7 @@ class _SteppedEnv:
         return out
 
 
-def _execute_trajopt(env, flow, cfg, truths, *, on_step=None, progress=None) -> RigidExecution:
+def _execute_trajopt(env, flow, cfg, perception, *, on_step=None, progress=None) -> RigidExecution:
     """The "trajopt" executor: RigidExecutor.plan on the current observation, execute_plan."""
     from physflow.plan.rigid.closed_loop import follow_cut, split_follow
     from physflow.plan.rigid.kabsch import resample_poses
@@ -163,7 +164,7 @@ def _execute_trajopt(env, flow, cfg, truths, *, on_step=None, progress=None) -> 
     u = env.unwrapped
     executor = rigid_executor(u.robot_uids, cfg)
     hold = executor.settings.hold_steps
-    seen = executor_observation(env, truths)
+    seen = executor_observation(env, perception)
     try:
         plan = executor.plan(seen, flow)
     except PlanningError as err:
@@ -204,11 +205,11 @@ def _execute_trajopt(env, flow, cfg, truths, *, on_step=None, progress=None) -> 
     def on_phase_end(p, name):
         new = None
         if name == "close" and r.replan_after_grasp:
-            new = _replan_after_grasp(env, executor, p, seen, truths)
+            new = _replan_after_grasp(env, executor, p, seen, perception)
             if new is not None and checkpoint is not None:
                 new = split_follow(new, checkpoint, hold)
         elif name == "follow" and checkpoint is not None:
-            new = _replan_rest(env, executor, p, seen, truths)
+            new = _replan_rest(env, executor, p, seen, perception)
         if new is not None:
             follow_of(new)
             result.ee_targets = new.ee_targets
@@ -228,7 +229,7 @@ def _execute_trajopt(env, flow, cfg, truths, *, on_step=None, progress=None) -> 
         track["total"] = sum(len(s.q) for s in plan.segments)
         settle = 1  # execute_plan ends with an open-gripper settle phase; keep it to one step
     elif getattr(u, "object_at_rest", None) is not None:
-        if truths.use("object_at_rest"):
+        if perception.truths.use("object_at_rest"):
             at_rest = u.object_at_rest
         else:
             settle = MAX_SETTLE_STEPS
@@ -243,13 +244,13 @@ def _execute_trajopt(env, flow, cfg, truths, *, on_step=None, progress=None) -> 
     return result
 
 
-def _replan_after_grasp(env, executor, plan, seen, truths):
+def _replan_after_grasp(env, executor, plan, seen, perception):
     """The plan's follow re-planned for the object's shift while the jaws closed, seen by the
     camera (``RigidExecutor.replan_after_grasp``); None to keep the plan (see ``_replan``)."""
-    return _replan(env, seen, np.eye(4), lambda shift: executor.replan_after_grasp(plan, shift), truths)
+    return _replan(env, seen, np.eye(4), lambda shift: executor.replan_after_grasp(plan, shift), perception)
 
 
-def _replan_rest(env, executor, plan, seen, truths):
+def _replan_rest(env, executor, plan, seen, perception):
     """At the follow's checkpoint (``rigid.checkpoint_at``): the rest re-planned for the object's
     offset from the flow's pose there, seen by the camera (``RigidExecutor.replan_rest``); None
     to keep the plan (see ``_replan``)."""
@@ -258,10 +259,10 @@ def _replan_rest(env, executor, plan, seen, truths):
 
     cut = follow_cut(plan, executor.settings.hold_steps)
     expected = resample_poses(plan.object_poses, len(plan.segment("follow").result.q))[cut - 1]
-    return _replan(env, seen, expected, lambda error: executor.replan_rest(plan, error), truths)
+    return _replan(env, seen, expected, lambda error: executor.replan_rest(plan, error), perception)
 
 
-def _replan(env, seen, expected: np.ndarray, replan, truths):
+def _replan(env, seen, expected: np.ndarray, replan, perception):
     """``replan(error)`` for the object's offset from ``expected`` that the camera sees now
     (``physflow.plan.rigid.closed_loop.observed_offset``), or None to keep the plan: no
     plausible offset, or the re-plan is infeasible."""
@@ -269,7 +270,7 @@ def _replan(env, seen, expected: np.ndarray, replan, truths):
     from physflow.plan.types import PlanningError
     from physflow.run.observe import executor_observation
 
-    error = observed_offset(seen, executor_observation(env, truths), expected)
+    error = observed_offset(seen, executor_observation(env, perception), expected)
     if error is None:
         return None
     try:

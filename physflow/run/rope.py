@@ -53,11 +53,11 @@ def pulled_end(targets, positions: np.ndarray, span: int | None = None) -> int:
     return 0 if ends[0] @ shift >= ends[1] @ shift else count - 1
 
 
-def execute_rope(env, flow, cfg, truths, *, on_step=None, progress=None):
+def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     """Closed-loop MPC of the env's rope toward ``flow``; returns (ExecutionLog, plant).
 
-    truths: the run's ``physflow.run.oracle.Truths``: the MPC observes the rope's true particles
-    (``rope_particles``) over the task's table (``table_height``).
+    perception: the run's ``physflow.run.perception.Perception``: the MPC observes the rope's
+    true particles (``rope_particles``) over the task's table (``table_height``).
 
     The rope is held by the end the flow moves more (``pulled_end``); ``log.particles_held`` is 0
     when the gripper closed on none. progress: an optional callable ``(done_steps, total_steps)``.
@@ -68,8 +68,8 @@ def execute_rope(env, flow, cfg, truths, *, on_step=None, progress=None):
 
     u = env.unwrapped
     d = cfg.deformable
-    truths.require("rope_particles", "the rope MPC")
-    truths.require("table_height", "the rope MPC")
+    perception.truths.require("rope_particles", "the rope MPC")
+    perception.truths.require("table_height", "the rope MPC")
     plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step)
     obs = plant.observe()
     builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()))

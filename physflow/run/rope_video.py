@@ -99,7 +99,7 @@ def video_source(env, cfg, keyframes=None, truths=None):
 
     truths = Truths.from_config(cfg) if truths is None else truths
     spec = env.unwrapped.task_spec()
-    truths.require("robot_hidden", "the imagined video")
+    show_robot = not truths.use("robot_hidden")
     motions = None
     if spec.object_kind != "deformable" or cfg.flow.rope_motion != "one_end":
         truths.require("video_goal", "the imagined video")
@@ -110,4 +110,4 @@ def video_source(env, cfg, keyframes=None, truths=None):
             return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed)
     return ImaginedTaskVideoSource(env, frame_count=cfg.flow.frame_count, fps=cfg.flow.fps,
                                    count=cfg.flow.candidates, implausible=tuple(cfg.flow.implausible),
-                                   keyframes=keyframes, seed=cfg.seed, motions=motions)
+                                   keyframes=keyframes, seed=cfg.seed, motions=motions, show_robot=show_robot)

@@ -103,7 +103,7 @@ def flow_generator(cfg, source, image_dir: Path | None = None, truths=None):
                          image_dir=image_dir)
 
 
-def _generate_flow(env, cfg, frame, truths, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
+def _generate_flow(env, cfg, frame, perception, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
     """(FlowResult or None, selected flow or None, failure class or None, message)."""
     from physflow.flow.types import FlowFormatError, ObjectFlow
     from physflow.run.flow_request import flow_request
@@ -115,11 +115,11 @@ def _generate_flow(env, cfg, frame, truths, image_dir: Path, timer: _Timer, show
         return None, flow, None, f"flow from {cfg.flow.file}"
     if keyframes is None and cfg.goal.keyframes is not None:
         keyframes = np.load(cfg.goal.keyframes)
-    source = video_source(env, cfg, keyframes, truths)
+    source = video_source(env, cfg, keyframes, perception.truths)
     bar = _bar(show, cfg.flow.candidates + len(cfg.flow.implausible), "flow candidates")
-    generator = flow_generator(cfg, source, image_dir, truths)
+    generator = flow_generator(cfg, source, image_dir, perception.truths)
     try:
-        result = generator.generate(flow_request(env, frame, truths), on_candidate=lambda _: bar.update(1))
+        result = generator.generate(flow_request(frame, perception), on_candidate=lambda _: bar.update(1))
     except FlowFormatError as err:
         return None, None, "tracking", str(err)
     finally:
@@ -154,7 +154,7 @@ def _scene_cloud(frame, max_points: int = 20000, seed: int = 0):
     return ScenePointCloud(pts, cols) if len(pts) else None
 
 
-def _execute(env, flow, cfg, truths, recorder, timer, show):
+def _execute(env, flow, cfg, perception, recorder, timer, show):
     """(execution details dict, plot series dict, failure class or None, message)."""
     kind = env.unwrapped.task_spec().object_kind
     if kind == "deformable":
@@ -162,7 +162,7 @@ def _execute(env, flow, cfg, truths, recorder, timer, show):
 
         bar = _bar(show, cfg.deformable.max_steps, "MPC steps")
         with timer("execute"):
-            log, plant = execute_rope(env, flow, cfg, truths, on_step=recorder,
+            log, plant = execute_rope(env, flow, cfg, perception, on_step=recorder,
                                       progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
         bar.close()
         held = log.particles_held
@@ -182,7 +182,7 @@ def _execute(env, flow, cfg, truths, recorder, timer, show):
 
     bar = _bar(show, flow.frame_count, "tracking waypoints")
     with timer("execute"):
-        ex = execute_rigid(env, flow, cfg, truths, on_step=recorder,
+        ex = execute_rigid(env, flow, cfg, perception, on_step=recorder,
                            progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
     bar.close()
     detail = {"grasp_found": ex.grasp is not None, "object_lag_m": None if np.isnan(ex.object_lag) else ex.object_lag,
@@ -203,7 +203,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
     """
     from physflow.run.oracle import Truths
     from physflow.run.outputs import StepRecorder, plot_series, write_video
-    from physflow.tasks.camera import read_camera
+    from physflow.run.perception import Perception
 
     final = Path(out_dir) if out_dir is not None else run_folder(cfg)
     final.parent.mkdir(parents=True, exist_ok=True)
@@ -220,14 +220,14 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
             env.reset(seed=cfg.seed)
         u = env.unwrapped
         with timer("observe"):
-            spec = u.task_spec()
-            frame = read_camera(env, spec.camera_name)
+            perception = Perception(env, cfg, truths)
+            frame = perception.observe()
         recorder = StepRecorder(cfg.execution.video, cfg.execution.video_every)
-        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, truths, tmp / "images", timer,
+        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, perception, tmp / "images", timer,
                                                                show_progress, keyframes)
         detail, plots = {}, {}
         if flow is not None and failure in (None, "video"):
-            detail, plots, exec_failure, exec_message = _execute(env, flow, cfg, truths, recorder, timer,
+            detail, plots, exec_failure, exec_message = _execute(env, flow, cfg, perception, recorder, timer,
                                                                  show_progress)
             if failure is None:
                 failure, message = exec_failure, exec_message
