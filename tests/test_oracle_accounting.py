@@ -59,3 +59,12 @@ def test_a_switch_off_without_a_perceived_replacement_fails_at_load(tmp_path):
 def test_shipped_configs_load_with_their_oracles():
     for f in sorted(CONFIG_DIR.glob("*.yaml")):
         assert isinstance(load_config(f).oracle, OracleConfig)
+
+
+def test_grounding_without_labels_needs_a_described_object(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text("task: PhysflowPlaceCup-v1\noracle: {grounding: false, table_height: false}\n")
+    assert load_config(path).oracle.grounding is False
+    path.write_text("task: PhysflowOpenDrawer-v1\noracle: {grounding: false}\n")
+    with pytest.raises(ConfigError, match=r"oracle.grounding: cannot be off for PhysflowOpenDrawer-v1"):
+        load_config(path)

@@ -83,6 +83,12 @@ def test_self_mask_of_a_box_robot_seen_face_on(tmp_path):
     assert abs(np.nonzero(moved)[1].mean() - xs.mean() - 400.0 * 0.1 / 0.9) < 1.5
     wider = RobotSelfMask(str(path), dilate_px=3).mask({"slide": 0.0}, base, K, world_to_cam, (240, 320))
     assert wider.sum() > mask.sum() and (wider | mask).sum() == wider.sum()
+    # seen through: the camera sees the box's face (0.9 m) there; something at 0.5 m hides it
+    seen = np.full((240, 320), 2.0)
+    seen[mask] = 0.9
+    seen[:, :160] = np.where(mask[:, :160], 0.5, 2.0)
+    visible = mask_of.mask({"slide": 0.0}, base, K, world_to_cam, (240, 320), depth=seen)
+    assert np.array_equal(visible, mask & (np.arange(320) >= 160)[None])
 
 
 @pytest.mark.render

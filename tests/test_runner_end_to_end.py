@@ -55,8 +55,8 @@ def _run(tmp_path: Path, text: str) -> tuple[dict, Path]:
 @pytest.mark.slow
 def test_run_rope_task_end_to_end(tmp_path):
     results, out = _run(tmp_path, TINY_ROPE)
-    assert results["privileged"] == ["grounding", "robot_hidden", "sensor_depth", "video_depth", "selector_goal",
-                                     "table_height", "rope_particles"]
+    assert results["privileged"] == ["grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth",
+                                     "selector_goal", "table_height", "rope_particles"]
     assert results["execution"]["particles_held"] > 0
     assert results["execution"]["mpc_steps"] == 5
     assert (out / "video.mp4").stat().st_size > 0
@@ -80,8 +80,8 @@ def test_run_rope_task_end_to_end(tmp_path):
 @pytest.mark.slow
 def test_run_rigid_task_end_to_end(tmp_path):
     results, out = _run(tmp_path, TINY_CUP)
-    assert results["privileged"] == ["grounding", "robot_hidden", "sensor_depth", "video_depth", "video_goal",
-                                     "selector_goal", "obstacles", "table_height", "object_at_rest"]
+    assert results["privileged"] == ["grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth",
+                                     "video_goal", "selector_goal", "obstacles", "table_height", "object_at_rest"]
     m = results["metrics"]
     assert results["execution"]["grasp_found"]
     within = m["xy_offset"] <= 0.02 and m["tilt"] <= np.deg2rad(10) and m["base_height_error"] <= 0.01

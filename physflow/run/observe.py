@@ -27,11 +27,11 @@ def tcp_pose(env) -> np.ndarray:
     return _np(u.agent.tcp.pose.to_transformation_matrix())[0].astype(np.float64)
 
 
-def executor_observation(env, perception=None) -> ExecutorObservation:
+def executor_observation(env, perception=None, near: np.ndarray | None = None) -> ExecutorObservation:
     """Read a physflow task env now: the robot's camera, the object's mask, the collision world,
     the table and the robot's joints, as ``perception`` (the run's ``physflow.run.perception.
     Perception``) gives them. None: every oracle on (tests and benchmarks of the executors on
-    true observations)."""
+    true observations). near: (3,) [m] where the object is expected (a re-observation)."""
     from physflow.run.perception import Perception
 
     u = getattr(env, "unwrapped", env)
@@ -44,7 +44,7 @@ def executor_observation(env, perception=None) -> ExecutorObservation:
     view = perception.observe()
     desc = u.robot_description()
     return ExecutorObservation(
-        depth=view.depth.astype(np.float64), object_mask=perception.object_mask(view), K=view.K,
+        depth=view.depth.astype(np.float64), object_mask=perception.object_mask(view, near), K=view.K,
         cam_to_world=view.cam_to_world, robot_qpos=dict(zip(desc.qpos_joint_names, robot_qpos(env).tolist())),
         robot_base=u.robot_base_pose().matrix(), obstacles=perception.obstacles(view),
         table_height=perception.table_height(view),

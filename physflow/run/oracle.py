@@ -24,7 +24,9 @@ from __future__ import annotations
 TRUTHS = {
     "grounding": "the renderer's segmentation of the object: observed frame, every imagined frame, "
                  "the executors' object cloud",
-    "robot_hidden": "the camera (observations and imagined videos) renders without the robot",
+    "robot_hidden": "the robot's camera renders without the robot",
+    "video_robot_hidden": "the imagined video renders without the robot: the robot's pixels in the frame the "
+                          "video model is given are filled in with what is truly behind them",
     "sensor_depth": "the observed depth is the renderer's exact depth (no sensor noise, holes or quantisation)",
     "video_depth": "the imagined video's depth is its rendered depth times one global factor",
     "video_goal": "the imagined video is conditioned on the true goal (rigid goal and via poses, the "
@@ -88,15 +90,20 @@ class Truths:
 def _perceived_paths() -> dict:
     """truth -> predicate(cfg): whether a run of ``cfg`` with the switch off has a perceived
     replacement for it (or never reads it)."""
+    from physflow.run.targets import TASK_OBJECTS
     from physflow.tasks import ROPE_TASK_ID
 
     drawer = "PhysflowOpenDrawer-v1"
     return {
+        "grounding": lambda cfg: cfg.task in TASK_OBJECTS,  # the task states its object's size and colour
+        "table_height": lambda cfg: cfg.task != ROPE_TASK_ID,  # the observed plane
         "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
         "rope_particles": lambda cfg: cfg.task != ROPE_TASK_ID,
         "object_at_rest": lambda cfg: True,  # the released object is given the whole settle time
         "robot_hidden": lambda cfg: True,  # the robot in view, its pixels from its kinematics
+        "video_robot_hidden": lambda cfg: True,  # the video shows the robot standing still (tracks suffer)
         "sensor_depth": lambda cfg: True,  # StereoDepthNoise
+        "video_depth": lambda cfg: True,  # MonocularDepthModel (flow.calibration: affine removes its errors)
     }
 
 

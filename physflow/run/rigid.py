@@ -270,7 +270,11 @@ def _replan(env, seen, expected: np.ndarray, replan, perception):
     from physflow.plan.types import PlanningError
     from physflow.run.observe import executor_observation
 
-    error = observed_offset(seen, executor_observation(env, perception), expected)
+    from physflow.plan.rigid.grasp import object_points_from_depth
+
+    start = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world).mean(axis=0)
+    near = expected[:3, :3] @ start + expected[:3, 3]  # where the held object should be seen now
+    error = observed_offset(seen, executor_observation(env, perception, near), expected)
     if error is None:
         return None
     try:

@@ -87,13 +87,14 @@ class RobotCamera:
         self.noise = noise if noise is not None else StereoDepthNoise(seed=seed)
         self.self_mask = RobotSelfMask(self.u.robot_description().urdf_path, dilate_px=self_mask_margin)
 
-    def robot_pixels(self, K: np.ndarray, world_to_cam: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-        """(H, W) bool: the robot's pixels from its joint values and base pose now."""
+    def robot_pixels(self, K: np.ndarray, world_to_cam: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """(H, W) bool: the robot's pixels from its joint values and base pose now, where the
+        observed ``depth`` (H, W) [m] does not see something nearer."""
         from physflow.run.observe import robot_qpos
 
         desc = self.u.robot_description()
         qpos = dict(zip(desc.qpos_joint_names, robot_qpos(self.u)))
-        return self.self_mask.mask(qpos, self.u.robot_base_pose().matrix(), K, world_to_cam, shape)
+        return self.self_mask.mask(qpos, self.u.robot_base_pose().matrix(), K, world_to_cam, depth.shape, depth)
 
     def observe(self) -> RobotView:
         """Read the camera now."""
@@ -112,7 +113,7 @@ class RobotCamera:
             depth = self.noise.apply(depth, frame.K)
         robot = np.zeros(depth.shape, bool)
         if not hidden:
-            robot = self.robot_pixels(frame.K, frame.world_to_cam, depth.shape)
+            robot = self.robot_pixels(frame.K, frame.world_to_cam, depth)
             depth = np.where(robot, 0.0, depth).astype(np.float32)
         segmentation = frame.segmentation if self.truths.use("grounding") else None
         return RobotView(self.name, frame.rgb, depth, frame.K, frame.world_to_cam, frame.cam_to_world, robot,

@@ -99,7 +99,7 @@ def video_source(env, cfg, keyframes=None, truths=None):
 
     truths = Truths.from_config(cfg) if truths is None else truths
     spec = env.unwrapped.task_spec()
-    show_robot = not truths.use("robot_hidden")
+    show_robot = not truths.use("video_robot_hidden")
     motions = None
     if spec.object_kind != "deformable" or cfg.flow.rope_motion != "one_end":
         truths.require("video_goal", "the imagined video")

@@ -54,26 +54,36 @@ class RobotSelfMask:
         return tris @ base[:3, :3].T + base[:3, 3]
 
     def mask(self, qpos: dict, base_pose: np.ndarray, K: np.ndarray, world_to_cam: np.ndarray,
-             shape: tuple[int, int]) -> np.ndarray:
+             shape: tuple[int, int], depth: np.ndarray | None = None, depth_tolerance: float = 0.02) -> np.ndarray:
         """(H, W) bool: the pixels the robot covers (OpenCV camera ``world_to_cam`` (4, 4), K (3, 3)
-        with SAPIEN's pixel-centre convention: pixel (u, v) spans [u, u + 1))."""
+        with SAPIEN's pixel-centre convention: pixel (u, v) spans [u, u + 1)).
+
+        depth: the observed depth (H, W) [m] (0 = no return): a pixel then counts only where
+        what the camera saw is not nearer than the robot's body there by more than
+        ``depth_tolerance`` [m] (the robot behind an object does not hide it).
+        """
         import cv2
 
         h, w = shape
         tris = self.triangles_world(qpos, base_pose).reshape(-1, 3)
         e = np.asarray(world_to_cam, float)
-        cam = tris @ e[:3, :3].T + e[:3, 3]
-        z = cam[:, 2].reshape(-1, 3)
-        front = (z > 0.02).all(axis=1)  # triangles crossing the camera plane are left out
-        cam = cam.reshape(-1, 3, 3)[front]
+        cam = (tris @ e[:3, :3].T + e[:3, 3]).reshape(-1, 3, 3)
+        front = (cam[..., 2] > 0.02).all(axis=1)  # triangles crossing the camera plane are left out
+        cam = cam[front]
         uv = np.stack([K[0, 0] * cam[..., 0] / cam[..., 2] + K[0, 2],
                        K[1, 1] * cam[..., 1] / cam[..., 2] + K[1, 2]], axis=-1) - 0.5
-        out = np.zeros((h, w), np.uint8)
         inside = ((uv[..., 0] > -w) & (uv[..., 0] < 2 * w) & (uv[..., 1] > -h) & (uv[..., 1] < 2 * h)).all(axis=1)
-        # one triangle at a time: fillPoly fills a list of overlapping polygons even-odd
-        for tri in np.round(uv[inside] * 16).astype(np.int32):  # 4 fractional bits
-            cv2.fillConvexPoly(out, tri, 1, lineType=cv2.LINE_8, shift=4)
-        if self.dilate_px > 0:
+        uv, near = uv[inside], cam[inside][..., 2].min(axis=1)
+        # painter's order, far to near: each pixel keeps the nearest depth of the triangles over it
+        # (one triangle at a time: fillPoly fills a list of overlapping polygons even-odd)
+        zbuf = np.full((h, w), np.inf, np.float32)
+        for k in np.argsort(-near):
+            cv2.fillConvexPoly(zbuf, np.round(uv[k] * 16).astype(np.int32), float(near[k]), lineType=cv2.LINE_8,
+                               shift=4)
+        if self.dilate_px > 0:  # the margin takes the nearest body depth around it
             size = 2 * self.dilate_px + 1
-            out = cv2.dilate(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
-        return out.astype(bool)
+            zbuf = cv2.erode(zbuf, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+        out = np.isfinite(zbuf)
+        if depth is not None:
+            out &= (depth <= 0) | (depth >= zbuf - depth_tolerance)
+        return out

@@ -1,0 +1,42 @@
+"""What each task states about its object and its target: name, rough size, colour.
+
+This is the knowledge a user gives with the instruction ("the blue cup, about 7 cm wide and
+9 cm tall, onto the saucer"): constants of the task's objects (``physflow.tasks.objects``),
+never a pose or anything of an episode. Grounding (``physflow.flow.object_choice``) matches the
+observed clusters against it. Sizes: footprint long side, short side, height [m].
+"""
+
+from __future__ import annotations
+
+from physflow.flow.object_choice import ObjectDescription
+from physflow.tasks.objects import BLOCK_HALF, BOARD, CUP, MUG, POT, RACK, SAUCER
+
+
+def _cup(colour) -> ObjectDescription:
+    d = 2 * CUP["r_out"]
+    return ObjectDescription("cup", (d, d, CUP["height"]), colour)
+
+
+# task id -> (the object to move, the target it is moved relative to)
+TASK_OBJECTS = {
+    "PhysflowPlaceCup-v1": (_cup((0.15, 0.45, 0.85)),
+                            ObjectDescription("saucer", (2 * SAUCER["radius"],) * 2 + (SAUCER["height"],),
+                                              (0.85, 0.57, 0.55))),
+    "PhysflowWaterPlant-v1": (_cup((0.9, 0.9, 0.92)),
+                              ObjectDescription("pot", (2 * POT["r_out"],) * 2 + (POT["height"] + 0.05,),
+                                                (0.6, 0.4, 0.2))),
+    "PhysflowInsertBlock-v1": (ObjectDescription("block", (2 * BLOCK_HALF[0], 2 * BLOCK_HALF[1], 2 * BLOCK_HALF[2]),
+                                                 (0.52, 0.52, 0.42)),
+                               ObjectDescription("board", (2 * BOARD["half"],) * 2 + (BOARD["height"],),
+                                                 (0.35, 0.6, 0.4))),
+    "PhysflowHangMug-v1": (ObjectDescription("mug", (2 * MUG["r_out"] + MUG["handle_major"], 2 * MUG["r_out"],
+                                                     MUG["height"]), (0.85, 0.35, 0.2)),
+                           ObjectDescription("rack", (0.2, 0.14, 0.02 + RACK["post_height"]), (0.45, 0.32, 0.2))),
+}
+
+
+def task_objects(task_id: str) -> tuple[ObjectDescription, ObjectDescription]:
+    """(object, target) descriptions of ``task_id``; KeyError for a task that states none."""
+    if task_id not in TASK_OBJECTS:
+        raise KeyError(f"task_objects: {task_id} states no object description (known: {sorted(TASK_OBJECTS)})")
+    return TASK_OBJECTS[task_id]
