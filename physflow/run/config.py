@@ -66,6 +66,10 @@ class FlowConfig(_Strict):
     textured background; ``LucasKanadeTracker``'s ``mask_motion``). rope_motion: what the imagined rope video shows:
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
+    calibration: how the video's depth is anchored to the observed frame: ``median`` (one global
+    scale, median + IRLS: enough for the ``oracle.video_depth`` depth) or ``affine`` (scale,
+    shift and a scale gradient by RANSAC + IRLS, each frame aligned to the first: what the
+    monocular depth model's errors need; ``physflow.flow.calibrate``).
     """
 
     source: Literal["embedded", "file"] = "embedded"
@@ -81,6 +85,7 @@ class FlowConfig(_Strict):
     reseed: float = Field(0.0, ge=0, lt=1)
     track_mask_motion: bool = False
     rope_motion: Literal["one_end", "both_ends"] = "one_end"
+    calibration: Literal["median", "affine"] = "median"
 
 
 class RigidConfig(_Strict):
@@ -189,6 +194,7 @@ class OracleConfig(_Strict):
 
     grounding: bool = True
     robot_hidden: bool = True
+    video_robot_hidden: bool = True
     sensor_depth: bool = True
     video_depth: bool = True
     video_goal: bool = True

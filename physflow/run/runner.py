@@ -83,22 +83,35 @@ def _bar(enabled: bool, total: int, desc: str):
     return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
 
 
-def flow_generator(cfg, source, image_dir: Path | None = None, truths=None):
+def flow_generator(cfg, source, image_dir: Path | None = None, truths=None, object_mask=None):
     """The config's :class:`physflow.flow.generator.FlowGenerator` over a video ``source``;
-    ``truths``: the run's ``physflow.run.oracle.Truths`` (default: the config's switches)."""
-    from physflow.flow.depth import NoisyRenderedDepth
+    ``truths``: the run's ``physflow.run.oracle.Truths`` (default: the config's switches);
+    ``object_mask``: (H, W) bool the object on the observed first frame, which the grounding
+    carries through each video when the ``grounding`` oracle is off."""
+    from physflow.flow.calibrate import AffineDepthCalibrator, MedianScaleCalibrator
+    from physflow.flow.depth import MonocularDepthModel, NoisyRenderedDepth
     from physflow.flow.generator import FlowGenerator
     from physflow.flow.ground import SegmentationGrounder
+    from physflow.flow.mask_propagation import PropagatedMaskGrounder
     from physflow.flow.track import LucasKanadeTracker
     from physflow.run.oracle import Truths
 
     truths = Truths.from_config(cfg) if truths is None else truths
     f = cfg.flow
-    truths.require("video_depth", "the embedded depth model")
-    truths.require("grounding", "the imagined video's grounding")
-    return FlowGenerator(source, depth=NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed),
+    if truths.use("video_depth"):
+        depth = NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed)
+    else:
+        depth = MonocularDepthModel(seed=cfg.seed)
+    calibrator = MedianScaleCalibrator() if f.calibration == "median" else AffineDepthCalibrator(seed=cfg.seed)
+    if truths.use("grounding"):
+        grounder = SegmentationGrounder()
+    elif object_mask is None:
+        raise ValueError("flow_generator: grounding without the oracle needs the observed object_mask")
+    else:
+        grounder = PropagatedMaskGrounder(object_mask, depth=depth)
+    return FlowGenerator(source, depth=depth, calibrator=calibrator,
                          tracker=LucasKanadeTracker(grid=f.track_grid, reseed=f.reseed, mask_motion=f.track_mask_motion),
-                         grounder=SegmentationGrounder(), min_visible=f.min_visible,
+                         grounder=grounder, min_visible=f.min_visible,
                          min_track_frames=max(3, f.frame_count // 16) if f.reseed > 0 else None,
                          image_dir=image_dir)
 
@@ -117,9 +130,11 @@ def _generate_flow(env, cfg, frame, perception, image_dir: Path, timer: _Timer, 
         keyframes = np.load(cfg.goal.keyframes)
     source = video_source(env, cfg, keyframes, perception.truths)
     bar = _bar(show, cfg.flow.candidates + len(cfg.flow.implausible), "flow candidates")
-    generator = flow_generator(cfg, source, image_dir, perception.truths)
+    request = flow_request(frame, perception)
+    mask = None if perception.truths.switches["grounding"] else perception.object_mask(frame)
+    generator = flow_generator(cfg, source, image_dir, perception.truths, object_mask=mask)
     try:
-        result = generator.generate(flow_request(frame, perception), on_candidate=lambda _: bar.update(1))
+        result = generator.generate(request, on_candidate=lambda _: bar.update(1))
     except FlowFormatError as err:
         return None, None, "tracking", str(err)
     finally:
