@@ -169,3 +169,12 @@ def test_a_nearer_occluder_is_left_out_and_the_mask_recovers_behind_it():
     blind = propagate_mask(rgb, truth[0], None)  # without depth the disc is taken for the card
     hand = np.stack([~g & m for g, m in zip(truth, blind)])[8:19].sum()
     assert hand > 3 * np.stack([~g & m for g, m in zip(truth, masks)])[8:19].sum()
+
+
+def test_cluster_boxes_are_the_objects_boxes(scene):
+    pts, cols, labels = scene
+    clusters = object_clusters(pts, cols, table_plane(pts, seed=1))
+    board = next(c for c in clusters if labels[c.index][0] == "board")
+    centre, half = board.box(margin=0.01)
+    assert np.allclose(centre, (0.12, 0.1, TABLE_Z + 0.025), atol=0.004)
+    assert np.allclose(half, (0.11, 0.11, 0.035), atol=0.004)  # the board's half size + 1 cm

@@ -68,3 +68,12 @@ def test_grounding_without_labels_needs_a_described_object(tmp_path):
     path.write_text("task: PhysflowOpenDrawer-v1\noracle: {grounding: false}\n")
     with pytest.raises(ConfigError, match=r"oracle.grounding: cannot be off for PhysflowOpenDrawer-v1"):
         load_config(path)
+
+
+def test_goal_oracles_off_need_a_goal_stated_relative_to_a_target(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text("task: PhysflowInsertBlock-v1\noracle: {video_goal: false, selector_goal: false, obstacles: false}\n")
+    assert not load_config(path).oracle.video_goal
+    path.write_text("task: PhysflowHangMug-v1\noracle: {selector_goal: false}\n")
+    with pytest.raises(ConfigError, match=r"oracle.selector_goal: cannot be off for PhysflowHangMug-v1"):
+        load_config(path)

@@ -57,8 +57,10 @@ class Cluster:
         return np.r_[self.footprint_size, self.top - self.bottom]
 
     def box(self, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """World AABB (centre (3,), half size (3,)) of the points, grown by ``margin`` [m]."""
+        """World AABB (centre (3,), half size (3,)) of the points down to the table under them
+        (``bottom``: the points a few mm above it are not clustered), grown by ``margin`` [m]."""
         lo, hi = self.points.min(axis=0) - margin, self.points.max(axis=0) + margin
+        lo[2] = min(lo[2], self.bottom - margin)
         return (lo + hi) / 2, (hi - lo) / 2
 
 

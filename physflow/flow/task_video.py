@@ -49,17 +49,20 @@ class ImaginedTaskVideoSource:
             task's own (e.g. the rope pulled by one end, ``physflow.run.rope_video``).
         show_robot: render the robot too, standing where it stands (a video model conditioned
             on the robot's camera image sees it); False hides it.
+        segmentation: hand the renderer's labels on with each video (for label-based grounding);
+            False: the videos carry none, like a video model's.
     """
 
     def __init__(self, env, *, frame_count: int = DEFAULT_FRAME_COUNT, fps: float = DEFAULT_FPS,
                  count: int = 4, implausible: tuple[str, ...] = (), keyframes=None, seed: int = 0,
-                 motions: Callable[[], list[CandidateMotion]] | None = None, show_robot: bool = False) -> None:
+                 motions: Callable[[], list[CandidateMotion]] | None = None, show_robot: bool = False,
+                 segmentation: bool = True) -> None:
         self.env = getattr(env, "unwrapped", env)
         self.spec = self.env.task_spec()
         self.frame_count, self.fps, self.count = int(frame_count), float(fps), int(count)
         self.implausible, self.keyframes, self.seed = tuple(implausible), keyframes, int(seed)
         self._motions = motions
-        self.show_robot = bool(show_robot)
+        self.show_robot, self.segmentation = bool(show_robot), bool(segmentation)
 
     def motions(self) -> list[CandidateMotion]:
         """The candidate motions to render: natural variations, then the implausible kinds."""
@@ -122,8 +125,8 @@ class ImaginedTaskVideoSource:
         return RGBDVideo(
             rgb=np.stack([f.rgb for f in frames]), depth=np.stack([f.depth for f in frames]),
             intrinsics=opencv_intrinsics(first.K), world_to_camera=first.world_to_cam, fps=self.fps,
-            segmentation=np.stack([f.segmentation for f in frames]),
-            segment_ids={spec.object_name: tuple(spec.segmentation_ids)},
+            segmentation=np.stack([f.segmentation for f in frames]) if self.segmentation else None,
+            segment_ids={spec.object_name: tuple(spec.segmentation_ids)} if self.segmentation else {},
             object_poses=poses, particles=particles,
         )
 

@@ -67,9 +67,10 @@ class FlowConfig(_Strict):
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
     calibration: how the video's depth is anchored to the observed frame: ``median`` (one global
-    scale, median + IRLS: enough for the ``oracle.video_depth`` depth) or ``affine`` (scale,
-    shift and a scale gradient by RANSAC + IRLS, each frame aligned to the first: what the
-    monocular depth model's errors need; ``physflow.flow.calibrate``).
+    scale, median + IRLS: enough for the ``oracle.video_depth`` depth) or ``affine`` (scale and
+    shift by RANSAC + IRLS, each frame aligned to the first: what the monocular depth model's
+    errors need; ``physflow.flow.calibrate.AffineDepthCalibrator``; its scale gradient is left
+    out: on a table seen at an angle it trades off against the shift and misplaces lifted objects).
     """
 
     source: Literal["embedded", "file"] = "embedded"

@@ -2,9 +2,10 @@
 
 Built from the run's first ``RobotView`` and its ``Perception``: the object's points come from
 its grounded mask, the calibration's reference is the observed depth without the robot's own
-pixels. The target region (where the selector wants the object to end up) is, with the
-``selector_goal`` oracle, the observed object moved to the true goal (rigid: goal pose;
-drawer: goal opening) or the rope's goal particles.
+pixels. The target region (where the selector wants the object to end up) is the observed
+object moved to the goal the task states relative to its perceived target
+(``physflow.run.goal_rules``); with the ``selector_goal`` oracle, moved to the true goal (rigid:
+goal pose; drawer: goal opening) or the rope's goal particles.
 """
 
 from __future__ import annotations
@@ -27,6 +28,18 @@ def oracle_target(spec, points: np.ndarray):
     return TargetRegion(target, radius=0.02)
 
 
+def perceived_target(view, perception, points: np.ndarray):
+    """The ``TargetRegion`` of the goal stated relative to the perceived target: the object's
+    observed ``points`` (M, 3) moved from its perceived pose to the goal the rule gives for it."""
+    from physflow.flow.select import TargetRegion
+    from physflow.run.goal_rules import perceived_pose
+
+    parsed = perception.parse(view)
+    start = perceived_pose(parsed.clusters[perception.object_cluster(view)], parsed.plane.z)
+    move = perception.goal_plan(view, start).goal @ np.linalg.inv(start)
+    return TargetRegion(points @ move[:3, :3].T + move[:3, 3], radius=0.02)
+
+
 def flow_request(view, perception):
     """The :class:`physflow.flow.generator.FlowRequest` of the episode seen in ``view`` (the
     run's first ``RobotView``), reading only what ``perception``'s oracle switches allow."""
@@ -34,8 +47,10 @@ def flow_request(view, perception):
 
     mask = perception.object_mask(view)
     points = view.backproject(mask)
-    perception.truths.require("selector_goal", "the selector's target")
-    target = oracle_target(perception.u.task_spec(), points)
+    if perception.truths.use("selector_goal"):
+        target = oracle_target(perception.u.task_spec(), points)
+    else:
+        target = perceived_target(view, perception, points)
     return FlowRequest(
         object_name=perception.object_name, object_kind=perception.object_kind, instruction=perception.instruction,
         reference_depth=view.depth, table_height=perception.table_height(view), reference_valid=~view.robot,

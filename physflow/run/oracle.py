@@ -90,8 +90,11 @@ class Truths:
 def _perceived_paths() -> dict:
     """truth -> predicate(cfg): whether a run of ``cfg`` with the switch off has a perceived
     replacement for it (or never reads it)."""
+    from physflow.run.goal_rules import RULES
     from physflow.run.targets import TASK_OBJECTS
     from physflow.tasks import ROPE_TASK_ID
+
+    RIGID = set(TASK_OBJECTS) | {"PhysflowCustomRigid-v1"}
 
     drawer = "PhysflowOpenDrawer-v1"
     return {
@@ -104,6 +107,9 @@ def _perceived_paths() -> dict:
         "video_robot_hidden": lambda cfg: True,  # the video shows the robot standing still (tracks suffer)
         "sensor_depth": lambda cfg: True,  # StereoDepthNoise
         "video_depth": lambda cfg: True,  # MonocularDepthModel (flow.calibration: affine removes its errors)
+        "video_goal": lambda cfg: cfg.task in RULES or (cfg.task in RIGID and cfg.goal.keyframes is not None),
+        "selector_goal": lambda cfg: cfg.task in RULES,  # the goal relative to the perceived target
+        "obstacles": lambda cfg: cfg.task in TASK_OBJECTS or cfg.task == ROPE_TASK_ID,  # observed clusters
     }
 
 

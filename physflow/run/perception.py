@@ -15,12 +15,13 @@ import numpy as np
 
 @dataclass(frozen=True)
 class SceneParse:
-    """One view parsed without labels: the table plane, the clusters above it, and the pixel
-    (u, v) of every point of the cloud they index (N, 2) int."""
+    """One view parsed without labels: the table plane, the clusters above it, the cloud they
+    index (N, 3) [m] and the pixel (u, v) of each of its points (N, 2) int."""
 
     plane: object
     clusters: list
     pixels: np.ndarray
+    points: np.ndarray
 
 
 class Perception:
@@ -41,6 +42,10 @@ class Perception:
         self.camera = RobotCamera(self.u, self.truths, seed=cfg.seed)
         spec = self.u.task_spec()  # the public part: names, kind, instruction, camera
         self.object_name, self.object_kind, self.instruction = spec.object_name, spec.object_kind, spec.instruction
+        # The embedded imaginer renders in the simulator's scene: where it draws the moved object in
+        # the first frame is where the object is (what the first frame shows). Nothing else reads it.
+        pose = getattr(self.u, "object_pose_np", None)
+        self.render_anchor = pose().matrix() if spec.object_kind == "rigid" and pose is not None else None
         self._parsed: tuple | None = None
 
     def observe(self):
@@ -63,7 +68,7 @@ class Perception:
             points = view.pixels_to_world(np.stack([u, v], axis=1), view.depth[v, u])
             plane = table_plane(points, seed=self.cfg.seed)
             self._parsed = (view, SceneParse(plane, object_clusters(points, view.rgb[valid], plane),
-                                             np.stack([u, v], axis=1)))
+                                             np.stack([u, v], axis=1), points))
         return self._parsed[1]
 
     def object_cluster(self, view, near: np.ndarray | None = None) -> int:
@@ -72,6 +77,25 @@ class Perception:
         from physflow.flow.object_choice import choose_cluster
 
         return choose_cluster(self.parse(view).clusters, self.descriptions()[0], near=near)[0]
+
+    def target_cluster(self, view):
+        """The task's target object (saucer, board, pot...) in ``view``: the cluster, other than
+        the object's, that best fits the target's description."""
+        from physflow.flow.object_choice import choose_cluster
+
+        clusters = self.parse(view).clusters
+        skip = self.object_cluster(view)
+        others = [c for i, c in enumerate(clusters) if i != skip]
+        if not others:
+            raise ValueError(f"no cluster besides the {self.object_name} to be the {self.descriptions()[1].name}")
+        return others[choose_cluster(others, self.descriptions()[1])[0]]
+
+    def goal_plan(self, view, start: np.ndarray):
+        """``physflow.run.goal_rules.RigidGoalPlan`` of the object from ``start`` (4, 4): the
+        task's goal relative to the target perceived in ``view``."""
+        from physflow.run.goal_rules import rigid_goal
+
+        return rigid_goal(self.u.TASK_ID, start, self.target_cluster(view), self.parse(view).plane.z)
 
     def object_mask(self, view, near: np.ndarray | None = None) -> np.ndarray:
         """(H, W) bool: the task's object in ``view`` (``near``: see :meth:`object_cluster`)."""
@@ -90,7 +114,18 @@ class Perception:
             return float(self.u.task_spec().table_height)
         return self.parse(view).plane.z
 
-    def obstacles(self, view) -> tuple:
-        """World AABBs ((3,) centre, (3,) half size) [m] the robot must clear."""
-        self.truths.require("obstacles", "the collision world")
-        return tuple((np.asarray(b.centre), np.asarray(b.half_size)) for b in self.u.task_spec().obstacles)
+    def obstacles(self, view, margin: float = 0.01, table_thickness: float = 0.04) -> tuple:
+        """World AABBs ((3,) centre, (3,) half size) [m] the robot must clear: without the
+        ``obstacles`` oracle, the table (the extent of the plane's points the camera saw, grown
+        by 2 cm, ``table_thickness`` deep) and every cluster but the object's, grown by
+        ``margin``."""
+        if self.truths.use("obstacles"):
+            return tuple((np.asarray(b.centre), np.asarray(b.half_size)) for b in self.u.task_spec().obstacles)
+        parsed = self.parse(view)
+        table_pts = parsed.points[parsed.plane.inliers]
+        lo, hi = table_pts[:, :2].min(axis=0) - 0.02, table_pts[:, :2].max(axis=0) + 0.02
+        z = parsed.plane.z
+        boxes = [(np.r_[(lo + hi) / 2, z - table_thickness / 2], np.r_[(hi - lo) / 2, table_thickness / 2])]
+        skip = self.object_cluster(view) if parsed.clusters else -1
+        boxes += [c.box(margin) for i, c in enumerate(parsed.clusters) if i != skip]
+        return tuple(boxes)

@@ -171,7 +171,7 @@ def _execute_trajopt(env, flow, cfg, perception, *, on_step=None, progress=None)
         return RigidExecution(None, np.zeros((0, 4, 4)), failure=err.kind, message=str(err))
     before = sum(len(s.q) for s in plan.segments[:[s.name for s in plan.segments].index("follow")])
     result = RigidExecution(np.asarray(plan.grasp.pose, float), plan.ee_targets)
-    ref0 = object_reference(u.task_spec())
+    ref0, where_now = _object_probe(u, perception, seen)
     count = [0]
     track = {}
 
@@ -192,7 +192,7 @@ def _execute_trajopt(env, flow, cfg, perception, *, on_step=None, progress=None)
             if k == n // 2:
                 motion = track["motion"]
                 expected = motion[k, :3, :3] @ ref0 + motion[k, :3, 3]
-                result.object_lag = float(np.linalg.norm(object_reference(u.task_spec()) - expected))
+                result.object_lag = float(np.linalg.norm(where_now(expected) - expected))
         count[0] += 1
         if on_step is not None:
             on_step(env)
@@ -242,6 +242,25 @@ def _execute_trajopt(env, flow, cfg, perception, *, on_step=None, progress=None)
         result.message = (f"trajopt plan executed: {done.steps} control steps, max joint error "
                           f"{done.max_joint_error:.3f}, planning {sum(plan.timings.values()):.1f} s")
     return result
+
+
+def _object_probe(u, perception, seen):
+    """(a point (3,) on the object now, ``where_now(expected (3,)) -> (3,)``: that point later)
+    for the grasp check (does the object follow the flow?). Without the ``grounding`` oracle
+    the camera finds it: the centre of the object's visible points, seen near ``expected``;
+    with it, the simulator's position (``object_reference``)."""
+    if perception.truths.switches["grounding"]:
+        return object_reference(u.task_spec()), lambda expected: object_reference(u.task_spec())
+    from physflow.plan.rigid.grasp import object_points_from_depth
+
+    start = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world).mean(axis=0)
+
+    def where_now(expected):
+        view = perception.observe()
+        points = view.backproject(perception.object_mask(view, near=expected))
+        return points.mean(axis=0) if len(points) else np.full(3, np.nan)
+
+    return start, where_now
 
 
 def _replan_after_grasp(env, executor, plan, seen, perception):

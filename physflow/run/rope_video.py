@@ -90,10 +90,13 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     return motions
 
 
-def video_source(env, cfg, keyframes=None, truths=None):
+def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=None):
     """The embedded video source of ``physflow.flow.task_video`` for this config; for the rope
-    with ``flow.rope_motion: one_end`` its motions are :func:`rope_motions`. ``truths``: the
-    run's ``physflow.run.oracle.Truths`` (default: the config's switches)."""
+    with ``flow.rope_motion: one_end`` its motions are :func:`rope_motions`; without the
+    ``video_goal`` oracle, a rigid task's motions go to the goal stated relative to the target
+    ``perception`` (the run's ``Perception``) finds in ``view`` (its first ``RobotView``;
+    ``physflow.run.goal_rules.perceived_rigid_motions``). ``truths``: the run's
+    ``physflow.run.oracle.Truths`` (default: the config's switches)."""
     from physflow.flow.task_video import ImaginedTaskVideoSource
     from physflow.run.oracle import Truths
 
@@ -101,13 +104,23 @@ def video_source(env, cfg, keyframes=None, truths=None):
     spec = env.unwrapped.task_spec()
     show_robot = not truths.use("video_robot_hidden")
     motions = None
-    if spec.object_kind != "deformable" or cfg.flow.rope_motion != "one_end":
+    if spec.object_kind == "rigid" and not truths.use("video_goal"):
+        from physflow.run.goal_rules import perceived_rigid_motions
+
+        if perception is None or view is None:
+            raise ValueError("video_source: without the video_goal oracle it needs the perception and first view")
+
+        def motions():
+            return perceived_rigid_motions(cfg, perception, view, keyframes)
+    elif spec.object_kind != "deformable" or cfg.flow.rope_motion != "one_end":
         truths.require("video_goal", "the imagined video")
     else:
         truths.require("rope_particles", "the imagined rope pull")
 
         def motions():
             return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed)
+    labels = truths.switches["grounding"]  # only the oracle's grounding reads the renderer's labels
     return ImaginedTaskVideoSource(env, frame_count=cfg.flow.frame_count, fps=cfg.flow.fps,
                                    count=cfg.flow.candidates, implausible=tuple(cfg.flow.implausible),
-                                   keyframes=keyframes, seed=cfg.seed, motions=motions, show_robot=show_robot)
+                                   keyframes=keyframes, seed=cfg.seed, motions=motions, show_robot=show_robot,
+                                   segmentation=labels)

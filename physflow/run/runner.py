@@ -38,7 +38,8 @@ def run_folder(cfg) -> Path:
 
 def make_env(cfg, **env_kwargs):
     """The config's ManiSkill env (RGB-D + segmentation, rgb render). Control: EE delta pose for
-    the rope and the ``ee`` rigid executor, joint positions for the ``trajopt`` one."""
+    the rope and the ``ee`` rigid executor, joint positions for the ``trajopt`` one. No reward is
+    computed (nothing reads it; a dense reward reads the goal every step)."""
     import gymnasium as gym
 
     import physflow.tasks.envs  # noqa: F401  (registers the envs)
@@ -48,7 +49,7 @@ def make_env(cfg, **env_kwargs):
     w, h = cfg.camera.width, cfg.camera.height
     mode = "pd_ee_delta_pose" if cfg.task == ROPE_TASK_ID else control_mode_for(cfg)
     return gym.make(cfg.task, **env_kwargs, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
-                    control_mode=mode, render_mode="rgb_array",
+                    reward_mode="none", control_mode=mode, render_mode="rgb_array",
                     sensor_configs=dict(width=w, height=h),
                     human_render_camera_configs=dict(width=cfg.execution.video_size, height=cfg.execution.video_size))
 
@@ -102,7 +103,8 @@ def flow_generator(cfg, source, image_dir: Path | None = None, truths=None, obje
         depth = NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed)
     else:
         depth = MonocularDepthModel(seed=cfg.seed)
-    calibrator = MedianScaleCalibrator() if f.calibration == "median" else AffineDepthCalibrator(seed=cfg.seed)
+    calibrator = (MedianScaleCalibrator() if f.calibration == "median"
+                  else AffineDepthCalibrator(spatial=False, seed=cfg.seed))
     if truths.use("grounding"):
         grounder = SegmentationGrounder()
     elif object_mask is None:
@@ -128,7 +130,7 @@ def _generate_flow(env, cfg, frame, perception, image_dir: Path, timer: _Timer, 
         return None, flow, None, f"flow from {cfg.flow.file}"
     if keyframes is None and cfg.goal.keyframes is not None:
         keyframes = np.load(cfg.goal.keyframes)
-    source = video_source(env, cfg, keyframes, perception.truths)
+    source = video_source(env, cfg, keyframes, perception.truths, perception, frame)
     bar = _bar(show, cfg.flow.candidates + len(cfg.flow.implausible), "flow candidates")
     request = flow_request(frame, perception)
     mask = None if perception.truths.switches["grounding"] else perception.object_mask(frame)
@@ -141,8 +143,31 @@ def _generate_flow(env, cfg, frame, perception, image_dir: Path, timer: _Timer, 
         bar.close()
         for k, v in generator.seconds.items():
             timer.seconds[f"flow_{k}"] = timer.seconds.get(f"flow_{k}", 0.0) + v
+    if not perception.truths.switches["selector_goal"]:
+        with timer("flow_select"):
+            reselect(result, request, flow_selector(cfg))
     failure, message = selection_failure(result)
     return result, result.flow, failure, message
+
+
+def flow_selector(cfg):
+    """The selector of a run without the ``selector_goal`` oracle: plausibility and the perceived
+    target (``physflow.flow.select_perceived.PerceivedSelector``)."""
+    from physflow.flow.select_perceived import PerceivedSelector
+
+    return PerceivedSelector()
+
+
+def reselect(result, request, selector) -> None:
+    """Choose ``result``'s flow again with ``selector`` (``select(flows, request)``), in place.
+    (FlowGenerator scores its candidates with its own GeometricSelector; this replaces its choice
+    and scores.)"""
+    usable = [i for i, c in enumerate(result.candidates) if c.flow is not None]
+    best, scores = selector.select([result.candidates[i].flow for i in usable], request)
+    for i, score in zip(usable, scores):
+        result.candidates[i].score = score
+    result.selected = usable[best]
+    result.flow = result.candidates[result.selected].flow
 
 
 def selection_failure(result) -> tuple[str | None, str]:
@@ -171,7 +196,7 @@ def _scene_cloud(frame, max_points: int = 20000, seed: int = 0):
 
 def _execute(env, flow, cfg, perception, recorder, timer, show):
     """(execution details dict, plot series dict, failure class or None, message)."""
-    kind = env.unwrapped.task_spec().object_kind
+    kind = perception.object_kind
     if kind == "deformable":
         from physflow.run.rope import execute_rope
 

@@ -1,0 +1,125 @@
+"""The goal a user states relative to the target object, made a pose from what the camera sees.
+
+"Put the cup on the saucer" is a goal relative to another object: the cup's base centred on the
+saucer's top. Each rule here turns such a statement into the object's goal pose and the via
+poses on the way, from the *perceived* target (a ``physflow.flow.scene_clusters.Cluster``: its
+footprint centre, yaw and top) and the pose the motion starts from, never from the simulator's
+goal. The numbers in the rules (lift heights, a pour's tilt) are the task's statement, the same
+constants the task's own goal uses (``physflow.tasks``). Poses are object-frame-to-world (4, 4);
+an object's frame has its origin at its base centre, z up (``physflow.tasks.objects``).
+
+``perceived_pose`` is where the camera puts an object: its footprint centre on the table, turned
+by its footprint's yaw.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RigidGoalPlan:
+    """goal (4, 4) and via (list of (4, 4)) poses of the object's frame, in order."""
+
+    goal: np.ndarray
+    via: list
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _pose(rotation: np.ndarray, position) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = rotation, position
+    return out
+
+
+def _yaw(rotation: np.ndarray) -> float:
+    return float(np.arctan2(rotation[1, 0], rotation[0, 0]))
+
+
+def _raised(pose: np.ndarray, dz: float) -> np.ndarray:
+    out = pose.copy()
+    out[2, 3] += dz
+    return out
+
+
+def perceived_pose(cluster, table_z: float) -> np.ndarray:
+    """(4, 4) an object's pose as the camera sees it: footprint centre at the table, footprint yaw."""
+    return _pose(_rz(cluster.footprint_yaw), np.r_[cluster.footprint_centre, table_z])
+
+
+def _place_cup(start, target, table_z):
+    from physflow.tasks.place_cup import LIFT
+
+    goal = _pose(start[:3, :3], np.r_[target.footprint_centre, target.top])  # base on the saucer's top
+    return RigidGoalPlan(goal, [_raised(start, LIFT), _raised(goal, LIFT)])
+
+
+def _insert_block(start, target, table_z):
+    from physflow.tasks.insert_block import LIFT
+    from physflow.tasks.objects import BOARD
+
+    # the square hole repeats every quarter turn: the one nearest the block's yaw
+    turns = np.round((_yaw(start[:3, :3]) - target.footprint_yaw) / (np.pi / 2))
+    yaw = target.footprint_yaw + turns * np.pi / 2
+    rotation = _rz(yaw - _yaw(start[:3, :3])) @ start[:3, :3]
+    goal = _pose(rotation, np.r_[target.footprint_centre, table_z])  # through the hole, on the table
+    above = BOARD["height"] + LIFT
+    return RigidGoalPlan(goal, [_raised(start, above), _raised(goal, above)])
+
+
+def _water_plant(start, target, table_z):
+    from physflow.tasks.objects import CUP, POT
+    from physflow.tasks.water_plant import GOAL_TILT, LIP_ABOVE_POT
+
+    pot = target.footprint_centre
+    u = pot - start[:2, 3]
+    u = np.r_[u / np.linalg.norm(u), 0.0]
+    axis = np.cross([0.0, 0.0, 1.0], u)
+    tilt = np.cos(GOAL_TILT) * np.eye(3) + np.sin(GOAL_TILT) * np.array(
+        [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]) \
+        + (1 - np.cos(GOAL_TILT)) * np.outer(axis, axis)
+    rotation = tilt @ start[:3, :3]
+    lip_local = start[:3, :3].T @ (CUP["r_out"] * u) + np.array([0.0, 0.0, CUP["height"]])  # rim towards the pot
+    lip = np.r_[pot, table_z + POT["height"] + LIP_ABOVE_POT]
+    goal = _pose(rotation, lip - rotation @ lip_local)
+    beside = np.r_[pot - u[:2] * (POT["r_out"] + CUP["r_out"] + 0.02), table_z + POT["height"] + 0.04]
+    return RigidGoalPlan(goal, [_raised(start, 0.15), _pose(start[:3, :3], beside)])
+
+
+RULES = {"PhysflowPlaceCup-v1": _place_cup, "PhysflowInsertBlock-v1": _insert_block,
+         "PhysflowWaterPlant-v1": _water_plant}
+
+
+def rigid_goal(task_id: str, start: np.ndarray, target, table_z: float) -> RigidGoalPlan:
+    """The goal and via poses of ``task_id``'s object starting at ``start`` (4, 4), relative to
+    the perceived ``target`` cluster on a table at ``table_z`` [m]. KeyError for a task with no rule."""
+    if task_id not in RULES:
+        raise KeyError(f"rigid_goal: {task_id} states no goal relative to a target (rules: {sorted(RULES)})")
+    return RULES[task_id](np.asarray(start, float), target, float(table_z))
+
+
+def perceived_rigid_motions(cfg, perception, view, keyframes=None) -> list:
+    """The embedded imaginer's ``CandidateMotion`` list conditioned on the observed frame and the
+    goal relative to the perceived target: ``cfg.flow.candidates`` natural variations and the
+    requested implausible kinds of the path from the object to the rule's goal (or through the
+    user's ``keyframes`` (M, 4, 4)). The path starts at ``perception.render_anchor``, the pose
+    the renderer draws the object at in the first frame (the embedded renderer's one read of the
+    scene, taken with the observation: what the first frame shows); where it goes comes from
+    perception only."""
+    from physflow.flow.candidates import rigid_candidates
+
+    start = perception.render_anchor
+    if keyframes is not None:
+        goal, via = np.asarray(keyframes[-1], float), []
+    else:
+        plan = perception.goal_plan(view, start)
+        goal, via = plan.goal, plan.via
+    f = cfg.flow
+    return rigid_candidates(start, goal, via, f.frame_count, count=f.candidates, implausible=tuple(f.implausible),
+                            table_height=perception.table_height(view), keyframes=keyframes, seed=cfg.seed)
