@@ -51,18 +51,20 @@ class ImaginedTaskVideoSource:
             on the robot's camera image sees it); False hides it.
         segmentation: hand the renderer's labels on with each video (for label-based grounding);
             False: the videos carry none, like a video model's.
+        overlay: called with each rendered video and its motion, returns the video to hand on
+            (e.g. a hand painted over the object, ``physflow.flow.video_flaws.paint_hand``).
     """
 
     def __init__(self, env, *, frame_count: int = DEFAULT_FRAME_COUNT, fps: float = DEFAULT_FPS,
                  count: int = 4, implausible: tuple[str, ...] = (), keyframes=None, seed: int = 0,
                  motions: Callable[[], list[CandidateMotion]] | None = None, show_robot: bool = False,
-                 segmentation: bool = True) -> None:
+                 segmentation: bool = True, overlay=None) -> None:
         self.env = getattr(env, "unwrapped", env)
         self.spec = self.env.task_spec()
         self.frame_count, self.fps, self.count = int(frame_count), float(fps), int(count)
         self.implausible, self.keyframes, self.seed = tuple(implausible), keyframes, int(seed)
         self._motions = motions
-        self.show_robot, self.segmentation = bool(show_robot), bool(segmentation)
+        self.show_robot, self.segmentation, self.overlay = bool(show_robot), bool(segmentation), overlay
 
     def motions(self) -> list[CandidateMotion]:
         """The candidate motions to render: natural variations, then the implausible kinds."""
@@ -85,7 +87,10 @@ class ImaginedTaskVideoSource:
 
     def candidates(self) -> Iterator[VideoCandidate]:
         for motion in self.motions():
-            yield VideoCandidate(motion.label, self.render(motion), motion.plausible)
+            video = self.render(motion)
+            if self.overlay is not None:
+                video = self.overlay(video, motion)
+            yield VideoCandidate(motion.label, video, motion.plausible)
 
     def render(self, motion: CandidateMotion) -> RGBDVideo:
         """Render one motion from the task's sensor camera (robot hidden unless ``show_robot``);

@@ -50,6 +50,18 @@ class GoalConfig(_Strict):
     keyframes: Optional[Path] = None
 
 
+class VideoFlawsConfig(_Strict):
+    """Flaws of generated videos the embedded imaginer gives its natural rigid candidates, seeded
+    (``physflow.flow.video_flaws``; all off by default): end_position [m] std of the end pose's
+    horizontal offset per axis, end_yaw_deg [deg] std of its turn about the vertical, wobble [m]
+    amplitude of a sideways shake on the way, hand: a hand-like occluder over the carried object."""
+
+    end_position: float = Field(0.0, ge=0, le=0.1)
+    end_yaw_deg: float = Field(0.0, ge=0, le=30)
+    wobble: float = Field(0.0, ge=0, le=0.05)
+    hand: bool = False
+
+
 class FlowConfig(_Strict):
     """Flow generation (NovaFlow's video -> depth -> calibrate -> track -> ground -> select).
 
@@ -71,6 +83,7 @@ class FlowConfig(_Strict):
     shift by RANSAC + IRLS, each frame aligned to the first: what the monocular depth model's
     errors need; ``physflow.flow.calibrate.AffineDepthCalibrator``; its scale gradient is left
     out: on a table seen at an angle it trades off against the shift and misplaces lifted objects).
+    flaws: a generated video's flaws in the imagined candidates (``VideoFlawsConfig``).
     """
 
     source: Literal["embedded", "file"] = "embedded"
@@ -87,6 +100,7 @@ class FlowConfig(_Strict):
     track_mask_motion: bool = False
     rope_motion: Literal["one_end", "both_ends"] = "one_end"
     calibration: Literal["median", "affine"] = "median"
+    flaws: VideoFlawsConfig = VideoFlawsConfig()
 
 
 class RigidConfig(_Strict):

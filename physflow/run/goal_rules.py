@@ -117,9 +117,17 @@ def perceived_rigid_motions(cfg, perception, view, keyframes=None) -> list:
     start = perception.render_anchor
     if keyframes is not None:
         goal, via = np.asarray(keyframes[-1], float), []
+        perception.conditioning = {"frame": "observed", "goal": "the user's keyframes", "keyframes": len(keyframes)}
     else:
+        target = perception.target_cluster(view)
         plan = perception.goal_plan(view, start)
         goal, via = plan.goal, plan.via
+        perception.conditioning = {
+            "frame": "observed", "goal": f"stated relative to the perceived {perception.descriptions()[1].name}",
+            "target": {"footprint_centre_m": np.round(target.footprint_centre, 4).tolist(),
+                       "footprint_size_m": np.round(target.footprint_size, 4).tolist(),
+                       "footprint_yaw_rad": round(target.footprint_yaw, 4), "top_m": round(target.top, 4)},
+            "goal_position_m": np.round(goal[:3, 3], 4).tolist(), "via_count": len(via)}
     f = cfg.flow
     return rigid_candidates(start, goal, via, f.frame_count, count=f.candidates, implausible=tuple(f.implausible),
                             table_height=perception.table_height(view), keyframes=keyframes, seed=cfg.seed)

@@ -47,6 +47,7 @@ class Perception:
         pose = getattr(self.u, "object_pose_np", None)
         self.render_anchor = pose().matrix() if spec.object_kind == "rigid" and pose is not None else None
         self._parsed: tuple | None = None
+        self.conditioning: dict | None = None  # what the imagined videos were conditioned on (results.json)
 
     def observe(self):
         """A new ``RobotView`` of the scene now."""

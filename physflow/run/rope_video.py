@@ -103,7 +103,7 @@ def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=No
     truths = Truths.from_config(cfg) if truths is None else truths
     spec = env.unwrapped.task_spec()
     show_robot = not truths.use("video_robot_hidden")
-    motions = None
+    motions, note = None, None
     if spec.object_kind == "rigid" and not truths.use("video_goal"):
         from physflow.run.goal_rules import perceived_rigid_motions
 
@@ -114,13 +114,56 @@ def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=No
             return perceived_rigid_motions(cfg, perception, view, keyframes)
     elif spec.object_kind != "deformable" or cfg.flow.rope_motion != "one_end":
         truths.require("video_goal", "the imagined video")
+        note = {"frame": "observed", "goal": "the task's true goal (oracle.video_goal)"}
     else:
         truths.require("rope_particles", "the imagined rope pull")
+        note = {"frame": "observed", "goal": "one end pulled until the rope lies straight, from its true particles "
+                                             "(oracle.rope_particles)"}
 
         def motions():
             return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed)
+    if perception is not None and note is not None:  # (the perceived goal records its own)
+        perception.conditioning = note
     labels = truths.switches["grounding"]  # only the oracle's grounding reads the renderer's labels
-    return ImaginedTaskVideoSource(env, frame_count=cfg.flow.frame_count, fps=cfg.flow.fps,
-                                   count=cfg.flow.candidates, implausible=tuple(cfg.flow.implausible),
-                                   keyframes=keyframes, seed=cfg.seed, motions=motions, show_robot=show_robot,
-                                   segmentation=labels)
+
+    def source(motions, overlay=None):
+        return ImaginedTaskVideoSource(env, frame_count=cfg.flow.frame_count, fps=cfg.flow.fps,
+                                       count=cfg.flow.candidates, implausible=tuple(cfg.flow.implausible),
+                                       keyframes=keyframes, seed=cfg.seed, motions=motions, show_robot=show_robot,
+                                       segmentation=labels, overlay=overlay)
+
+    fl = cfg.flow.flaws
+    if spec.object_kind != "rigid" or not (fl.end_position or fl.end_yaw_deg or fl.wobble or fl.hand):
+        return source(motions)
+    flawed = flawed_motions(source(motions).motions(), fl, cfg.seed)
+    return source(lambda: flawed, hand_overlay(cfg.seed) if fl.hand else None)
+
+
+def flawed_motions(motions, flaws, seed: int) -> list:
+    """The natural rigid candidates of ``motions`` with a generated video's flaws (``flaws``: a
+    ``VideoFlawsConfig``; ``physflow.flow.video_flaws.flawed_poses``), each seeded apart; the
+    implausible ones as they are."""
+    from dataclasses import replace
+
+    from physflow.flow.video_flaws import flawed_poses
+
+    out = []
+    for i, m in enumerate(motions):
+        if m.plausible and m.object_poses is not None:
+            rng = np.random.default_rng([seed, 7919, i])
+            m = replace(m, object_poses=flawed_poses(m.object_poses, rng, end_position=flaws.end_position,
+                                                     end_yaw=np.deg2rad(flaws.end_yaw_deg), wobble=flaws.wobble))
+        out.append(m)
+    return out
+
+
+def hand_overlay(seed: int):
+    """``ImaginedTaskVideoSource`` overlay: a hand painted over the carried object (seeded)."""
+    from physflow.flow.video_flaws import paint_hand
+
+    def overlay(video, motion):
+        if motion.object_poses is None:
+            return video
+        return paint_hand(video, motion.object_poses, np.random.default_rng([seed, 104729, len(motion.label)]))
+
+    return overlay

@@ -303,7 +303,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                      "checks": None if c.score is None else list(c.score.reasons) or "passed"}
                     for c in flow_result.candidates],
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
-                "privileged": truths.used,
+                "privileged": truths.used, "conditioning": perception.conditioning,
             }
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
         results["seconds"]["write"] = round(timer.seconds["write"], 3)
