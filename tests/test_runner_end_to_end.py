@@ -94,6 +94,8 @@ def _run(tmp_path: Path, text: str) -> tuple[dict, Path]:
 def test_run_rope_task_end_to_end(tmp_path):
     results, out = _run(tmp_path, ROPE)
     assert results["success"], results["message"]
+    assert results["privileged"] == ["grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth",
+                                     "selector_goal", "table_height", "rope_particles"]
     assert results["execution"]["particles_held"] > 0
     assert results["execution"]["mpc_steps"] >= 10
     assert (out / "video.mp4").stat().st_size > 0
@@ -124,6 +126,8 @@ def cup_run(tmp_path_factory):
 @pytest.mark.slow
 def test_run_rigid_task_end_to_end(cup_run):
     results, out = cup_run
+    assert results["privileged"] == ["grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth",
+                                     "video_goal", "selector_goal", "obstacles", "table_height", "object_at_rest"]
     m = results["metrics"]
     assert results["success"], results["message"]
     assert results["execution"]["grasp_found"]

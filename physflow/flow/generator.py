@@ -77,7 +77,7 @@ class FlowResult:
     """The selected flow, every candidate, seconds per stage (summed over candidates), images
     (``candidate_<i>.png``, captioned with the selector's verdict and cost, ``candidate_caption``).
 
-    selection: how the selector decided: ``method`` (``geometric`` / ``vlm``), ``choice`` (the
+    selection: how the selector decided: ``method`` (``geometric`` / ``perceived`` / ``vlm``), ``choice`` (the
     selected candidate's index), ``reason``, ``fallback`` (why a VLM did not decide, or None).
     """
 

@@ -53,7 +53,7 @@ class Selection(tuple):
     """A selector's verdict: unpacks as ``(best index, scores)``; says how it was reached.
 
     Attributes: ``index`` (into the flows given), ``scores`` (one :class:`PlausibilityScore`
-    per flow), ``method`` (``"geometric"`` or ``"vlm"``: who decided), ``reason`` (the VLM's own
+    per flow), ``method`` (``"geometric"``, ``"perceived"`` or ``"vlm"``: who decided), ``reason`` (the VLM's own
     words, or the geometric verdict), ``fallback`` (why the VLM did not decide, or None).
     A tuple of two with attributes, as ``os.stat_result``: ``best, scores = selector.select(...)``.
     """

@@ -47,16 +47,24 @@ class ImaginedTaskVideoSource:
         seed: seed of the variations.
         motions: a callable returning the ``CandidateMotion`` list to render instead of the
             task's own (e.g. the rope pulled by one end, ``physflow.run.rope_video``).
+        show_robot: render the robot too, standing where it stands (a video model conditioned
+            on the robot's camera image sees it); False hides it.
+        segmentation: hand the renderer's labels on with each video (for label-based grounding);
+            False: the videos carry none, like a video model's.
+        overlay: called with each rendered video and its motion, returns the video to hand on
+            (e.g. a hand painted over the object, ``physflow.flow.video_flaws.paint_hand``).
     """
 
     def __init__(self, env, *, frame_count: int = DEFAULT_FRAME_COUNT, fps: float = DEFAULT_FPS,
                  count: int = 4, implausible: tuple[str, ...] = (), keyframes=None, seed: int = 0,
-                 motions: Callable[[], list[CandidateMotion]] | None = None) -> None:
+                 motions: Callable[[], list[CandidateMotion]] | None = None, show_robot: bool = False,
+                 segmentation: bool = True, overlay=None) -> None:
         self.env = getattr(env, "unwrapped", env)
         self.spec = self.env.task_spec()
         self.frame_count, self.fps, self.count = int(frame_count), float(fps), int(count)
         self.implausible, self.keyframes, self.seed = tuple(implausible), keyframes, int(seed)
         self._motions = motions
+        self.show_robot, self.segmentation, self.overlay = bool(show_robot), bool(segmentation), overlay
 
     def motions(self) -> list[CandidateMotion]:
         """The candidate motions to render: natural variations, then the implausible kinds."""
@@ -79,10 +87,14 @@ class ImaginedTaskVideoSource:
 
     def candidates(self) -> Iterator[VideoCandidate]:
         for motion in self.motions():
-            yield VideoCandidate(motion.label, self.render(motion), motion.plausible)
+            video = self.render(motion)
+            if self.overlay is not None:
+                video = self.overlay(video, motion)
+            yield VideoCandidate(motion.label, video, motion.plausible)
 
     def render(self, motion: CandidateMotion) -> RGBDVideo:
-        """Render one motion from the task's sensor camera, robot hidden; the scene is restored."""
+        """Render one motion from the task's sensor camera (robot hidden unless ``show_robot``);
+        the scene is restored."""
         from physflow.tasks.camera import read_camera
 
         env, spec = self.env, self.spec
@@ -107,7 +119,7 @@ class ImaginedTaskVideoSource:
                 env.set_rope_particles(particles[t])
         frames = []
         try:
-            env.set_robot_visible(False)
+            env.set_robot_visible(self.show_robot)
             for t in range(self.frame_count):
                 set_frame(t)
                 frames.append(read_camera(env, spec.camera_name))
@@ -118,8 +130,8 @@ class ImaginedTaskVideoSource:
         return RGBDVideo(
             rgb=np.stack([f.rgb for f in frames]), depth=np.stack([f.depth for f in frames]),
             intrinsics=opencv_intrinsics(first.K), world_to_camera=first.world_to_cam, fps=self.fps,
-            segmentation=np.stack([f.segmentation for f in frames]),
-            segment_ids={spec.object_name: tuple(spec.segmentation_ids)},
+            segmentation=np.stack([f.segmentation for f in frames]) if self.segmentation else None,
+            segment_ids={spec.object_name: tuple(spec.segmentation_ids)} if self.segmentation else {},
             object_poses=poses, particles=particles,
         )
 

@@ -18,10 +18,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator
 
 from physflow.plan.deformable.settings import DeformableMPCConfig
 from physflow.run.config_checks import flow_file_problems, inapplicable_keys, keyframes_problems
+from physflow.run.config_sections import NovaFlowConfig, OracleConfig, VideoFlawsConfig, VLMConfig, StrictSection
 from physflow.robots import ROBOT_UIDS
 from physflow.tasks import CUSTOM_TASK_ID, TASK_IDS
 
@@ -32,19 +33,14 @@ class ConfigError(ValueError):
     """A task config is invalid; the message starts with the file and names the key."""
 
 
-class _Strict(BaseModel):
-    # strict: "3" is not an integer, 1 is not a boolean (paths and lists are coerced per field)
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-
-class CameraConfig(_Strict):
+class CameraConfig(StrictSection):
     """Sensor camera resolution [px] (the task's base_camera; lower is faster)."""
 
     width: int = Field(320, ge=16, le=1920)
     height: int = Field(240, ge=16, le=1080)
 
 
-class GoalConfig(_Strict):
+class GoalConfig(StrictSection):
     """The goal the embedded video source imagines a motion to.
 
     keyframes: optional ``.npy`` file of (M, 4, 4) object-to-world poses the rigid motion must
@@ -54,51 +50,7 @@ class GoalConfig(_Strict):
     keyframes: Optional[Path] = Field(None, strict=False)
 
 
-class NovaFlowConfig(_Strict):
-    """``flow.source: novaflow``: NovaFlow's generator server (``lhy0807/NovaFlow``, ``server/``).
-
-    host, port: where it listens (its default: 5555). candidates: jobs, one per seed ``seed``,
-    ``seed + 1``, ... (NovaFlow: 8, one per GPU), submitted together. timeout [s]: from
-    submission until unfinished jobs are given up. poll_interval [s]: between status rounds;
-    request_timeout [s]: for one reply (a completed job's carries all its files, some 350 MB for
-    41 frames: allow for the link). use_veo: Veo instead of Wan 2.1. prompt: the video
-    prompt (default: ``instruction``, else the task's). object_prompt: SAM's text prompt
-    (default: the task's object name). goal_image: optional PNG of the goal, sent as the last
-    frame. save: keep every job's files in the run folder's ``novaflow/`` (``flow.source:
-    artifacts`` reads that folder).
-    """
-
-    host: str = "localhost"
-    port: int = Field(5555, ge=1, le=65535)
-    timeout: float = Field(1800.0, gt=0)
-    candidates: int = Field(8, ge=1, le=64)
-    seed: int = Field(42, ge=0)
-    use_veo: bool = False
-    prompt: Optional[str] = None
-    object_prompt: Optional[str] = None
-    goal_image: Optional[Path] = Field(None, strict=False)
-    poll_interval: float = Field(5.0, gt=0)
-    request_timeout: float = Field(30.0, gt=0)
-    save: bool = True
-
-
-class VLMConfig(_Strict):
-    """``flow.selector: vlm``: an OpenAI-compatible chat-completions endpoint picks the flow.
-
-    base_url: the API root (``/chat/completions`` is added). model: its model name.
-    api_key_env: the environment variable holding the API key (None: send no key, e.g. a local
-    server). timeout [s], max_tokens: of one request. When the model refuses, times out or
-    answers nonsense, the geometric selector decides (``physflow.flow.vlm``).
-    """
-
-    base_url: str = "https://api.openai.com/v1"
-    model: str = "gpt-4o"
-    api_key_env: Optional[str] = "OPENAI_API_KEY"
-    timeout: float = Field(60.0, gt=0)
-    max_tokens: int = Field(300, ge=1, le=4096)
-
-
-class FlowConfig(_Strict):
+class FlowConfig(StrictSection):
     """Flow generation (NovaFlow's video -> depth -> calibrate -> track -> ground -> select).
 
     source: ``embedded`` (imagined motions rendered in the task scene), ``file`` (an
@@ -118,6 +70,12 @@ class FlowConfig(_Strict):
     textured background; ``LucasKanadeTracker``'s ``mask_motion``). rope_motion: what the imagined rope video shows:
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
+    calibration: how the video's depth is anchored to the observed frame: ``median`` (one global
+    scale, median + IRLS: enough for the ``oracle.video_depth`` depth) or ``affine`` (scale and
+    shift by RANSAC + IRLS, each frame aligned to the first: what the monocular depth model's
+    errors need; ``physflow.flow.calibrate.AffineDepthCalibrator``; its scale gradient is left
+    out: on a table seen at an angle it trades off against the shift and misplaces lifted objects).
+    flaws: a generated video's flaws in the imagined candidates (``VideoFlawsConfig``).
     With ``novaflow`` and ``artifacts``, ``fps`` is the generated videos' frame rate (Wan 2.1: 16)
     and ``candidates``, ``implausible``, ``frame_count`` and the depth and tracking keys do not
     apply (the server's models do that work).
@@ -140,9 +98,11 @@ class FlowConfig(_Strict):
     reseed: float = Field(0.0, ge=0, lt=1)
     track_mask_motion: bool = False
     rope_motion: Literal["one_end", "both_ends"] = "one_end"
+    calibration: Literal["median", "affine"] = "median"
+    flaws: VideoFlawsConfig = VideoFlawsConfig()
 
 
-class RigidConfig(_Strict):
+class RigidConfig(StrictSection):
     """Rigid / articulated executor: grasp, object-centric EE targets, trajectory tracking.
 
     executor: ``trajopt`` (``physflow.plan.rigid.executor.RigidExecutor``: IK + collision-aware
@@ -203,7 +163,7 @@ class RigidConfig(_Strict):
     follow_steps: int = Field(120, ge=10, le=1000)
 
 
-class DeformableConfig(_Strict):
+class DeformableConfig(StrictSection):
     """Deformable executor: sampling MPC over a spring-mass planning model of the object.
 
     planner, cost, num_samples, iterations, horizon, max_step [m], noise_scale, temperature:
@@ -230,7 +190,7 @@ class DeformableConfig(_Strict):
     release_at_end: bool = True
 
 
-class ExecutionConfig(_Strict):
+class ExecutionConfig(StrictSection):
     """What is recorded while executing: video.mp4 of the human render camera
     (``video_size`` px square) every ``video_every`` control steps, played at ``video_fps``."""
 
@@ -240,7 +200,7 @@ class ExecutionConfig(_Strict):
     video_fps: float = Field(10.0, gt=0)
 
 
-class TaskConfig(_Strict):
+class TaskConfig(StrictSection):
     """One task x robot run. See each section's class for its keys and units."""
 
     task: str
@@ -254,6 +214,7 @@ class TaskConfig(_Strict):
     rigid: RigidConfig = RigidConfig()
     deformable: DeformableConfig = DeformableConfig()
     execution: ExecutionConfig = ExecutionConfig()
+    oracle: OracleConfig = OracleConfig()
     source_file: Optional[Path] = Field(None, exclude=True, strict=False)  # set by load_config, not in YAML
 
     @field_validator("task")
@@ -330,6 +291,13 @@ def validate_config(data: dict, source: Optional[Path] = None) -> TaskConfig:
         return None if path is None or path.is_absolute() else base / path
 
     updates["flow"] = _check_external_flow(updates.get("flow", cfg.flow), where, resolve)
+
+    from physflow.run.oracle import TRUTHS, unreplaced
+
+    missing = unreplaced(cfg)
+    if missing:
+        raise ConfigError("\n".join(f"{where}: oracle.{k}: cannot be off for {cfg.task} with these settings: no "
+                                     f"perceived replacement for {TRUTHS[k]}" for k in missing))
     updates["source_file"] = source
     return cfg.model_copy(update=updates)
 

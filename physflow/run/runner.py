@@ -44,7 +44,8 @@ def run_folder(cfg) -> Path:
 
 def make_env(cfg, **env_kwargs):
     """The config's ManiSkill env (RGB-D + segmentation, rgb render). Control: EE delta pose for
-    the rope and the ``ee`` rigid executor, joint positions for the ``trajopt`` one."""
+    the rope and the ``ee`` rigid executor, joint positions for the ``trajopt`` one. No reward is
+    computed (nothing reads it; a dense reward reads the goal every step)."""
     import gymnasium as gym
 
     import physflow.tasks.envs  # noqa: F401  (registers the envs)
@@ -54,7 +55,7 @@ def make_env(cfg, **env_kwargs):
     w, h = cfg.camera.width, cfg.camera.height
     mode = "pd_ee_delta_pose" if cfg.task == ROPE_TASK_ID else control_mode_for(cfg)
     return gym.make(cfg.task, **env_kwargs, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
-                    control_mode=mode, render_mode="rgb_array",
+                    reward_mode="none", control_mode=mode, render_mode="rgb_array",
                     sensor_configs=dict(width=w, height=h),
                     human_render_camera_configs=dict(width=cfg.execution.video_size, height=cfg.execution.video_size))
 
@@ -95,26 +96,52 @@ def _bar(enabled: bool, total: int, desc: str):
     return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
 
 
-def flow_generator(cfg, source, image_dir: Path | None = None):
-    """The config's :class:`physflow.flow.generator.FlowGenerator` over a video ``source``."""
-    from physflow.flow.depth import NoisyRenderedDepth
+def flow_generator(cfg, source, image_dir: Path | None = None, truths=None, object_mask=None):
+    """The config's :class:`physflow.flow.generator.FlowGenerator` over a video ``source``;
+    ``truths``: the run's ``physflow.run.oracle.Truths`` (default: the config's switches);
+    ``object_mask``: (H, W) bool the object on the observed first frame, which the grounding
+    carries through each video when the ``grounding`` oracle is off."""
+    from physflow.flow.calibrate import AffineDepthCalibrator, MedianScaleCalibrator
+    from physflow.flow.depth import MonocularDepthModel, NoisyRenderedDepth
     from physflow.flow.generator import FlowGenerator
+    from physflow.flow.ground import SegmentationGrounder
+    from physflow.flow.mask_propagation import PropagatedMaskGrounder
     from physflow.flow.track import LucasKanadeTracker
     from physflow.run.flow_sources import flow_selector
+    from physflow.run.oracle import Truths
 
+    truths = Truths.from_config(cfg) if truths is None else truths
     f = cfg.flow
-    return FlowGenerator(source, depth=NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed),
+    if truths.use("video_depth"):
+        depth = NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed)
+    else:
+        depth = MonocularDepthModel(seed=cfg.seed)
+    calibrator = (MedianScaleCalibrator() if f.calibration == "median"
+                  else AffineDepthCalibrator(spatial=False, seed=cfg.seed))
+    if truths.use("grounding"):
+        grounder = SegmentationGrounder()
+    elif object_mask is None:
+        raise ValueError("flow_generator: grounding without the oracle needs the observed object_mask")
+    else:
+        grounder = PropagatedMaskGrounder(object_mask, depth=depth)
+    if f.selector == "vlm" or truths.switches["selector_goal"]:
+        selector = flow_selector(cfg, image_dir)  # geometric (its target from the request) or the VLM
+    else:  # plausibility and the perceived target, never the true goal
+        from physflow.flow.select_perceived import PerceivedSelector
+
+        selector = PerceivedSelector()
+    return FlowGenerator(source, depth=depth, calibrator=calibrator,
                          tracker=LucasKanadeTracker(grid=f.track_grid, reseed=f.reseed, mask_motion=f.track_mask_motion),
-                         selector=flow_selector(cfg, image_dir), min_visible=f.min_visible,
+                         grounder=grounder, selector=selector, min_visible=f.min_visible,
                          min_track_frames=max(3, f.frame_count // 16) if f.reseed > 0 else None,
                          image_dir=image_dir)
 
 
-def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
+def _generate_flow(env, cfg, frame, perception, image_dir: Path, timer: _Timer, show: bool, keyframes=None):
     """(FlowResult or None, selected flow or None, failure class or None, message)."""
     from physflow.flow.novaflow_client import NovaFlowError
-    from physflow.flow.task_video import task_request
     from physflow.flow.types import FlowFormatError, ObjectFlow
+    from physflow.run.flow_request import flow_request
     from physflow.run.flow_sources import EXTERNAL_SOURCES, external_source
     from physflow.run.rope_video import video_source
 
@@ -127,11 +154,14 @@ def _generate_flow(env, cfg, frame, image_dir: Path, timer: _Timer, show: bool, 
     if cfg.flow.source in EXTERNAL_SOURCES:  # the run folder keeps the NovaFlow jobs' files
         source, total = external_source(cfg, env.unwrapped.task_spec(), frame, image_dir.parent / "novaflow"), None
     else:
-        source, total = video_source(env, cfg, keyframes), cfg.flow.candidates + len(cfg.flow.implausible)
+        source = video_source(env, cfg, keyframes, perception.truths, perception, frame)
+        total = cfg.flow.candidates + len(cfg.flow.implausible)
     bar = _bar(show, total, "flow candidates")
-    generator = flow_generator(cfg, source, image_dir)
+    request = flow_request(frame, perception)
+    mask = None if perception.truths.switches["grounding"] else perception.object_mask(frame)
+    generator = flow_generator(cfg, source, image_dir, perception.truths, object_mask=mask)
     try:
-        result = generator.generate(task_request(env, frame), on_candidate=lambda _: bar.update(1))
+        result = generator.generate(request, on_candidate=lambda _: bar.update(1))
     except NovaFlowError as err:  # timeouts, server errors, malformed outputs: no usable video
         return None, None, "video", str(err)
     except FlowFormatError as err:
@@ -186,15 +216,15 @@ def _scene_cloud(frame, max_points: int = 20000, seed: int = 0):
     return ScenePointCloud(pts, cols) if len(pts) else None
 
 
-def _execute(env, flow, cfg, recorder, timer, show):
+def _execute(env, flow, cfg, perception, recorder, timer, show):
     """(execution details dict, plot series dict, failure class or None, message)."""
-    kind = env.unwrapped.task_spec().object_kind
+    kind = perception.object_kind
     if kind == "deformable":
         from physflow.run.rope import execute_rope
 
         bar = _bar(show, cfg.deformable.max_steps, "MPC steps")
         with timer("execute"):
-            log, plant = execute_rope(env, flow, cfg, on_step=recorder,
+            log, plant = execute_rope(env, flow, cfg, perception, on_step=recorder,
                                       progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
         bar.close()
         held = log.particles_held
@@ -214,7 +244,7 @@ def _execute(env, flow, cfg, recorder, timer, show):
 
     bar = _bar(show, flow.frame_count, "tracking waypoints")
     with timer("execute"):
-        ex = execute_rigid(env, flow, cfg, on_step=recorder,
+        ex = execute_rigid(env, flow, cfg, perception, on_step=recorder,
                            progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
     bar.close()
     detail = {"grasp_found": ex.grasp is not None, "object_lag_m": None if np.isnan(ex.object_lag) else ex.object_lag,
@@ -238,8 +268,9 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
     """
     from physflow.run.folders import (RunFolderError, check_run_folder, clean_stale_partials, partial_folder,
                                       swap_into_place)
+    from physflow.run.oracle import Truths
     from physflow.run.outputs import StepRecorder, plot_series, write_video
-    from physflow.tasks.camera import read_camera
+    from physflow.run.perception import Perception
 
     final = Path(out_dir) if out_dir is not None else run_folder(cfg)
     check_run_folder(final, force=force)
@@ -253,6 +284,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
         shutil.rmtree(tmp, ignore_errors=True)
         raise RunFolderError(f"{final}: cannot be written ({err.strerror}: {err.filename})") from None
     timer = _Timer()
+    truths = Truths.from_config(cfg)
     env = None
     try:
         _say(show_progress, f"building the {cfg.task} scene with the {cfg.robot} (30-45 s on a CPU) ...")
@@ -262,14 +294,15 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
         _say(show_progress, f"scene ready in {timer.seconds['setup']:.1f} s")
         u = env.unwrapped
         with timer("observe"):
-            spec = u.task_spec()
-            frame = read_camera(env, spec.camera_name)
+            perception = Perception(env, cfg, truths)
+            frame = perception.observe()
         recorder = StepRecorder(cfg.execution.video, cfg.execution.video_every)
-        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, tmp / "images", timer, show_progress,
-                                                               keyframes)
+        flow_result, flow, failure, message = _generate_flow(env, cfg, frame, perception, tmp / "images", timer,
+                                                               show_progress, keyframes)
         detail, plots = {}, {}
         if flow is not None and failure in (None, "video"):
-            detail, plots, exec_failure, exec_message = _execute(env, flow, cfg, recorder, timer, show_progress)
+            detail, plots, exec_failure, exec_message = _execute(env, flow, cfg, perception, recorder, timer,
+                                                                 show_progress)
             if failure is None:
                 failure, message = exec_failure, exec_message
         with timer("evaluate"):
@@ -301,6 +334,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                 "candidates": candidate_records(flow_result),
                 "selection": None if flow_result is None else flow_result.selection,
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
+                "privileged": truths.used, "conditioning": perception.conditioning,
             }
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
         results["seconds"]["write"] = round(timer.seconds["write"], 3)

@@ -32,8 +32,7 @@ from physflow.sim.builder import SpringMassBuilder
 from physflow.sim.errors import SimulationDivergedError
 from physflow.sim.identify.loss import LossWeights, MotionObservation, ObservationError, trajectory_loss
 from physflow.sim.identify.params import GLOBAL_STIFFNESS, TOPOLOGY_PARAMS, ParamSpace, StiffnessRegions
-from physflow.sim.identify.stage2 import (GRADIENT_BACKENDS, STAGE2_GLOBALS, _progress, check_gradient_backend, fit_springs,
-                              frame_targets, spring_smoother)
+from physflow.sim.identify.stage2 import STAGE2_GLOBALS, _progress, check_gradient_backend, fit_springs
 from physflow.sim.params import SimParams
 
 __all__ = ["IdentifyConfig", "identify", "fit_globals", "simulate_path", "DIVERGED_LOSS"]

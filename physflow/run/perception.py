@@ -1,0 +1,132 @@
+"""What one run perceives with: its camera, its oracle switches, the grounding of the task's object.
+
+:class:`Perception` is built once per run (after ``env.reset``) and handed to the flow request,
+the video source and the executors, so every stage reads the scene through the same camera and
+the same ``physflow.run.oracle.Truths``. Oracle on, each answer comes from the simulator (the
+renderer's segmentation ids, the task's table height and boxes); off, from the camera's image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SceneParse:
+    """One view parsed without labels: the table plane, the clusters above it, the cloud they
+    index (N, 3) [m] and the pixel (u, v) of each of its points (N, 2) int."""
+
+    plane: object
+    clusters: list
+    pixels: np.ndarray
+    points: np.ndarray
+
+
+class Perception:
+    """The camera and the per-run answers about the scene.
+
+    Args:
+        env: the physflow task env, reset to the episode.
+        cfg: the run's ``TaskConfig``.
+        truths: the run's ``Truths`` (default: the config's switches).
+    """
+
+    def __init__(self, env, cfg, truths=None) -> None:
+        from physflow.run.oracle import Truths
+        from physflow.run.robot_camera import RobotCamera
+
+        self.env, self.u, self.cfg = env, getattr(env, "unwrapped", env), cfg
+        self.truths = Truths.from_config(cfg) if truths is None else truths
+        self.camera = RobotCamera(self.u, self.truths, seed=cfg.seed)
+        spec = self.u.task_spec()  # the public part: names, kind, instruction, camera
+        self.object_name, self.object_kind, self.instruction = spec.object_name, spec.object_kind, spec.instruction
+        # The embedded imaginer renders in the simulator's scene: where it draws the moved object in
+        # the first frame is where the object is (what the first frame shows). Nothing else reads it.
+        pose = getattr(self.u, "object_pose_np", None)
+        self.render_anchor = pose().matrix() if spec.object_kind == "rigid" and pose is not None else None
+        self._parsed: tuple | None = None
+        self.conditioning: dict | None = None  # what the imagined videos were conditioned on (results.json)
+
+    def observe(self):
+        """A new ``RobotView`` of the scene now."""
+        return self.camera.observe()
+
+    def descriptions(self):
+        """(object, target) ``ObjectDescription`` of the task (``physflow.run.targets``)."""
+        from physflow.run.targets import task_objects
+
+        return task_objects(self.u.TASK_ID)
+
+    def parse(self, view) -> SceneParse:
+        """The table plane and the object clusters of ``view`` (computed once per view)."""
+        from physflow.flow.scene_clusters import object_clusters, table_plane
+
+        if self._parsed is None or self._parsed[0] is not view:  # the last view's parse is kept
+            valid = view.depth > 0
+            v, u = np.nonzero(valid)
+            points = view.pixels_to_world(np.stack([u, v], axis=1), view.depth[v, u])
+            plane = table_plane(points, seed=self.cfg.seed)
+            self._parsed = (view, SceneParse(plane, object_clusters(points, view.rgb[valid], plane),
+                                             np.stack([u, v], axis=1), points))
+        return self._parsed[1]
+
+    def object_cluster(self, view, near: np.ndarray | None = None) -> int:
+        """Index into ``parse(view).clusters`` of the task's object (``near`` (3,) [m]: where it is
+        expected, for a re-observation)."""
+        from physflow.flow.object_choice import choose_cluster
+
+        return choose_cluster(self.parse(view).clusters, self.descriptions()[0], near=near)[0]
+
+    def target_cluster(self, view):
+        """The task's target object (saucer, board, pot...) in ``view``: the cluster, other than
+        the object's, that best fits the target's description."""
+        from physflow.flow.object_choice import choose_cluster
+
+        clusters = self.parse(view).clusters
+        skip = self.object_cluster(view)
+        others = [c for i, c in enumerate(clusters) if i != skip]
+        if not others:
+            raise ValueError(f"no cluster besides the {self.object_name} to be the {self.descriptions()[1].name}")
+        return others[choose_cluster(others, self.descriptions()[1])[0]]
+
+    def goal_plan(self, view, start: np.ndarray):
+        """``physflow.run.goal_rules.RigidGoalPlan`` of the object from ``start`` (4, 4): the
+        task's goal relative to the target perceived in ``view``."""
+        from physflow.run.goal_rules import rigid_goal
+
+        return rigid_goal(self.u.TASK_ID, start, self.target_cluster(view), self.parse(view).plane.z)
+
+    def object_mask(self, view, near: np.ndarray | None = None) -> np.ndarray:
+        """(H, W) bool: the task's object in ``view`` (``near``: see :meth:`object_cluster`)."""
+        from physflow.flow.object_choice import cluster_mask
+
+        if self.truths.use("grounding"):
+            return np.isin(view.segmentation, np.asarray(self.u.task_spec().segmentation_ids))
+        parsed = self.parse(view)
+        if not parsed.clusters:  # nothing above the table: the stages after say what that breaks
+            return np.zeros(view.shape, bool)
+        return cluster_mask(parsed.clusters[self.object_cluster(view, near)], parsed.pixels, view.shape)
+
+    def table_height(self, view) -> float:
+        """z [m] of the table top."""
+        if self.truths.use("table_height"):
+            return float(self.u.task_spec().table_height)
+        return self.parse(view).plane.z
+
+    def obstacles(self, view, margin: float = 0.01, table_thickness: float = 0.04) -> tuple:
+        """World AABBs ((3,) centre, (3,) half size) [m] the robot must clear: without the
+        ``obstacles`` oracle, the table (the extent of the plane's points the camera saw, grown
+        by 2 cm, ``table_thickness`` deep) and every cluster but the object's, grown by
+        ``margin``."""
+        if self.truths.use("obstacles"):
+            return tuple((np.asarray(b.centre), np.asarray(b.half_size)) for b in self.u.task_spec().obstacles)
+        parsed = self.parse(view)
+        table_pts = parsed.points[parsed.plane.inliers]
+        lo, hi = table_pts[:, :2].min(axis=0) - 0.02, table_pts[:, :2].max(axis=0) + 0.02
+        z = parsed.plane.z
+        boxes = [(np.r_[(lo + hi) / 2, z - table_thickness / 2], np.r_[(hi - lo) / 2, table_thickness / 2])]
+        skip = self.object_cluster(view) if parsed.clusters else -1
+        boxes += [c.box(margin) for i, c in enumerate(parsed.clusters) if i != skip]
+        return tuple(boxes)
