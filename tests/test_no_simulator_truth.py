@@ -18,7 +18,6 @@ robot: panda
 seed: 0
 camera: {width: 240, height: 180}
 flow: {candidates: 2, implausible: [wrong_way], frame_count: 21, fps: 8.0, track_grid: 16, calibration: affine}
-rigid: {steps_per_waypoint: 2, settle_steps: 4}
 execution: {video: false}
 oracle: {grounding: false, robot_hidden: false, sensor_depth: false, video_depth: false, video_goal: false,
          selector_goal: false, obstacles: false, table_height: false, object_at_rest: false}

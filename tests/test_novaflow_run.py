@@ -25,7 +25,6 @@ robot: panda
 seed: 0
 camera: {width: 240, height: 180}
 flow: {fps: 8.0, track_grid: 16}
-rigid: {steps_per_waypoint: 2, settle_steps: 4}
 execution: {video: false}
 """
 FRAMES, SEEDS = 21, (42, 43)

@@ -37,7 +37,7 @@ def test_makefile_names_no_machine_path():
     code = [line for line in (ROOT / "Makefile").read_text().splitlines() if not line.lstrip().startswith("#")]
     found = [line for line in code if re.search(r"(?<![\w.$)])/(opt|work|home|root|usr|tmp|mnt|srv)/", line)]
     assert found == []
-    assert any(line.startswith("TORCH_WHEEL ?=") for line in code)  # the local wheel is an optional variable
+    assert any(line.startswith("TORCH ?=") for line in code)  # a local torch wheel is an optional variable
 
 
 def _api_docs():

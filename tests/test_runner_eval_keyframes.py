@@ -23,7 +23,6 @@ seed: 0
 camera: {width: 240, height: 180}
 goal: {keyframes: cup_keyframes.npy}
 flow: {candidates: 1, frame_count: 21, fps: 8.0, track_grid: 16}
-rigid: {settle_steps: 4}
 execution: {video: false}
 """
 SIDE, PEAK = 0.08, 0.14  # [m] the middle keyframe: off the straight path, above the start
