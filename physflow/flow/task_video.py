@@ -136,6 +136,22 @@ class ImaginedTaskVideoSource:
         )
 
 
+def true_target(spec, points: np.ndarray):
+    """The ``TargetRegion`` of the task's true goal (simulator truth): ``points`` (M, 3) [m] of the
+    object moved there (rigid: goal pose; drawer: goal opening), or the rope's goal particles."""
+    from physflow.flow.select import TargetRegion
+
+    goal = spec.goal
+    if spec.object_kind == "rigid":
+        move = goal.goal.matrix() @ np.linalg.inv(goal.start.matrix())
+        target = points @ move[:3, :3].T + move[:3, 3]
+    elif spec.object_kind == "articulated":
+        target = points + (goal.goal_opening - goal.start_opening) * np.asarray(goal.open_direction)
+    else:
+        target = np.asarray(goal.goal_particles)
+    return TargetRegion(target, radius=0.02)
+
+
 def task_request(env, frame=None):
     """A :class:`physflow.flow.generator.FlowRequest` for a task env's current episode.
 
@@ -145,7 +161,6 @@ def task_request(env, frame=None):
     observation is the frame's image and camera.
     """
     from physflow.flow.generator import FlowRequest
-    from physflow.flow.select import TargetRegion
     from physflow.tasks.camera import read_camera
 
     env = getattr(env, "unwrapped", env)
@@ -154,19 +169,11 @@ def task_request(env, frame=None):
         frame = read_camera(env, spec.camera_name)
     mask = np.isin(frame.segmentation, np.asarray(spec.segmentation_ids))
     points = frame.backproject(mask)
-    goal = spec.goal
-    if spec.object_kind == "rigid":
-        move = goal.goal.matrix() @ np.linalg.inv(goal.start.matrix())
-        target = points @ move[:3, :3].T + move[:3, 3]
-    elif spec.object_kind == "articulated":
-        target = points + (goal.goal_opening - goal.start_opening) * np.asarray(goal.open_direction)
-    else:
-        target = np.asarray(goal.goal_particles)
     robot_ids = [i for link in env.agent.robot.links for i in env.link_seg_ids(link)]
     valid = ~np.isin(frame.segmentation, np.asarray(robot_ids, dtype=np.int64))
     return FlowRequest(
         object_name=spec.object_name, object_kind=spec.object_kind, instruction=spec.instruction,
         reference_depth=frame.depth, table_height=spec.table_height, reference_valid=valid,
-        target=TargetRegion(target, radius=0.02), object_points=points if len(points) else None,
+        target=true_target(spec, points), object_points=points if len(points) else None,
         observation=Observation(frame.rgb, opencv_intrinsics(frame.K), frame.world_to_cam),
     )

@@ -15,17 +15,9 @@ import numpy as np
 
 def oracle_target(spec, points: np.ndarray):
     """The ``TargetRegion`` of the true goal: ``points`` (M, 3) of the object moved there."""
-    from physflow.flow.select import TargetRegion
+    from physflow.flow.task_video import true_target
 
-    goal = spec.goal
-    if spec.object_kind == "rigid":
-        move = goal.goal.matrix() @ np.linalg.inv(goal.start.matrix())
-        target = points @ move[:3, :3].T + move[:3, 3]
-    elif spec.object_kind == "articulated":
-        target = points + (goal.goal_opening - goal.start_opening) * np.asarray(goal.open_direction)
-    else:
-        target = np.asarray(goal.goal_particles)
-    return TargetRegion(target, radius=0.02)
+    return true_target(spec, points)
 
 
 def perceived_target(view, perception, points: np.ndarray):
