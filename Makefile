@@ -1,6 +1,6 @@
 # physflow's single entry point. Every target installs what a fresh machine lacks, idempotently.
 #   make demo      set everything up, then run the demo task (the rope task with the Panda in ManiSkill)
-#   make test      set everything up, then run the test suite
+#   make test      set everything up (the docs tool too: a test renders the API reference), then run the test suite
 #   make sim-demo  the simulator alone: the reference rope dragged across a table
 #   make docs      the API reference, HTML from the docstrings (pdoc), in build/api/index.html
 # Optional variables:
@@ -47,7 +47,7 @@ demo: setup
 sim-demo: setup
 	$(VENV)/bin/physflow demo
 
-test: setup
+test: setup $(DOCS_STAMP)
 	@PHYSFLOW_WITH_BROWSER=1 bash scripts/install_system.sh
 	$(PY) -m pytest -n 2 --timeout 900 $(TEST_ARGS)
 

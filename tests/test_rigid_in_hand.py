@@ -114,7 +114,7 @@ def test_spot_jaw_push_is_seen_and_the_follow_replanned():
     from physflow.plan.types import ExecutorObservation
     from reference_flow import reference_flow
     from physflow.run.joint_plan import execute_plan
-    from physflow.run.observe import executor_observation
+    from physflow.run.observe import executor_observation, oracle_perception
     from physflow.run.rigid import _replan_after_grasp
 
     env = gym.make("PhysflowInsertBlock-v1", robot_uids="spot_arm", obs_mode="none", control_mode="pd_joint_pos",
@@ -122,7 +122,8 @@ def test_spot_jaw_push_is_seen_and_the_follow_replanned():
     u = env.unwrapped
     try:
         env.reset(seed=0)
-        seen = executor_observation(env)
+        perception = oracle_perception(env)
+        seen = executor_observation(env, perception)
         pts = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world)
         executor = RigidExecutor("spot_arm")
         plan = executor.plan(seen, reference_flow(u.task_spec(), pts, seed=0))
@@ -134,7 +135,7 @@ def test_spot_jaw_push_is_seen_and_the_follow_replanned():
                 return None
             now = u.obj.pose.to_transformation_matrix()[0].numpy()
             record["true"] = now @ np.linalg.inv(start)
-            record["plan"] = _replan_after_grasp(env, executor, p, seen)
+            record["plan"] = _replan_after_grasp(env, executor, p, seen, perception)
             return record["plan"]
 
         execute_plan(env, plan, settle_steps=1, on_phase_end=on_phase_end)

@@ -27,20 +27,26 @@ def tcp_pose(env) -> np.ndarray:
     return _np(u.agent.tcp.pose.to_transformation_matrix())[0].astype(np.float64)
 
 
+def oracle_perception(env):
+    """A ``physflow.run.perception.Perception`` of ``env`` with every oracle switch on (tests and
+    benchmarks of the executors on true observations)."""
+    from physflow.run.config import validate_config
+    from physflow.run.oracle import TRUTHS
+    from physflow.run.perception import Perception
+
+    u = getattr(env, "unwrapped", env)
+    cfg = validate_config({"task": u.TASK_ID, "robot": u.robot_uids, "oracle": dict.fromkeys(TRUTHS, True)})
+    return Perception(u, cfg)
+
+
 def executor_observation(env, perception=None, near: np.ndarray | None = None) -> ExecutorObservation:
     """Read a physflow task env now: the robot's camera, the object's mask, the collision world,
     the table and the robot's joints, as ``perception`` (the run's ``physflow.run.perception.
     Perception``) gives them. None: every oracle on (tests and benchmarks of the executors on
     true observations). near: (3,) [m] where the object is expected (a re-observation)."""
-    from physflow.run.perception import Perception
-
     u = getattr(env, "unwrapped", env)
     if perception is None:
-        from physflow.run.config import validate_config
-        from physflow.run.oracle import TRUTHS
-
-        cfg = validate_config({"task": u.TASK_ID, "robot": u.robot_uids, "oracle": dict.fromkeys(TRUTHS, True)})
-        perception = Perception(u, cfg)
+        perception = oracle_perception(u)
     view = perception.observe()
     desc = u.robot_description()
     return ExecutorObservation(
