@@ -116,3 +116,18 @@ def test_self_mask_covers_the_rendered_robot(task_id, robot):
         assert (view.depth[view.robot] == 0).all() and (view.depth[~view.robot] > 0).mean() > 0.7
     finally:
         env.close()
+
+
+def test_spatial_filter_smooths_surfaces_and_keeps_edges_and_holes():
+    from physflow.flow.sensor_depth import spatial_filter
+
+    depth = np.full((60, 80), 0.8, np.float32)
+    depth[:, 40:] = 0.7  # a 10 cm step
+    depth[30, 10] = 0.0  # a hole
+    noisy = StereoDepthNoise(dropout=0.0, edge_jump=1.0, disparity_sigma=0.08, seed=5).apply(depth, K)
+    noisy[30, 10] = 0.0
+    smooth = spatial_filter(noisy, radius_px=2, max_jump=0.01)
+    left, right = (slice(5, 55), slice(15, 35)), (slice(5, 55), slice(45, 75))  # away from the hole
+    assert smooth[left].std() < noisy[left].std() / 3 and smooth[right].std() < noisy[right].std() / 3
+    assert np.abs(smooth[:, 38:40] - 0.8).max() < 0.004 and np.abs(smooth[:, 40:42] - 0.7).max() < 0.004
+    assert smooth[30, 10] == 0.0

@@ -75,3 +75,26 @@ class StereoDepthNoise:
         holes = self.edge_holes(depth) | (self.rng.random(depth.shape) < self.dropout)
         out[holes] = 0.0
         return out.astype(np.float32)
+
+
+def spatial_filter(depth: np.ndarray, *, radius_px: int = 2, max_jump: float = 0.01) -> np.ndarray:
+    """Edge-preserving smoothing of a depth image (H, W) [m], as a depth camera's own spatial
+    filter does: each valid pixel becomes the mean of the valid pixels within ``radius_px``
+    whose depth is within ``max_jump`` [m] of its own. Noise on a surface drops by about the
+    square root of the neighbours averaged; a depth edge stays sharp; holes (0) stay holes."""
+    depth = np.asarray(depth, np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f"spatial_filter: depth must be (H, W), got {depth.shape}")
+    valid = depth > 0
+    total = np.zeros_like(depth)
+    count = np.zeros_like(depth)
+    r = int(radius_px)
+    padded = np.pad(depth, r)
+    h, w = depth.shape
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            other = padded[r + dy:r + dy + h, r + dx:r + dx + w]
+            near = (other > 0) & (np.abs(other - depth) <= max_jump)
+            total += np.where(near, other, 0.0)
+            count += near
+    return np.where(valid, total / np.maximum(count, 1), 0.0).astype(np.float32)

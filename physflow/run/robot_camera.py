@@ -3,7 +3,8 @@
 :class:`RobotCamera` reads the task's sensor camera the way a robot has it. With the oracle
 switches off, the robot stays in view and its pixels are found from its joint angles and link
 geometry (``physflow.run.self_mask``), then removed from the depth; the depth carries a stereo
-camera's errors (``physflow.flow.sensor_depth``); the renderer's segmentation is not handed on.
+camera's errors, smoothed by the camera's own edge-preserving spatial filter
+(``physflow.flow.sensor_depth``); the renderer's segmentation is not handed on.
 The oracles (``physflow.run.oracle``): ``robot_hidden`` renders without the robot,
 ``sensor_depth`` keeps the renderer's exact depth, ``grounding`` keeps its segmentation.
 """
@@ -98,6 +99,7 @@ class RobotCamera:
 
     def observe(self) -> RobotView:
         """Read the camera now."""
+        from physflow.flow.sensor_depth import spatial_filter
         from physflow.tasks.camera import read_camera
 
         hidden = self.truths.use("robot_hidden")
@@ -109,8 +111,8 @@ class RobotCamera:
             if hidden:
                 self.u.set_robot_visible(True)
         depth = frame.depth
-        if not self.truths.use("sensor_depth"):
-            depth = self.noise.apply(depth, frame.K)
+        if not self.truths.use("sensor_depth"):  # the sensor's errors, then its own spatial filter
+            depth = spatial_filter(self.noise.apply(depth, frame.K))
         robot = np.zeros(depth.shape, bool)
         if not hidden:
             robot = self.robot_pixels(frame.K, frame.world_to_cam, depth)
