@@ -65,10 +65,11 @@ class PhysflowTaskEnv(BaseEnv):
     OBJECT_KIND = "rigid"
     SENSOR_EYE, SENSOR_TARGET = SENSOR_EYE, SENSOR_TARGET  # per task: the object's visible side
 
-    def __init__(self, *args, robot_uids="panda", **kwargs):
+    def __init__(self, *args, robot_uids="panda", scene_variation: bool = False, **kwargs):
         if robot_uids not in LAYOUTS:
             raise ValueError(f"{type(self).__name__}: robot_uids={robot_uids!r}; supported {list(LAYOUTS)}")
         self.layout = LAYOUTS[robot_uids]
+        self.scene_variation = bool(scene_variation)
         kwargs.setdefault("sim_backend", "physx_cpu")
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
 
@@ -129,6 +130,23 @@ class PhysflowTaskEnv(BaseEnv):
             self.agent.reset(torch.as_tensor(key.qpos, dtype=torch.float32))
             self.agent.robot.set_pose(sapien.Pose(p=list(self.layout.robot_xyz)))
             self._place_objects(self._batched_episode_rng[0], options)
+            if self.scene_variation:  # drawn after the placement: the objects' poses stay the seed's
+                self._vary_scene(self._batched_episode_rng[0])
+
+    def _vary_scene(self, rng) -> None:
+        """Per episode: the sensor camera moved by up to +-2 cm per axis and turned by up to 2 deg
+        about a random axis, and the ambient light scaled by 0.7-1.3."""
+        from scipy.spatial.transform import Rotation
+
+        base = sapien_utils.look_at(eye=list(self.SENSOR_EYE), target=list(self.SENSOR_TARGET)).sp
+        eye = np.asarray(base.p, float) + rng.uniform(-0.02, 0.02, 3)
+        axis = rng.normal(size=3)
+        turn = Rotation.from_rotvec(np.deg2rad(rng.uniform(0, 2)) * axis / np.linalg.norm(axis))
+        q = (turn * Rotation.from_quat(np.r_[base.q[1:], base.q[0]])).as_quat()  # xyzw
+        self.scene.sensors["base_camera"].camera.set_local_pose(sapien.Pose(eye, [q[3], q[0], q[1], q[2]]))
+        ambient = float(rng.uniform(0.7, 1.3)) * 0.3  # ManiSkill's default ambient is 0.3
+        for sub in self.scene.sub_scenes:
+            sub.ambient_light = [ambient] * 3
 
     def _place_objects(self, rng: np.random.RandomState, options: dict):
         raise NotImplementedError

@@ -5,13 +5,13 @@ from pathlib import Path
 import pytest
 
 from physflow.run.config import ConfigError, OracleConfig, load_config
-from physflow.run.oracle import TRUTHS, OracleRequired, Truths
+from physflow.run.oracle import PERCEIVED_BY_DEFAULT, TRUTHS, OracleRequired, Truths, resolved_switches
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "tasks" / "configs"
 
 
 def test_a_truth_is_recorded_when_read_and_only_then():
-    truths = Truths(dict(OracleConfig(grounding=False).model_dump()))
+    truths = Truths(dict.fromkeys(TRUTHS, True) | {"grounding": False})
     assert truths.used == []
     assert truths.use("video_goal") is True and truths.use("obstacles") is True
     assert truths.use("grounding") is False  # off: the caller perceives it instead
@@ -20,7 +20,7 @@ def test_a_truth_is_recorded_when_read_and_only_then():
 
 
 def test_require_of_a_switched_off_truth_names_the_key():
-    truths = Truths(dict(OracleConfig(rope_particles=False).model_dump()))
+    truths = Truths(dict.fromkeys(TRUTHS, True) | {"rope_particles": False})
     with pytest.raises(OracleRequired, match=r"oracle\.rope_particles: the rope MPC has no perceived replacement"):
         truths.require("rope_particles", "the rope MPC")
     assert truths.used == []
@@ -30,9 +30,11 @@ def test_require_of_a_switched_off_truth_names_the_key():
 
 def test_unknown_or_missing_switches_are_errors():
     with pytest.raises(KeyError, match="unknown truth 'camera'"):
-        Truths(OracleConfig().model_dump()).use("camera")
+        Truths(dict.fromkeys(TRUTHS, True)).use("camera")
     with pytest.raises(ValueError, match=r"missing \['video_goal'\]"):
         Truths({k: True for k in TRUTHS if k != "video_goal"})
+    with pytest.raises(ValueError, match="resolved first"):
+        Truths(OracleConfig().model_dump())
 
 
 def test_config_has_one_switch_per_truth_and_rejects_unknown_ones(tmp_path):
@@ -77,3 +79,19 @@ def test_goal_oracles_off_need_a_goal_stated_relative_to_a_target(tmp_path):
     path.write_text("task: PhysflowHangMug-v1\noracle: {selector_goal: false}\n")
     with pytest.raises(ConfigError, match=r"oracle.selector_goal: cannot be off for PhysflowHangMug-v1"):
         load_config(path)
+
+
+def test_left_out_switches_take_the_measured_default_of_the_task_and_robot(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text("task: PhysflowPlaceCup-v1\nrobot: panda\noracle: {obstacles: true}\n")
+    cfg = load_config(path)
+    switches = resolved_switches(cfg)
+    perceived = set(PERCEIVED_BY_DEFAULT[("PhysflowPlaceCup-v1", "panda")])
+    assert switches["obstacles"] is True  # set in the file
+    assert {k for k, v in switches.items() if not v} == perceived - {"obstacles"}
+    # another robot for the same file: its own defaults (InsertBlock with the Panda: none measured)
+    block = load_config(path).with_overrides(task="PhysflowInsertBlock-v1")
+    assert ("PhysflowInsertBlock-v1", "panda") not in PERCEIVED_BY_DEFAULT
+    assert all(v for k, v in resolved_switches(block).items() if k != "obstacles") and switches["obstacles"]
+    path.write_text("task: PhysflowOpenDrawer-v1\n")
+    assert all(resolved_switches(load_config(path)).values())

@@ -80,8 +80,9 @@ def test_run_rope_task_end_to_end(tmp_path):
 @pytest.mark.slow
 def test_run_rigid_task_end_to_end(tmp_path):
     results, out = _run(tmp_path, TINY_CUP)
-    assert results["privileged"] == ["grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth",
-                                     "video_goal", "selector_goal", "obstacles", "table_height", "object_at_rest"]
+    # PlaceCup with the Panda runs perceived by default: only the robot-free imagined video is an oracle
+    assert results["privileged"] == ["video_robot_hidden"]
+    assert results["conditioning"]["goal"] == "stated relative to the perceived saucer"
     m = results["metrics"]
     assert results["execution"]["grasp_found"]
     within = m["xy_offset"] <= 0.02 and m["tilt"] <= np.deg2rad(10) and m["base_height_error"] <= 0.01

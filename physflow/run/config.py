@@ -78,7 +78,8 @@ class FlowConfig(_Strict):
     textured background; ``LucasKanadeTracker``'s ``mask_motion``). rope_motion: what the imagined rope video shows:
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
-    calibration: how the video's depth is anchored to the observed frame: ``median`` (one global
+    calibration: how the video's depth is anchored to the observed frame (null: ``affine``
+    without the ``oracle.video_depth`` depth, ``median`` with it): ``median`` (one global
     scale, median + IRLS: enough for the ``oracle.video_depth`` depth) or ``affine`` (scale and
     shift by RANSAC + IRLS, each frame aligned to the first: what the monocular depth model's
     errors need; ``physflow.flow.calibrate.AffineDepthCalibrator``; its scale gradient is left
@@ -99,7 +100,7 @@ class FlowConfig(_Strict):
     reseed: float = Field(0.0, ge=0, lt=1)
     track_mask_motion: bool = False
     rope_motion: Literal["one_end", "both_ends"] = "one_end"
-    calibration: Literal["median", "affine"] = "median"
+    calibration: Optional[Literal["median", "affine"]] = None
     flaws: VideoFlawsConfig = VideoFlawsConfig()
 
 
@@ -201,28 +202,34 @@ class ExecutionConfig(_Strict):
 class OracleConfig(_Strict):
     """Simulator truths the run may read (``physflow.run.oracle.TRUTHS`` says what each one is).
 
-    A switch on: the run reads that truth and lists it in ``results.json`` ``privileged``; off:
-    the perceived replacement runs, where one exists (a path with none raises
-    ``physflow.run.oracle.OracleRequired``). A switch is on by default until its perceived
-    replacement has been measured to keep the tasks working; turn the others on for ablations.
+    A switch true: the run reads that truth and lists it in ``results.json`` ``privileged``;
+    false: the perceived replacement runs (a switch off where none exists is a config error).
+    Left out (null): the default for this task and robot, ``physflow.run.oracle.
+    PERCEIVED_BY_DEFAULT`` -- off where the perceived replacement was measured to keep the task
+    working, on elsewhere. Set them true for the oracle ablations.
     """
 
-    grounding: bool = True
-    robot_hidden: bool = True
-    video_robot_hidden: bool = True
-    sensor_depth: bool = True
-    video_depth: bool = True
-    video_goal: bool = True
-    selector_goal: bool = True
-    obstacles: bool = True
-    table_height: bool = True
-    handle_pose: bool = True
-    rope_particles: bool = True
-    object_at_rest: bool = True
+    grounding: Optional[bool] = None
+    robot_hidden: Optional[bool] = None
+    video_robot_hidden: Optional[bool] = None
+    sensor_depth: Optional[bool] = None
+    video_depth: Optional[bool] = None
+    video_goal: Optional[bool] = None
+    selector_goal: Optional[bool] = None
+    obstacles: Optional[bool] = None
+    table_height: Optional[bool] = None
+    handle_pose: Optional[bool] = None
+    rope_particles: Optional[bool] = None
+    object_at_rest: Optional[bool] = None
 
 
 class TaskConfig(_Strict):
-    """One task x robot run. See each section's class for its keys and units."""
+    """One task x robot run. See each section's class for its keys and units.
+
+    scene_variation: the seed also moves the sensor camera (up to +-2 cm per axis, a turn of up
+    to 2 deg) and scales the ambient light (0.7-1.3); the objects' poses are the seed's either
+    way (``physflow.tasks.scene_base.PhysflowTaskEnv._vary_scene``).
+    """
 
     task: str
     robot: str = "panda"
@@ -236,6 +243,7 @@ class TaskConfig(_Strict):
     deformable: DeformableConfig = DeformableConfig()
     execution: ExecutionConfig = ExecutionConfig()
     oracle: OracleConfig = OracleConfig()
+    scene_variation: bool = False
     source_file: Optional[Path] = Field(None, exclude=True)  # set by load_config, not in YAML
 
     @field_validator("task")

@@ -32,10 +32,14 @@ def perceived_target(view, perception, points: np.ndarray):
     """The ``TargetRegion`` of the goal stated relative to the perceived target: the object's
     observed ``points`` (M, 3) moved from its perceived pose to the goal the rule gives for it."""
     from physflow.flow.select import TargetRegion
+    from physflow.flow.types import FlowFormatError
     from physflow.run.goal_rules import perceived_pose
 
     parsed = perception.parse(view)
-    start = perceived_pose(parsed.clusters[perception.object_cluster(view)], parsed.plane.z)
+    k = perception.object_cluster(view)
+    if k is None:
+        raise FlowFormatError(f"no cluster above the table to be the {perception.object_name}")
+    start = perceived_pose(parsed.clusters[k], parsed.plane.z)
     move = perception.goal_plan(view, start).goal @ np.linalg.inv(start)
     return TargetRegion(points @ move[:3, :3].T + move[:3, 3], radius=0.02)
 

@@ -49,7 +49,7 @@ class Truths:
 
     Args:
         switches: {truth name: allowed}, one entry per name of ``TRUTHS`` (e.g.
-            ``OracleConfig.model_dump()``).
+            ``resolved_switches(cfg)``).
     """
 
     def __init__(self, switches: dict) -> None:
@@ -57,13 +57,15 @@ class Truths:
         missing = sorted(set(TRUTHS) - set(switches))
         if unknown or missing:
             raise ValueError(f"Truths: unknown switches {unknown}, missing {missing}; known {list(TRUTHS)}")
+        if any(v is None for v in switches.values()):
+            raise ValueError("Truths: switches left out (None) must be resolved first (resolved_switches)")
         self.switches = {k: bool(v) for k, v in switches.items()}
         self._used: set[str] = set()
 
     @classmethod
     def from_config(cls, cfg) -> "Truths":
-        """The switches of a ``TaskConfig``'s ``oracle`` section."""
-        return cls(cfg.oracle.model_dump())
+        """The switches of a ``TaskConfig``'s ``oracle`` section (``resolved_switches``)."""
+        return cls(resolved_switches(cfg))
 
     def use(self, name: str) -> bool:
         """True (and ``name`` recorded as used) if the truth may be read; False: perceive it."""
@@ -113,8 +115,26 @@ def _perceived_paths() -> dict:
     }
 
 
+# (task, robot) -> the truths perceived when the config leaves the switch out: measured on
+# trials of seeds >= 100 (the perceived stages keep the task working); every other switch
+# left out is on.
+_ALL_RIGID = ("grounding", "robot_hidden", "sensor_depth", "video_depth", "video_goal", "selector_goal",
+              "obstacles", "table_height", "object_at_rest")
+PERCEIVED_BY_DEFAULT = {
+    ("PhysflowPlaceCup-v1", "panda"): _ALL_RIGID,
+    ("PhysflowPlaceCup-v1", "spot_arm"): _ALL_RIGID,
+}
+
+
+def resolved_switches(cfg) -> dict:
+    """{truth: allowed} of ``cfg``: its ``oracle`` section's values, the left-out (None) ones
+    from ``PERCEIVED_BY_DEFAULT``."""
+    perceived = PERCEIVED_BY_DEFAULT.get((cfg.task, cfg.robot), ())
+    return {k: (k not in perceived) if v is None else bool(v) for k, v in cfg.oracle.model_dump().items()}
+
+
 def unreplaced(cfg) -> list[str]:
     """The ``oracle.`` switches ``cfg`` turns off on a path that has no perceived replacement."""
     paths = _perceived_paths()
-    return [name for name, on in cfg.oracle.model_dump().items()
+    return [name for name, on in resolved_switches(cfg).items()
             if not on and not paths.get(name, lambda c: False)(cfg)]

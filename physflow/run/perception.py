@@ -72,12 +72,19 @@ class Perception:
                                              np.stack([u, v], axis=1), points))
         return self._parsed[1]
 
-    def object_cluster(self, view, near: np.ndarray | None = None) -> int:
-        """Index into ``parse(view).clusters`` of the task's object (``near`` (3,) [m]: where it is
-        expected, for a re-observation)."""
+    def object_cluster(self, view, near: np.ndarray | None = None, reach: float = 0.08) -> int | None:
+        """Index into ``parse(view).clusters`` of the task's object, or None if there is none.
+        ``near`` (3,) [m]: where it is expected (a re-observation): only clusters within
+        ``reach`` [m] of it count (a held object hidden by the hand is not the board below)."""
         from physflow.flow.object_choice import choose_cluster
 
-        return choose_cluster(self.parse(view).clusters, self.descriptions()[0], near=near)[0]
+        clusters = self.parse(view).clusters
+        index = list(range(len(clusters)))
+        if near is not None:
+            index = [i for i in index if np.linalg.norm(clusters[i].points.mean(axis=0) - near) <= reach]
+        if not index:
+            return None
+        return index[choose_cluster([clusters[i] for i in index], self.descriptions()[0], near=near)[0]]
 
     def target_cluster(self, view):
         """The task's target object (saucer, board, pot...) in ``view``: the cluster, other than
@@ -88,7 +95,9 @@ class Perception:
         skip = self.object_cluster(view)
         others = [c for i, c in enumerate(clusters) if i != skip]
         if not others:
-            raise ValueError(f"no cluster besides the {self.object_name} to be the {self.descriptions()[1].name}")
+            from physflow.flow.types import FlowFormatError
+
+            raise FlowFormatError(f"no cluster besides the {self.object_name} to be the {self.descriptions()[1].name}")
         return others[choose_cluster(others, self.descriptions()[1])[0]]
 
     def goal_plan(self, view, start: np.ndarray):
@@ -105,9 +114,10 @@ class Perception:
         if self.truths.use("grounding"):
             return np.isin(view.segmentation, np.asarray(self.u.task_spec().segmentation_ids))
         parsed = self.parse(view)
-        if not parsed.clusters:  # nothing above the table: the stages after say what that breaks
+        k = self.object_cluster(view, near)
+        if k is None:  # nothing there: the stages after say what that breaks
             return np.zeros(view.shape, bool)
-        return cluster_mask(parsed.clusters[self.object_cluster(view, near)], parsed.pixels, view.shape)
+        return cluster_mask(parsed.clusters[k], parsed.pixels, view.shape)
 
     def table_height(self, view) -> float:
         """z [m] of the table top."""
@@ -127,6 +137,6 @@ class Perception:
         lo, hi = table_pts[:, :2].min(axis=0) - 0.02, table_pts[:, :2].max(axis=0) + 0.02
         z = parsed.plane.z
         boxes = [(np.r_[(lo + hi) / 2, z - table_thickness / 2], np.r_[(hi - lo) / 2, table_thickness / 2])]
-        skip = self.object_cluster(view) if parsed.clusters else -1
+        skip = self.object_cluster(view)
         boxes += [c.box(margin) for i, c in enumerate(parsed.clusters) if i != skip]
         return tuple(boxes)

@@ -47,6 +47,8 @@ def make_env(cfg, **env_kwargs):
     from physflow.tasks import ROPE_TASK_ID
 
     w, h = cfg.camera.width, cfg.camera.height
+    if cfg.scene_variation:
+        env_kwargs = dict(env_kwargs, scene_variation=True)
     mode = "pd_ee_delta_pose" if cfg.task == ROPE_TASK_ID else control_mode_for(cfg)
     return gym.make(cfg.task, **env_kwargs, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
                     reward_mode="none", control_mode=mode, render_mode="rgb_array",
@@ -103,7 +105,8 @@ def flow_generator(cfg, source, image_dir: Path | None = None, truths=None, obje
         depth = NoisyRenderedDepth(f.depth_scale_error, f.depth_noise, seed=cfg.seed)
     else:
         depth = MonocularDepthModel(seed=cfg.seed)
-    calibrator = (MedianScaleCalibrator() if f.calibration == "median"
+    calibration = f.calibration or ("median" if truths.switches["video_depth"] else "affine")
+    calibrator = (MedianScaleCalibrator() if calibration == "median"
                   else AffineDepthCalibrator(spatial=False, seed=cfg.seed))
     if truths.use("grounding"):
         grounder = SegmentationGrounder()
@@ -130,9 +133,12 @@ def _generate_flow(env, cfg, frame, perception, image_dir: Path, timer: _Timer, 
         return None, flow, None, f"flow from {cfg.flow.file}"
     if keyframes is None and cfg.goal.keyframes is not None:
         keyframes = np.load(cfg.goal.keyframes)
-    source = video_source(env, cfg, keyframes, perception.truths, perception, frame)
+    try:  # without the oracles, an observation with no object or target in it ends here
+        request = flow_request(frame, perception)
+        source = video_source(env, cfg, keyframes, perception.truths, perception, frame)
+    except FlowFormatError as err:
+        return None, None, "tracking", str(err)
     bar = _bar(show, cfg.flow.candidates + len(cfg.flow.implausible), "flow candidates")
-    request = flow_request(frame, perception)
     mask = None if perception.truths.switches["grounding"] else perception.object_mask(frame)
     generator = flow_generator(cfg, source, image_dir, perception.truths, object_mask=mask)
     try:
