@@ -2,6 +2,13 @@
 
 Stages (each a small protocol with an embedded default and a file-import variant):
 video -> depth -> calibrate -> track -> ground -> select. ``ObjectFlow`` is the output.
+
+Perception without the simulator's labels: ``sensor_depth`` (a stereo camera's depth errors and
+its spatial filter), ``scene_clusters`` (table plane and object clusters of a point cloud),
+``object_choice`` (the named object among them, lifted to a mask), ``mask_propagation`` (that
+mask through a video), ``depth.MonocularDepthModel`` and ``calibrate.AffineDepthCalibrator``
+(a monocular model's errors and the calibration that removes them), ``select_perceived`` (the
+selector against a perceived target), ``video_flaws`` (a generated video's flaws).
 """
 
 from physflow.flow.types import (

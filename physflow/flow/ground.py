@@ -1,7 +1,9 @@
 """Grounding stage: keep the tracks that belong to the named object.
 
-Masks come from the renderer's segmentation (embedded default; Grounded-SAM2 stands here in
-NovaFlow) or from a masks ``.npz``. A track is kept if it starts on the object's mask (of the
+Masks come from the first frame's grounded mask carried through the video
+(``physflow.flow.mask_propagation.PropagatedMaskGrounder``; Grounded-SAM2 stands here in
+NovaFlow), from the renderer's segmentation (:class:`SegmentationGrounder`, the ``grounding``
+oracle of ``physflow.run``) or from a masks ``.npz``. A track is kept if it starts on the object's mask (of the
 first frame, or of the frame a re-seeding tracker started it on), stays visible long enough, and
 neither jumps nor breaks local rigidity with the neighbours it started with.
 """
