@@ -126,8 +126,9 @@ def cup_run(tmp_path_factory):
 @pytest.mark.slow
 def test_run_rigid_task_end_to_end(cup_run):
     results, out = cup_run
-    assert results["privileged"] == ["grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth",
-                                     "video_goal", "selector_goal", "obstacles", "table_height", "object_at_rest"]
+    # PlaceCup with the Panda runs perceived by default: only the robot-free imagined video is an oracle
+    assert results["privileged"] == ["video_robot_hidden"]
+    assert results["conditioning"]["goal"] == "stated relative to the perceived saucer"
     m = results["metrics"]
     assert results["success"], results["message"]
     assert results["execution"]["grasp_found"]

@@ -70,7 +70,8 @@ class FlowConfig(StrictSection):
     textured background; ``LucasKanadeTracker``'s ``mask_motion``). rope_motion: what the imagined rope video shows:
     ``one_end`` (one hand pulls an end until the rope lies straight: what one gripper can
     reproduce) or ``both_ends`` (both ends carried to the goal line, ``physflow.flow.rope_motion``).
-    calibration: how the video's depth is anchored to the observed frame: ``median`` (one global
+    calibration: how the video's depth is anchored to the observed frame (null: ``affine``
+    without the ``oracle.video_depth`` depth, ``median`` with it): ``median`` (one global
     scale, median + IRLS: enough for the ``oracle.video_depth`` depth) or ``affine`` (scale and
     shift by RANSAC + IRLS, each frame aligned to the first: what the monocular depth model's
     errors need; ``physflow.flow.calibrate.AffineDepthCalibrator``; its scale gradient is left
@@ -98,7 +99,7 @@ class FlowConfig(StrictSection):
     reseed: float = Field(0.0, ge=0, lt=1)
     track_mask_motion: bool = False
     rope_motion: Literal["one_end", "both_ends"] = "one_end"
-    calibration: Literal["median", "affine"] = "median"
+    calibration: Optional[Literal["median", "affine"]] = None
     flaws: VideoFlawsConfig = VideoFlawsConfig()
 
 
@@ -201,7 +202,12 @@ class ExecutionConfig(StrictSection):
 
 
 class TaskConfig(StrictSection):
-    """One task x robot run. See each section's class for its keys and units."""
+    """One task x robot run. See each section's class for its keys and units.
+
+    scene_variation: the seed also moves the sensor camera (up to +-2 cm per axis, a turn of up
+    to 2 deg) and scales the ambient light (0.7-1.3); the objects' poses are the seed's either
+    way (``physflow.tasks.scene_base.PhysflowTaskEnv._vary_scene``).
+    """
 
     task: str
     robot: str = "panda"
@@ -215,6 +221,7 @@ class TaskConfig(StrictSection):
     deformable: DeformableConfig = DeformableConfig()
     execution: ExecutionConfig = ExecutionConfig()
     oracle: OracleConfig = OracleConfig()
+    scene_variation: bool = False
     source_file: Optional[Path] = Field(None, exclude=True, strict=False)  # set by load_config, not in YAML
 
     @field_validator("task")

@@ -74,21 +74,22 @@ class VideoFlawsConfig(StrictSection):
 class OracleConfig(StrictSection):
     """Simulator truths the run may read (``physflow.run.oracle.TRUTHS`` says what each one is).
 
-    A switch on: the run reads that truth and lists it in ``results.json`` ``privileged``; off:
-    the perceived replacement runs, where one exists (a path with none raises
-    ``physflow.run.oracle.OracleRequired``). A switch is on by default until its perceived
-    replacement has been measured to keep the tasks working; turn the others on for ablations.
+    A switch true: the run reads that truth and lists it in ``results.json`` ``privileged``;
+    false: the perceived replacement runs (a switch off where none exists is a config error).
+    Left out (null): the default for this task and robot, ``physflow.run.oracle.
+    PERCEIVED_BY_DEFAULT`` -- off where the perceived replacement was measured to keep the task
+    working, on elsewhere. Set them true for the oracle ablations.
     """
 
-    grounding: bool = True
-    robot_hidden: bool = True
-    video_robot_hidden: bool = True
-    sensor_depth: bool = True
-    video_depth: bool = True
-    video_goal: bool = True
-    selector_goal: bool = True
-    obstacles: bool = True
-    table_height: bool = True
-    handle_pose: bool = True
-    rope_particles: bool = True
-    object_at_rest: bool = True
+    grounding: Optional[bool] = None
+    robot_hidden: Optional[bool] = None
+    video_robot_hidden: Optional[bool] = None
+    sensor_depth: Optional[bool] = None
+    video_depth: Optional[bool] = None
+    video_goal: Optional[bool] = None
+    selector_goal: Optional[bool] = None
+    obstacles: Optional[bool] = None
+    table_height: Optional[bool] = None
+    handle_pose: Optional[bool] = None
+    rope_particles: Optional[bool] = None
+    object_at_rest: Optional[bool] = None
