@@ -1,16 +1,22 @@
 """Trajectory optimisation over joint waypoints: a penalised least-squares problem solved by
-Levenberg–Marquardt (NovaFlow's formulation), with the per-step terms built once in CasADi.
+Levenberg–Marquardt (NovaFlow's formulation); the terms are in ``trajopt_terms``.
 
 Cost (½ Σ residual²) over Q = (q_0 … q_{T-1}):
   track     w_p |p(q_t) − p*_t|² + w_R |R(q_t) − R*_t|²_F     (end-effector waypoints)
   smooth    w_s |q_t − q_{t−1}|²                               (NovaFlow's C_smooth)
   rest      w_r |q_t − q_rest|²
-  limits    w_l |max(0, q − q_max)|² + |max(0, q_min − q)|²    (also projected: hard)
+  limits    w_l |max(0, q − q_max)|² + |max(0, q_min − q)|²    (iterates are also projected)
   velocity  w_v |max(0, |q_t − q_{t−1}| − v_max·dt)|²
-  collision w_c |max(0, ε − d(sphere, obstacle)) / 1 cm|²     per robot sphere and obstacle
-q_0 (and q_{T−1} if given) are hard constraints: they are not variables. Collision and velocity
-weights are raised ×10 (up to ``escalations`` times) while a margin is still violated, so the
-penalties behave as the hard constraints NovaFlow intends.
+  collision w_c |max(0, ε − d(sphere, obstacle)) / 1 cm|²     per sphere and obstacle
+The spheres are the robot's (on its links) and, optionally, ones attached to the TCP (a held
+object, ``physflow.plan.rigid.held_object``). q_0 (and q_{T−1} if given) are fixed.
+
+The schedule: Marquardt-scaled LM steps with Nielsen's damping update (the gain ratio of the
+actual to the predicted decrease sets λ, so a plateau shrinks λ instead of ending the solve);
+while a margin is still violated once the steps stall, the collision and velocity weights are
+raised ×10 (up to ``escalations`` times), so the penalties act as the hard constraints NovaFlow
+intends. ``physflow.plan.rigid.trajopt_reference`` solves the same problem with hard
+constraints by IPOPT (benchmarks and tests).
 """
 
 from __future__ import annotations
@@ -21,9 +27,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solveh_banded
 
-from physflow.plan.rigid.collision import Obstacles, RobotSpheres, sphere_obstacle_distances
+from physflow.plan.rigid.collision import Obstacles, RobotSpheres
 from physflow.plan.rigid.kinematics import KinematicChain
-
+from physflow.plan.rigid.packed_obstacles import PackedObstacles
+from physflow.plan.rigid.trajopt_terms import Problem, TrajectoryTerms
 
 
 @dataclass(frozen=True)
@@ -42,10 +49,11 @@ class TrajOptWeights:
 
 @dataclass(frozen=True)
 class TrajOptResult:
-    """q (T,n); solve_time [s] wall clock and solve_cpu_time [s] of this process; position_error (T,) [m] and rotation_error (T,) [rad] per waypoint (NaN where
-    not tracked); min_clearance [m] = min signed distance − ε over steps, spheres and
-    obstacles (≥ 0 when the margin holds);
-    max_limit_violation [rad]; max_velocity_ratio = max |Δq|/(v_max·dt) (≤ 1 within limits)."""
+    """q (T,n); solve_time [s] wall clock and solve_cpu_time [s] of this process;
+    position_error (T,) [m] and rotation_error (T,) [rad] per waypoint (NaN where not
+    tracked); min_clearance [m] = min signed distance − ε over steps, spheres (the attached
+    ones included) and obstacles (≥ 0 when the margin holds); max_limit_violation [rad];
+    max_velocity_ratio = max |Δq|/(v_max·dt) (≤ 1 within limits)."""
 
     q: np.ndarray
     status: str
@@ -68,14 +76,20 @@ class TrajOptResult:
     def success(self) -> bool:
         return self.status == "converged"
 
+    def within(self, position_tolerance: float, rotation_tolerance: float, violation: float = 1e-3) -> bool:
+        """Every tracked waypoint within the tolerances [m], [rad] and the constraints met."""
+        pos = np.nan_to_num(self.position_error, nan=0.0)
+        rot = np.nan_to_num(self.rotation_error, nan=0.0)
+        return bool(np.all(pos <= position_tolerance) and np.all(rot <= rotation_tolerance)
+                    and self.max_constraint_violation <= violation)
+
 
 class TrajectoryOptimizer:
-    """LM trajectory optimiser for one chain and horizon; the CasADi functions are built once
-    and reused across solves (targets, obstacles and weights are parameters).
+    """LM trajectory optimiser for one chain and horizon; the kinematics function is built once
+    and reused across solves (targets, obstacles, held-object spheres and weights vary).
 
     spheres: robot collision spheres (None disables collision terms); obstacles are given per
-    solve, and their distances and gradients are evaluated in NumPy. dt: time between
-    waypoints [s].
+    solve. dt: time between waypoints [s]. Not thread-safe (evaluates into fixed buffers).
     """
 
     def __init__(
@@ -89,8 +103,6 @@ class TrajectoryOptimizer:
         safety_margin: float = 0.01,
         q_rest: np.ndarray | None = None,
     ):
-        import casadi as ca
-
         if horizon < 3:
             raise ValueError(f"horizon must be >= 3 waypoints; got {horizon}")
         if dt <= 0:
@@ -99,149 +111,34 @@ class TrajectoryOptimizer:
         self.spheres, self.margin = spheres, float(safety_margin)
         n = chain.dof
         self.q_rest = np.zeros(n) if q_rest is None else np.asarray(q_rest, dtype=float)
-        lo, hi = chain.lower, chain.upper
-        self._lo = np.where(np.isfinite(lo), lo, -1e9)
-        self._hi = np.where(np.isfinite(hi), hi, 1e9)
-
-        q = ca.SX.sym("q", n)
-        target = ca.SX.sym("target", 12)  # position (3) then rotation (9, column-major)
-        track_w = ca.SX.sym("track_w", 2)  # per-step multipliers of (position, rotation) weights
-        q_rest_sym = ca.SX.sym("q_rest", n)
-        poses = chain.symbolic_link_poses(q)
-        tip = poses[chain.tip_link]
-        res = ca.vertcat(
-            np.sqrt(weights.track_position) * track_w[0] * (tip[:3, 3] - target[:3]),
-            np.sqrt(weights.track_rotation) * track_w[1] * (ca.reshape(tip[:3, :3], 9, 1) - target[3:]),
-            np.sqrt(weights.rest) * (q - q_rest_sym),
-            np.sqrt(weights.limits) * ca.fmax(0, q - ca.DM(self._hi)),
-            np.sqrt(weights.limits) * ca.fmax(0, ca.DM(self._lo) - q),
-        )
-        jac = ca.jacobian(res, q)
-        outputs = [0.5 * ca.sumsqr(res), jac.T @ res, jac.T @ jac, ca.reshape(tip, 16, 1)]
-        if spheres is not None:
-            # Sphere Jacobians are assembled in NumPy from the joint axes and origins (6 numbers per
-            # joint instead of 3·S per joint out of CasADi): ∂c/∂q_k = a_k × (c − o_k) or a_k.
-            centers = ca.vertcat(*[poses[link][:3, :3] @ c + poses[link][:3, 3]
-                                   for link, c in zip(spheres.links, spheres.centers)])
-            active = chain.active
-            frames = [poses[j.child] for j in active]
-            axes = ca.vertcat(*[f[:3, :3] @ j.axis for f, j in zip(frames, active)])
-            origins = ca.vertcat(*[f[:3, 3] for f in frames])
-            outputs += [centers, axes, origins]
-            order = {link: i for i, link in enumerate(chain.links)}
-            joint_pos = [order[j.child] for j in active]
-            self._moves = np.array([[order[link] >= jp for jp in joint_pos] for link in spheres.links], float)
-            self._prismatic = np.array([j.kind == "prismatic" for j in active])
-        step = ca.Function("trajopt_step", [q, target, track_w, q_rest_sym], outputs)
-        self._step = step.map(horizon)
+        self.terms = TrajectoryTerms(chain, horizon, spheres)
+        self._lo, self._hi = self.terms.lower, self.terms.upper
         # Where each step's (n,n) Hessian block lands in the banded matrix (lower triangle).
         t_idx, a_idx, b_idx = np.nonzero(np.broadcast_to(np.tril(np.ones((n, n), bool)), (horizon, n, n)))
-        self._blk_t, self._blk_a, self._blk_b = t_idx, a_idx, b_idx
+        self._blk = (t_idx, a_idx, b_idx)
         self._band_rows, self._band_cols = a_idx - b_idx, t_idx * n + b_idx
         self._ik = None
 
-    def _collision_terms(self, centers, cjac, obstacles, w_col, margins):
-        """Hinge cost on (ε − d)/1 cm for every active sphere–obstacle pair, with GN terms."""
-        T, n = self.horizon, self.chain.dof
-        dist, dgrad = sphere_obstacle_distances(centers, self.spheres.radii, obstacles)
-        viol = (margins[None, :, None] - dist) * 100.0
-        active = viol > 0
-        if not np.any(active):
-            return 0.0, np.zeros((T, n)), np.zeros((T, n, n))
-        t_i, s_i, o_i = np.nonzero(active)
-        # ∂r/∂q = −100 · ∂d/∂c · ∂c/∂q for each active pair.
-        dr = -100.0 * np.einsum("ak,akj->aj", dgrad[t_i, s_i, o_i], cjac[t_i, s_i])
-        r = viol[t_i, s_i, o_i]
-        # Sum the pairs of each step with a one-hot matrix (much faster than np.add.at).
-        onehot = np.zeros((T, len(r)))
-        onehot[t_i, np.arange(len(r))] = w_col
-        grad = onehot @ (r[:, None] * dr)
-        hess = (onehot @ (dr[:, :, None] * dr[:, None, :]).reshape(len(r), n * n)).reshape(T, n, n)
-        return 0.5 * w_col * float(r @ r), grad, hess
-
-    def _evaluate(self, Q, targets, track_w, obstacles, w_col, w_vel, margins=None):
-        """Cost, gradient (T,n) and banded Gauss–Newton Hessian (2n, T·n) of the whole trajectory."""
-        n, T, dt = self.chain.dof, self.horizon, self.dt
-        out = self._step(Q.T, targets, track_w, self.q_rest)
-        cost = float(np.sum(np.asarray(out[0])))
-        grad = np.asarray(out[1]).T.copy()
-        blocks = np.asarray(out[2]).reshape(n, T, n).transpose(1, 0, 2)
-        if self.spheres is not None and obstacles is not None:
-            n_s = len(self.spheres)
-            centers = np.asarray(out[4]).T.reshape(T, n_s, 3)
-            axes = np.asarray(out[5]).T.reshape(T, n, 3)
-            origins = np.asarray(out[6]).T.reshape(T, n, 3)
-            rel = centers[:, :, None, :] - origins[:, None, :, :]  # (T,S,n,3)
-            lin = np.cross(np.broadcast_to(axes[:, None], rel.shape), rel)
-            lin = np.where(self._prismatic[None, None, :, None], axes[:, None], lin)
-            cjac = (lin * self._moves[None, :, :, None]).transpose(0, 1, 3, 2)  # (T,S,3,n)
-            c_cost, c_grad, c_hess = self._collision_terms(centers, cjac, obstacles, w_col, margins)
-            cost, grad, blocks = cost + c_cost, grad + c_grad, blocks + c_hess
-        # Gauss–Newton Hessian in LAPACK lower-banded form: band[i − j, j] = H[i, j], i ≥ j.
-        band = np.zeros((2 * n, T * n))
-        band[self._band_rows, self._band_cols] = blocks[self._blk_t, self._blk_a, self._blk_b]
-        w_s = self.weights.smooth
-        delta = np.diff(Q, axis=0)
-        cost += 0.5 * w_s * float(np.sum(delta**2))
-        grad[1:] += w_s * delta
-        grad[:-1] -= w_s * delta
-        inner = np.full(T, 2.0 * w_s)
-        inner[[0, -1]] = w_s
-        band[0] += np.repeat(inner, n)
-        band[n, : (T - 1) * n] -= w_s
-        excess = np.abs(delta) - self.chain.velocity * dt
-        active = excess > 0
-        if np.any(active):
-            cost += 0.5 * w_vel * float(np.sum(excess[active] ** 2))
-            k, j = np.nonzero(active)
-            g = w_vel * excess[k, j] * np.sign(delta[k, j])
-            np.add.at(grad, (k + 1, j), g)
-            np.add.at(grad, (k, j), -g)
-            i0 = k * n + j
-            np.add.at(band[0], i0, w_vel)
-            np.add.at(band[0], i0 + n, w_vel)
-            np.add.at(band[n], i0, -w_vel)
-        return cost, grad, band, out
-
-    def solve(
-        self,
-        targets: np.ndarray | None,
-        q_start: np.ndarray,
-        *,
-        q_end: np.ndarray | None = None,
-        q_init: np.ndarray | None = None,
-        obstacles: Obstacles | None = None,
-        track_mask: np.ndarray | None = None,
-        sphere_margins: np.ndarray | None = None,
-        max_iterations: int = 60,
-        escalations: int = 3,
-        tolerance: float = 1e-7,
-    ) -> TrajOptResult:
-        """Optimise T joint waypoints.
-
-        targets: (T,4,4) end-effector poses in the base frame (None: no tracking). q_start (n,)
-        is fixed; q_end (n,), if given, fixes the last waypoint. q_init (T,n): warm start; by
-        default the linear interpolation q_start → q_end (NovaFlow), where q_end defaults to
-        the IK solution of the last target. track_mask (T,) in [0,1] scales tracking per step.
-        sphere_margins (S,) [m]: per-sphere ε (default: the safety margin for every sphere), e.g.
-        smaller for a sphere that starts closer than ε to an obstacle.
-        """
-        t0, c0 = time.perf_counter(), time.process_time()
+    # --- the problem ---------------------------------------------------------------------------
+    def problem(self, targets: np.ndarray | None, q_start: np.ndarray, *, q_end: np.ndarray | None = None,
+                q_init: np.ndarray | None = None, obstacles: Obstacles | None = None,
+                track_mask: np.ndarray | None = None, sphere_margins: np.ndarray | None = None,
+                attached: RobotSpheres | None = None, attached_margins: np.ndarray | None = None) -> Problem:
+        """The checked, normalised data of one solve (arguments as ``solve``)."""
         n, T = self.chain.dof, self.horizon
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (n,):
             raise ValueError(f"q_start must be ({n},); got {q_start.shape}")
-        tgt = np.zeros((12, T))
         if targets is not None:
             targets = np.asarray(targets, dtype=float)
             if targets.shape != (T, 4, 4):
                 raise ValueError(f"targets must be ({T},4,4) for horizon {T}; got {targets.shape}")
-            tgt[:3] = targets[:, :3, 3].T
-            tgt[3:] = targets[:, :3, :3].transpose(0, 2, 1).reshape(T, 9).T  # column-major
-        mask = np.ones(T) if track_mask is None else np.asarray(track_mask, dtype=float)
-        if targets is None:
-            mask = np.zeros(T)
-        track_w = np.vstack([mask, mask])
+        mask = np.zeros(T) if targets is None else (
+            np.ones(T) if track_mask is None else np.asarray(track_mask, dtype=float))
+        if mask.shape != (T,):
+            raise ValueError(f"track_mask must be ({T},); got {mask.shape}")
+        if q_end is not None:
+            q_end = np.asarray(q_end, dtype=float)
         if q_init is None:
             end = q_end
             if end is None:
@@ -254,83 +151,211 @@ class TrajectoryOptimizer:
         Q[0] = q_start
         if q_end is not None:
             Q[-1] = q_end
-        first, last = 1, T - 1 if q_end is not None else T
-        cols = slice(first * n, last * n)
-        obs = obstacles if self.spheres is not None else None
+        if attached is not None and any(link != self.chain.tip_link for link in attached.links):
+            raise ValueError(f"attached spheres must sit on the tip link {self.chain.tip_link!r}")
+        held = np.zeros((0, 3)) if attached is None else np.asarray(attached.centers, float).reshape(-1, 3)
+        held_r = np.zeros(0) if attached is None else np.asarray(attached.radii, float)
+        use = self.spheres is not None and obstacles is not None
         margins = None
-        if self.spheres is not None:
-            margins = np.full(len(self.spheres), self.margin) if sphere_margins is None else \
-                np.asarray(sphere_margins, dtype=float)
-            if margins.shape != (len(self.spheres),):
-                raise ValueError(f"sphere_margins must be ({len(self.spheres)},); got {margins.shape}")
+        packed = PackedObstacles(obstacles) if use else None
+        if use:
+            margins = np.concatenate([self._margins_of(sphere_margins, len(self.spheres), len(packed), "sphere_margins"),
+                                      self._margins_of(attached_margins, len(held), len(packed), "attached_margins")],
+                                     axis=1)
+        return Problem(targets, mask, q_start, q_end, Q, obstacles if use else None, packed, held, held_r, margins)
+
+    def _margins_of(self, margins, count: int, n_obs: int, name: str) -> np.ndarray:
+        """(T,count,O) margins [m] from None (the safety margin), (count,), (T,count) or
+        (T,count,O); −inf leaves a pair unchecked."""
+        T = self.horizon
+        if margins is None:
+            return np.full((T, count, n_obs), self.margin)
+        m = np.asarray(margins, dtype=float)
+        if m.shape == (count,):
+            m = m[None, :, None]
+        elif m.shape == (T, count):
+            m = m[:, :, None]
+        elif m.shape != (T, count, n_obs):
+            raise ValueError(f"{name} must be ({count},), ({T},{count}) or ({T},{count},{n_obs}); got {m.shape}")
+        return np.broadcast_to(m, (T, count, n_obs)).copy()
+
+    def _radii(self, problem: Problem) -> np.ndarray:
+        link = self.spheres.radii if self.spheres is not None else np.zeros(0)
+        return np.concatenate([link, problem.attached_radii])
+
+    # --- evaluation ----------------------------------------------------------------------------
+    def _evaluate(self, Q: np.ndarray, problem: Problem, w_col: float, w_vel: float):
+        """Cost, gradient (T,n), banded Gauss–Newton Hessian (2n, T·n) and the kinematics."""
+        n, T, w = self.chain.dof, self.horizon, self.weights
+        kin = self.terms.kinematics(Q, problem.attached)
+        cost, grad, blocks = self.terms.tracking(kin, problem, w.track_position, w.track_rotation)
+        if problem.packed is not None:
+            c_cost, c_grad, c_blocks = self.terms.collision(kin, problem, self._radii(problem), w_col)
+            cost, grad, blocks = cost + c_cost, grad + c_grad, blocks + c_blocks
+        rest = Q - self.q_rest
+        over = np.maximum(Q - self._hi, 0.0) - np.maximum(self._lo - Q, 0.0)
+        cost += 0.5 * (w.rest * float(np.sum(rest**2)) + w.limits * float(np.sum(over**2)))
+        grad = grad + w.rest * rest + w.limits * over
+        # Gauss–Newton Hessian in LAPACK lower-banded form: band[i − j, j] = H[i, j], i ≥ j.
+        band = np.zeros((2 * n, T * n))
+        band[self._band_rows, self._band_cols] = blocks[self._blk]
+        band[0] += w.rest + w.limits * (over != 0).ravel()
+        delta = np.diff(Q, axis=0)
+        cost += 0.5 * w.smooth * float(np.sum(delta**2))
+        grad[1:] += w.smooth * delta
+        grad[:-1] -= w.smooth * delta
+        inner = np.full(T, 2.0 * w.smooth)
+        inner[[0, -1]] = w.smooth
+        band[0] += np.repeat(inner, n)
+        band[n, : (T - 1) * n] -= w.smooth
+        excess = np.abs(delta) - self.chain.velocity * self.dt
+        active = excess > 0
+        if np.any(active):
+            cost += 0.5 * w_vel * float(np.sum(excess[active] ** 2))
+            k, j = np.nonzero(active)
+            g = w_vel * excess[k, j] * np.sign(delta[k, j])
+            np.add.at(grad, (k + 1, j), g)
+            np.add.at(grad, (k, j), -g)
+            i0 = k * n + j
+            np.add.at(band[0], i0, w_vel)
+            np.add.at(band[0], i0 + n, w_vel)
+            np.add.at(band[n], i0, -w_vel)
+        return cost, grad, band, kin
+
+    # --- solving -------------------------------------------------------------------------------
+    def solve(
+        self,
+        targets: np.ndarray | None,
+        q_start: np.ndarray,
+        *,
+        q_end: np.ndarray | None = None,
+        q_init: np.ndarray | None = None,
+        obstacles: Obstacles | None = None,
+        track_mask: np.ndarray | None = None,
+        sphere_margins: np.ndarray | None = None,
+        attached: RobotSpheres | None = None,
+        attached_margins: np.ndarray | None = None,
+        max_iterations: int = 60,
+        escalations: int = 3,
+        tolerance: float = 1e-3,
+        stall: float = 1e-3,
+    ) -> TrajOptResult:
+        """Optimise T joint waypoints.
+
+        targets: (T,4,4) end-effector poses in the base frame (None: no tracking). q_start (n,)
+        is fixed; q_end (n,), if given, fixes the last waypoint. q_init (T,n): warm start (e.g.
+        the previous plan's trajectory); by default the linear interpolation q_start → q_end
+        (NovaFlow), where q_end defaults to the IK solution of the last target. track_mask (T,)
+        in [0,1] scales tracking per step. sphere_margins (S,), (T,S) or (T,S,O) [m]: ε per
+        robot sphere (and step, and obstacle in ``Obstacles`` order: half-spaces, boxes,
+        spheres), default the safety margin, e.g. smaller for a sphere that starts closer than ε
+        to an obstacle; −inf leaves a pair unchecked. attached: spheres on the tip link (a held
+        object, TCP frame) checked against the obstacles too, with attached_margins (A,), (T,A)
+        or (T,A,O) [m].
+        max_iterations: LM steps per weight level; tolerance: the relative decrease (actual
+        and predicted) below which a weight level has converged.
+        """
+        t0, c0 = time.perf_counter(), time.process_time()
+        problem = self.problem(targets, q_start, q_end=q_end, q_init=q_init, obstacles=obstacles,
+                               track_mask=track_mask, sphere_margins=sphere_margins, attached=attached,
+                               attached_margins=attached_margins)
+        n, T = self.chain.dof, self.horizon
+        Q = problem.q_init.copy()
+        first, last = 1, T - 1 if problem.q_end is not None else T
+        cols = slice(first * n, last * n)
         w_col, w_vel = self.weights.collision, self.weights.velocity
-        lam, iters, status = 1e-3, 0, "max_iterations"
-        cost, grad, band, out = self._evaluate(Q, tgt, track_w, obs, w_col, w_vel, margins)
+        iters, status = 0, "max_iterations"
+        cost, grad, band, kin = self._evaluate(Q, problem, w_col, w_vel)
         for round_ in range(escalations + 1):
+            lam, nu = 1e-3, 2.0
             for _ in range(max_iterations):
                 iters += 1
                 sub = band[:, cols].copy()
-                sub[0] += lam * sub[0] + 1e-9
-                step = solveh_banded(sub, -grad[first:last].reshape(-1), lower=True, check_finite=False)
+                diag = sub[0].copy()
+                sub[0] += lam * diag + 1e-9
+                g = grad[first:last].reshape(-1)
+                step = solveh_banded(sub, -g, lower=True, check_finite=False)
+                predicted = 0.5 * float(step @ (lam * diag * step - g))
                 Q_new = Q.copy()
                 Q_new[first:last] += step.reshape(-1, n)
-                Q_new = np.clip(Q_new, self._lo, self._hi)
-                c_new, g_new, b_new, out_new = self._evaluate(Q_new, tgt, track_w, obs, w_col, w_vel, margins)
-                if c_new < cost:
-                    done = cost - c_new < tolerance * max(cost, 1e-12) or np.max(np.abs(step)) < 1e-7
-                    Q, cost, grad, band, out = Q_new, c_new, g_new, b_new, out_new
-                    lam = max(lam / 3.0, 1e-9)
-                    if done:
+                np.clip(Q_new, self._lo, self._hi, out=Q_new)
+                c_new, g_new, b_new, k_new = self._evaluate(Q_new, problem, w_col, w_vel)
+                gain = (cost - c_new) / max(predicted, 1e-300)
+                if gain > 0:
+                    scale = tolerance * max(cost, 1e-12)
+                    small = cost - c_new < scale and predicted < scale
+                    stalled = cost - c_new < stall * max(cost, 1e-12)
+                    Q, cost, grad, band, kin = Q_new, c_new, g_new, b_new, k_new
+                    lam *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+                    nu = 2.0
+                    if small or np.max(np.abs(step)) < 1e-7:
                         status = "converged"
+                        break
+                    # Creeping along a violated margin: raise the weights now rather than crawl.
+                    if stalled and round_ < escalations and not self._constraints_met(Q, kin, problem):
                         break
                 else:
-                    lam *= 4.0
-                    if lam > 1e8:
+                    lam *= nu
+                    nu *= 2.0
+                    if lam > 1e10:
                         status = "converged"
                         break
-            clearance, vel_ratio = self._margins(Q, out, obs, margins)
-            if clearance >= -1e-4 and vel_ratio <= 1.0 + 1e-3:
+            if self._constraints_met(Q, kin, problem):
                 break
             if round_ < escalations:
+                clearance, vel_ratio = self._constraint_margins(Q, kin, problem)
                 w_col = w_col * 10 if clearance < -1e-4 else w_col
                 w_vel = w_vel * 10 if vel_ratio > 1.0 + 1e-3 else w_vel
-                cost, grad, band, out = self._evaluate(Q, tgt, track_w, obs, w_col, w_vel, margins)
-                lam = 1e-3
+                cost, grad, band, kin = self._evaluate(Q, problem, w_col, w_vel)
             else:
                 status = "constraint_violation"
-        tips = np.asarray(out[3]).T.reshape(T, 4, 4).transpose(0, 2, 1)
-        pos_err = np.full(T, np.nan)
-        rot_err = np.full(T, np.nan)
-        if targets is not None:
-            tracked = mask > 0
-            pos_err[tracked] = np.linalg.norm(tips[tracked, :3, 3] - targets[tracked, :3, 3], axis=1)
-            rel = np.einsum("tji,tjk->tik", tips[:, :3, :3], targets[:, :3, :3])
+        return self.assess(Q, problem, status=status, iterations=iters, solve_time=time.perf_counter() - t0,
+                           solve_cpu_time=time.process_time() - c0, cost=cost, kin=kin)
+
+    def cost(self, Q: np.ndarray, problem: Problem) -> float:
+        """The module docstring's cost of Q (T,n) at the base weights (zero penalties when the
+        margins and limits hold)."""
+        return self._evaluate(np.asarray(Q, dtype=float), problem, self.weights.collision, self.weights.velocity)[0]
+
+    def _constraints_met(self, Q: np.ndarray, kin, problem: Problem) -> bool:
+        clearance, vel_ratio = self._constraint_margins(Q, kin, problem)
+        return clearance >= -1e-4 and vel_ratio <= 1.0 + 1e-3
+
+    def _constraint_margins(self, Q: np.ndarray, kin, problem: Problem) -> tuple[float, float]:
+        vel_ratio = float(np.max(np.abs(np.diff(Q, axis=0)) / (self.chain.velocity * self.dt)))
+        if problem.packed is None:
+            return np.inf, vel_ratio
+        d = self.terms.distances(kin, problem, self._radii(problem))
+        return (float(d.min()) if d.size else np.inf), vel_ratio
+
+    def assess(self, Q: np.ndarray, problem: Problem, *, status: str, iterations: int, solve_time: float,
+               solve_cpu_time: float, cost: float, kin=None) -> TrajOptResult:
+        """The result for trajectory Q (T,n) of ``problem``: tracking errors, clearance, limits."""
+        kin = self.terms.kinematics(Q, problem.attached) if kin is None else kin
+        T = self.horizon
+        pos_err, rot_err = np.full(T, np.nan), np.full(T, np.nan)
+        if problem.targets is not None:
+            tracked, tgt, tips = problem.mask > 0, problem.targets, kin.tips
+            pos_err[tracked] = np.linalg.norm(tips[tracked, :3, 3] - tgt[tracked, :3, 3], axis=1)
+            rel = np.einsum("tji,tjk->tik", tips[:, :3, :3], tgt[:, :3, :3])
             cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
             rot_err[tracked] = np.arccos(cos)[tracked]
+        clearance, vel_ratio = self._constraint_margins(Q, kin, problem)
         limit_violation = float(max(np.max(Q - self.chain.upper), np.max(self.chain.lower - Q), 0.0))
-        return TrajOptResult(Q, status, iters, time.perf_counter() - t0, cost, pos_err, rot_err,
-                             clearance, limit_violation, vel_ratio, time.process_time() - c0)
+        return TrajOptResult(Q, status, iterations, solve_time, cost, pos_err, rot_err, clearance,
+                             limit_violation, vel_ratio, solve_cpu_time)
 
-    def _margins(self, Q: np.ndarray, out, obstacles: Obstacles | None, margins=None) -> tuple[float, float]:
-        vel_ratio = float(np.max(np.abs(np.diff(Q, axis=0)) / (self.chain.velocity * self.dt)))
-        if self.spheres is None or obstacles is None:
-            return np.inf, vel_ratio
-        centers = np.asarray(out[4]).T.reshape(self.horizon, len(self.spheres), 3)
-        return self._clearance_of(centers, obstacles, margins), vel_ratio
-
-    def _clearance_of(self, centers: np.ndarray, obstacles: Obstacles, margins=None) -> float:
-        dist, _ = sphere_obstacle_distances(centers, self.spheres.radii, obstacles)
-        margins = np.full(len(self.spheres), self.margin) if margins is None else margins
-        return float((dist - margins[None, :, None]).min()) if dist.size else np.inf
-
-    def clearance(self, Q: np.ndarray, obstacles: Obstacles) -> float:
+    def clearance(self, Q: np.ndarray, obstacles: Obstacles, *, attached: RobotSpheres | None = None,
+                  attached_margins: np.ndarray | None = None) -> float:
         """min over steps, spheres and obstacles of (signed distance − ε) [m] for Q (T,n)."""
         if self.spheres is None:
             return np.inf
-        out = self._step(np.asarray(Q, dtype=float).T, np.zeros((12, self.horizon)),
-                         np.zeros((2, self.horizon)), self.q_rest)
-        centers = np.asarray(out[4]).T.reshape(self.horizon, len(self.spheres), 3)
-        return self._clearance_of(centers, obstacles)
+        Q = np.asarray(Q, dtype=float)
+        problem = self.problem(None, Q[0], q_init=Q, obstacles=obstacles, attached=attached,
+                               attached_margins=attached_margins)
+        kin = self.terms.kinematics(Q, problem.attached)
+        d = self.terms.distances(kin, problem, self._radii(problem))
+        return float(d.min()) if d.size else np.inf
 
     def _ik_solver(self):
         from physflow.plan.rigid.ik import IKSolver
