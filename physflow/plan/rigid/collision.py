@@ -85,12 +85,6 @@ class Obstacles:
             out.spheres.append((rot @ c + trans, r))
         return out
 
-    def without_boxes_containing(self, points: np.ndarray) -> "Obstacles":
-        """The same obstacles without the boxes that contain any of ``points`` (N,3)."""
-        keep = [(c, rot, half) for c, rot, half in self.boxes
-                if not np.any(np.all(np.abs((points - c) @ rot) <= half, axis=1))]
-        return Obstacles(list(self.halfspaces), keep, list(self.spheres))
-
 
 def _farthest_points(points: np.ndarray, count: int, seed: int) -> np.ndarray:
     if len(points) <= count:

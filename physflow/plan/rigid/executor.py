@@ -4,7 +4,9 @@ flow → Kabsch poses T_obj(t) → antipodal grasp T_grasp on the first observat
 T_obj(t)·T_grasp → IK → trajectory optimisation, phase by phase:
 approach → pre-grasp → grasp → close → follow the flow → release → retreat.
 Articulated objects (the drawer) are part-wise rigid: the flow of the moving part is used.
-``physflow.run.joint_plan.execute_plan`` runs a Plan in a task env.
+During the follow a rigid object is part of the collision model (``held_object``); which
+obstacles each phase is checked against is ``phase_obstacles``'s. ``physflow.run.joint_plan.
+execute_plan`` runs a Plan in a task env.
 """
 
 from __future__ import annotations
@@ -18,9 +20,12 @@ from physflow.plan.rigid.closed_loop import follow_cut
 from physflow.plan.rigid.collision import Obstacles, RobotSpheres, signed_distances
 from physflow.plan.rigid.grasp import (Grasp, NoGraspError, complete_by_symmetry, estimate_normals,
                                  object_points_from_depth, sample_grasps)
-from physflow.plan.rigid.ik import IKError, IKSolver
 from physflow.plan.rigid.handle import handle_cloud
+from physflow.plan.rigid.held_object import cloud_box, held_margins, held_object_spheres, observed_cloud
+from physflow.plan.rigid.ik import IKError, IKSolver
 from physflow.plan.rigid.kabsch import DegenerateFlowError, poses_from_flow, resample_poses
+from physflow.plan.rigid.path_ik import final_ik, path_initialisation, solve_keeping_base
+from physflow.plan.rigid.phase_obstacles import PhaseObstacles
 from physflow.plan.types import ExecutorObservation, Plan, PlanningError, PlanSegment
 from physflow.robots import CONTROL_DT
 from physflow.plan.rigid.robot_models import RobotModel, robot_model
@@ -32,7 +37,9 @@ class RigidExecutorSettings:
     """Phase lengths in control steps of ``control_dt`` [s]; distances [m]; tolerances
     (rotation_tolerance_deg None: the robot model's). Grasp sampling draws
     ``grasp_contact_samples`` contacts and, while none survives, doubles them up to
-    ``grasp_resamples`` times (Spot's jaw on a 6 mm mug rim: 0 grasps on 3 of 10 seeds at 200)."""
+    ``grasp_resamples`` times (Spot's jaw on a 6 mm mug rim: 0 grasps on 3 of 10 seeds at 200).
+    held_object: model a rigid object as spheres on the TCP during the follow, kept
+    ``held_object_margin`` [m] clear of the table and obstacles (``held_object``)."""
 
     control_dt: float = CONTROL_DT
     approach_steps: int = 40
@@ -57,6 +64,8 @@ class RigidExecutorSettings:
     pose_hold_rotation_below: float = 0.0
     side_grasp_fallback: bool = False
     more_grasps_fallback: bool = False
+    held_object: bool = True
+    held_object_margin: float = 0.005
     trajopt_weights: TrajOptWeights = TrajOptWeights()
     seed: int = 0
 
@@ -159,14 +168,16 @@ class RigidExecutor:
             world_obs.add_box(centre, half)
         obstacles = world_obs.transformed(base_inv)
         q_now = m.chain_q(observation.robot_qpos)
-        transit_obs = Obstacles(obstacles.halfspaces, obstacles.boxes + [self._object_box(observation, base_inv)],
+        cloud = observed_cloud(observation)
+        transit_obs = Obstacles(obstacles.halfspaces, obstacles.boxes + [cloud_box(cloud, base_inv)],
                                 obstacles.spheres)
         # A sphere that starts closer than ε to an obstacle (the boxes are conservative AABBs) keeps
         # its start distance as its ε during the approach: it may leave, not go deeper.
         start_d = signed_distances(m.spheres.world(m.chain, q_now), m.spheres.radii, transit_obs)
         start_margins = np.minimum(st.safety_margin, start_d - 1e-3)
         ctx = dict(q_now=q_now, obstacles=obstacles, transit_obs=transit_obs, start_margins=start_margins,
-                   base_inv=base_inv, motion=motion, bounds=m.ik_bounds(q_now))
+                   base_inv=base_inv, motion=motion, bounds=m.ik_bounds(q_now),
+                   cloud=cloud if st.held_object and observation.object_kind == "rigid" else None)
         t0 = time.perf_counter()
         reasons = []
         tried = grasps[: 2 * st.max_grasps_tried]
@@ -215,18 +226,8 @@ class RigidExecutor:
             return []
 
     def _solve_ik(self, target: np.ndarray, **kw):
-        """IK that keeps a mobile base where ``kw["reference"]`` has it when the arm alone reaches
-        ``target`` (least squares over a free base drives Spot's body into the table edge); else
-        whole-body IK."""
-        names = self.model.chain.joint_names
-        base = [i for i, n in enumerate(names) if n.startswith("root_") or n.startswith("base_")]
-        if base:
-            try:
-                fixed = {i: float(kw["reference"][i]) for i in base}
-                return self.ik.solve(target, **{**kw, "seeds": np.array(kw["seeds"], float)}, fixed_joints=fixed)
-            except IKError:
-                pass
-        return self.ik.solve(target, **kw)
+        """IK keeping a mobile base where it stands if the arm alone reaches (``path_ik``)."""
+        return solve_keeping_base(self.ik, target, **kw)
 
     def _collision_free(self, spheres: RobotSpheres, obstacles: Obstacles, margins=None):
         chain = self.model.chain
@@ -236,23 +237,24 @@ class RigidExecutor:
     def _plan_for_grasp(self, grasp: Grasp, ctx: dict):
         """The phases for one grasp, or a string saying why it is infeasible."""
         st, m = self.settings, self.model
-        q_now, obstacles, base_inv = ctx["q_now"], ctx["obstacles"], ctx["base_inv"]
+        q_now, base_inv = ctx["q_now"], ctx["base_inv"]
         lo, hi = ctx["bounds"]
         approach_dir = grasp.pose[:3, :3] @ np.array(m.gripper.approach_axis, float)
         grasp_base = base_inv @ grasp.pose
         pre = _shift(grasp_base, -st.pre_grasp_distance * (base_inv[:3, :3] @ approach_dir))
         ee = base_inv @ resample_poses(ctx["motion"] @ grasp.pose, st.follow_steps)
-        # A box the flow carries the grasp point into is a goal region (the rack a mug hangs on, the
-        # board a block goes in, the cabinet around a drawer handle): not an obstacle near the object.
-        obstacles = obstacles.without_boxes_containing(np.vstack([ee[:, :3, 3], pre[None, :3, 3]]))
-        # As in the approach: a sphere that starts closer than ε (Spot's body sphere over the table
-        # edge) may keep its start distance, not go deeper.
-        arm_d = signed_distances(m.arm_spheres.world(m.chain, q_now), m.arm_spheres.radii, obstacles)
-        arm_margins = np.minimum(st.safety_margin, arm_d - 1e-3)
+        held = None
+        if ctx["cloud"] is not None:
+            try:
+                held = held_object_spheres(ctx["cloud"], grasp.pose, m.chain.tip_link)
+            except ValueError:
+                held = None  # a flat cloud: no volume to model
+        phase = PhaseObstacles.of(ctx["obstacles"], grasp_base[:3, 3], np.vstack([ee[:, :3, 3], pre[None, :3, 3]]),
+                                  m.arm_spheres, m.chain, q_now, st.safety_margin, held)
         try:
             q_grasp = self._solve_ik(grasp_base, seeds=np.stack([q_now, m.rest]), random_seeds=6, seed=st.seed,
                                     reference=q_now, random_bounds=(lo, hi),
-                                    accept=self._collision_free(m.arm_spheres, obstacles, arm_margins)).q
+                                    accept=lambda q: phase.free(m.arm_spheres, m.chain, q)).q
             q_pre = self._solve_ik(pre, seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
                                   random_bounds=(lo, hi), accept=self._collision_free(m.spheres, ctx["transit_obs"],
                                                                             ctx["start_margins"])).q
@@ -262,13 +264,13 @@ class RigidExecutor:
             q_last = self._final_ik(ee, q_grasp, (lo, hi))
         except IKError as err:
             return f"the flow's final end-effector pose is unreachable: {err}"
-        after = self._follow_phases(ctx["motion"] @ grasp.pose, q_grasp, q_last, obstacles, arm_margins, base_inv)
+        after = self._follow_phases(ctx["motion"] @ grasp.pose, q_grasp, q_last, phase, base_inv)
         if isinstance(after, str):
             return after
-        ctx["follow"] = dict(obstacles=obstacles, arm_margins=arm_margins)
+        ctx["follow"] = phase
         grasp_line = self._optimizer(st.grasp_steps, m.arm_spheres).solve(
-            _line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=obstacles, sphere_margins=arm_margins,
-            q_init=np.linspace(q_pre, q_grasp, st.grasp_steps))
+            _line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=phase.obstacles,
+            sphere_margins=phase.approach_margins(st.grasp_steps), q_init=np.linspace(q_pre, q_grasp, st.grasp_steps))
         # Enough transit steps to stay inside the velocity limits with a 2x reserve.
         need = np.max(np.abs(q_pre - q_now) / (m.chain.velocity * st.control_dt))
         n_app = max(st.approach_steps, int(np.ceil(2 * need)))
@@ -299,15 +301,19 @@ class RigidExecutor:
         from dataclasses import replace
 
         ctx = _follow_context(plan, "replan_after_grasp")
-        ee_world = plan.object_poses @ np.linalg.inv(np.asarray(object_shift, float)) @ plan.grasp.pose
+        shift = np.asarray(object_shift, float)
+        ee_world = plan.object_poses @ np.linalg.inv(shift) @ plan.grasp.pose
         names = [sg.name for sg in plan.segments]
         q_grasp = plan.segment("close").q[-1]
         q_last = plan.segment("follow_end" if "follow_end" in names else "follow").q[-1]
-        after = self._follow_phases(ee_world, q_grasp, q_last, ctx["follow"]["obstacles"],
-                                    ctx["follow"]["arm_margins"], ctx["base_inv"])
+        grasp = plan.grasp.pose
+        phase = ctx["follow"].held_moved(np.linalg.inv(grasp) @ shift @ grasp)
+        after = self._follow_phases(ee_world, q_grasp, q_last, phase, ctx["base_inv"],
+                                    q_init=plan.segment("follow").result.q)
         if isinstance(after, str):
             raise PlanningError(f"replan_after_grasp: {after}")
-        return replace(plan, segments=plan.segments[: names.index("follow")] + after, ee_targets=ee_world)
+        return replace(plan, segments=plan.segments[: names.index("follow")] + after, ee_targets=ee_world,
+                       context={**ctx, "follow": phase})
 
     def replan_rest(self, plan: Plan, object_error: np.ndarray) -> Plan:
         """A split plan (``split_follow``) with "follow_end", release and retreat planned anew
@@ -323,28 +329,35 @@ class RigidExecutor:
         head = plan.segment("follow")
         names = [sg.name for sg in plan.segments]
         targets = resample_poses(plan.ee_targets, len(head.result.q))[cut - 1:]
-        after = self._follow_phases(np.linalg.inv(np.asarray(object_error, float)) @ targets, head.q[-1],
-                                    plan.segment("follow_end").q[-1], ctx["follow"]["obstacles"],
-                                    ctx["follow"]["arm_margins"], ctx["base_inv"], steps=len(targets))
+        error = np.asarray(object_error, float)
+        phase = ctx["follow"].held_moved(np.linalg.inv(targets[0]) @ error @ targets[0])
+        after = self._follow_phases(np.linalg.inv(error) @ targets, head.q[-1], plan.segment("follow_end").q[-1],
+                                    phase, ctx["base_inv"], steps=len(targets), q_init=head.result.q[cut - 1:])
         if isinstance(after, str):
             raise PlanningError(f"replan_rest: {after}")
         after[0] = PlanSegment("follow_end", after[0].q[1:], after[0].closed[1:], after[0].result)
-        return replace(plan, segments=plan.segments[: names.index("follow_end")] + after)
+        return replace(plan, segments=plan.segments[: names.index("follow_end")] + after,
+                       context={**ctx, "follow": phase})
 
-    def _follow_phases(self, ee_world: np.ndarray, q_grasp: np.ndarray, q_last: np.ndarray, obstacles: Obstacles,
-                       arm_margins, base_inv: np.ndarray, steps: int | None = None):
+    def _follow_phases(self, ee_world: np.ndarray, q_grasp: np.ndarray, q_last: np.ndarray, phase: PhaseObstacles,
+                       base_inv: np.ndarray, steps: int | None = None, q_init: np.ndarray | None = None):
         """The follow, release and retreat segments from the grasp configuration ``q_grasp``
         along the world TCP targets ``ee_world`` (T,4,4) in ``steps`` control steps (default
-        ``follow_steps``), or a string saying why infeasible."""
+        ``follow_steps``), or a string saying why infeasible. q_init: the previous plan's follow
+        (a re-plan's warm start), used while the horizon is the same."""
         st, m = self.settings, self.model
         # Follow the flow; slow down (longer horizon) where the joint velocity limits bind.
         steps = st.follow_steps if steps is None else int(steps)
         base_steps = steps
         for _ in range(3):
             ee = base_inv @ resample_poses(ee_world, steps)
-            follow = self._optimizer(steps, m.arm_spheres).solve(ee, q_grasp, obstacles=obstacles,
-                                                                  sphere_margins=arm_margins,
-                                                                  q_init=np.linspace(q_grasp, q_last, steps))
+            warm = q_init is not None and len(q_init) == steps
+            init = q_init if warm else path_initialisation(self._solve_ik, ee, q_grasp, q_last)
+            held = {} if phase.held is None else dict(attached=phase.held, attached_margins=held_margins(
+                phase.held, ee, phase.obstacles, margin=st.held_object_margin))
+            follow = self._optimizer(steps, m.arm_spheres).solve(
+                ee, q_grasp, obstacles=phase.obstacles, sphere_margins=phase.follow_margins(steps),
+                q_init=init, **held)
             if self._tracks(follow) or follow.max_velocity_ratio <= 1.0 + 1e-3:
                 break
             # a huge ratio is a joint-space flip, not a slow flow: cap the horizon (memory, time)
@@ -352,12 +365,14 @@ class RigidExecutor:
         if not self._tracks(follow):
             return (f"the flow's end-effector path is not trackable (max error "
                     f"{np.nanmax(follow.position_error) * 1000:.0f} mm / "
-                    f"{np.degrees(np.nanmax(follow.rotation_error)):.0f} deg, status {follow.status})")
+                    f"{np.degrees(np.nanmax(follow.rotation_error)):.0f} deg, status {follow.status}"
+                    f"{', clearance ' + format(follow.min_clearance * 1000, '.0f') + ' mm' if follow.min_clearance < -1e-3 else ''})")
         end = m.chain.fk(follow.q[-1])
         retreat_dir = end[:3, :3] @ np.array(m.gripper.approach_axis, float)
         retreat = self._optimizer(st.retreat_steps, m.arm_spheres).solve(
             _line(end, _shift(end, -st.retreat_distance * retreat_dir), st.retreat_steps), follow.q[-1],
-            obstacles=obstacles, sphere_margins=arm_margins, q_init=np.tile(follow.q[-1], (st.retreat_steps, 1)))
+            obstacles=phase.obstacles, sphere_margins=phase.follow_margins(st.retreat_steps),
+            q_init=np.tile(follow.q[-1], (st.retreat_steps, 1)))
         if retreat.max_constraint_violation > 1e-3:
             return "no collision-free, in-limit path for the retreat phase(s)"
         return [
@@ -368,20 +383,8 @@ class RigidExecutor:
         ]
 
     def _final_ik(self, ee: np.ndarray, q_grasp: np.ndarray, bounds) -> np.ndarray:
-        """IK of the flow's last TCP pose ee[-1] near q_grasp; failing that, continued along the
-        path (each quarter seeded by the one before): a pour's 100 deg tilt ends far from the
-        grasp in joint space, beyond where a few random seeds land."""
-        kw = dict(random_seeds=4, seed=self.settings.seed, random_bounds=bounds, max_solutions=1)
-        try:
-            return self._solve_ik(ee[-1], seeds=q_grasp[None], reference=q_grasp, **kw).q
-        except IKError as direct:
-            q = q_grasp
-            try:
-                for k in np.linspace(0, len(ee) - 1, 5)[1:].round().astype(int):
-                    q = self._solve_ik(ee[k], seeds=q[None], reference=q, **kw).q
-            except IKError:
-                raise direct from None
-            return q
+        """The follow's last configuration (``path_ik.final_ik``)."""
+        return final_ik(self._solve_ik, ee, q_grasp, bounds, self.settings.seed)
 
     def _tracks(self, result) -> bool:
         st = self.settings
@@ -389,16 +392,6 @@ class RigidExecutor:
         return (np.nanmax(result.position_error) <= st.position_tolerance
                 and np.degrees(np.nanmax(result.rotation_error)) <= rot_tol
                 and result.max_limit_violation <= 1e-6 and result.max_velocity_ratio <= 1.0 + 1e-3)
-
-    @staticmethod
-    def _object_box(obs: ExecutorObservation, base_inv: np.ndarray):
-        """The observed object's world AABB (symmetry-completed), as a box in the base frame."""
-        pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
-        pts = complete_by_symmetry(pts, np.zeros_like(pts))[0]
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        centre = base_inv[:3, :3] @ (0.5 * (lo + hi)) + base_inv[:3, 3]
-        half = np.maximum(0.5 * (hi - lo), 0.005)
-        return centre, base_inv[:3, :3], half
 
 
 def _follow_context(plan: Plan, caller: str) -> dict:

@@ -32,19 +32,22 @@ class PackedObstacles:
 
     def distances(self, points: np.ndarray) -> np.ndarray:
         """Signed distance (..., O) [m] of every point (..., 3) to every obstacle."""
-        parts = []
-        if self.counts[0]:
-            parts.append(points @ self.normals.T - self.offsets)
+        shape = points.shape[:-1]
+        # Component by component: reductions over a trailing axis of 3 cost more than the maths.
+        x, y, z = np.ascontiguousarray(points.reshape(-1, 3).T)
+        parts = [x * n[0] + y * n[1] + z * n[2] - off for n, off in zip(self.normals, self.offsets)]
         for c, rot, half in zip(self.box_centres, self.box_rotations, self.box_halves):
-            excess = np.abs((points - c) @ rot) - half
-            out = np.maximum(excess, 0.0)
-            parts.append((np.sqrt(np.einsum("...i,...i->...", out, out)) + np.minimum(excess.max(axis=-1), 0.0))[..., None])
-        if self.counts[2]:
-            diff = points[..., None, :] - self.sphere_centres
-            parts.append(np.sqrt(np.einsum("...i,...i->...", diff, diff)) - self.sphere_radii)
+            dx, dy, dz = x - c[0], y - c[1], z - c[2]
+            e = [np.abs(dx * rot[0, k] + dy * rot[1, k] + dz * rot[2, k]) - half[k] for k in range(3)]
+            o = [np.maximum(v, 0.0) for v in e]
+            parts.append(np.sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2])
+                         + np.minimum(np.maximum(np.maximum(e[0], e[1]), e[2]), 0.0))
+        for c, r in zip(self.sphere_centres, self.sphere_radii):
+            dx, dy, dz = x - c[0], y - c[1], z - c[2]
+            parts.append(np.sqrt(dx * dx + dy * dy + dz * dz) - r)
         if not parts:
-            return np.zeros(points.shape[:-1] + (0,))
-        return np.concatenate(parts, axis=-1) if len(parts) > 1 else parts[0]
+            return np.zeros(shape + (0,))
+        return np.stack(parts, axis=-1).reshape(shape + (len(parts),))
 
     def gradients(self, points: np.ndarray, index: np.ndarray) -> np.ndarray:
         """∂d/∂point (A,3) of point ``points[a]`` (A,3) to obstacle ``index[a]`` (A,)."""

@@ -15,7 +15,8 @@ The schedule: Marquardt-scaled LM steps with Nielsen's damping update (the gain 
 actual to the predicted decrease sets λ, so a plateau shrinks λ instead of ending the solve);
 while a margin is still violated once the steps stall, the collision and velocity weights are
 raised ×10 (up to ``escalations`` times), so the penalties act as the hard constraints NovaFlow
-intends. ``physflow.plan.rigid.trajopt_reference`` solves the same problem with hard
+intends; then, given tracking tolerances, the steps still beyond them get their tracking
+weight raised ×10 (a margin that pushes the TCP off its path is traded back within tolerance). ``physflow.plan.rigid.trajopt_reference`` solves the same problem with hard
 constraints by IPOPT (benchmarks and tests).
 """
 
@@ -109,7 +110,8 @@ class TrajectoryOptimizer:
             raise ValueError(f"dt must be > 0 s; got {dt}")
         self.chain, self.horizon, self.dt, self.weights = chain, horizon, float(dt), weights
         self.spheres, self.margin = spheres, float(safety_margin)
-        n = chain.dof
+        n = self.dof = chain.dof  # (the chain's properties rebuild their lists on every call)
+        self._step_limit = chain.velocity * self.dt  # [rad or m] per step
         self.q_rest = np.zeros(n) if q_rest is None else np.asarray(q_rest, dtype=float)
         self.terms = TrajectoryTerms(chain, horizon, spheres)
         self._lo, self._hi = self.terms.lower, self.terms.upper
@@ -125,7 +127,7 @@ class TrajectoryOptimizer:
                 track_mask: np.ndarray | None = None, sphere_margins: np.ndarray | None = None,
                 attached: RobotSpheres | None = None, attached_margins: np.ndarray | None = None) -> Problem:
         """The checked, normalised data of one solve (arguments as ``solve``)."""
-        n, T = self.chain.dof, self.horizon
+        n, T = self.dof, self.horizon
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (n,):
             raise ValueError(f"q_start must be ({n},); got {q_start.shape}")
@@ -186,7 +188,7 @@ class TrajectoryOptimizer:
     # --- evaluation ----------------------------------------------------------------------------
     def _evaluate(self, Q: np.ndarray, problem: Problem, w_col: float, w_vel: float):
         """Cost, gradient (T,n), banded Gauss–Newton Hessian (2n, T·n) and the kinematics."""
-        n, T, w = self.chain.dof, self.horizon, self.weights
+        n, T, w = self.dof, self.horizon, self.weights
         kin = self.terms.kinematics(Q, problem.attached)
         cost, grad, blocks = self.terms.tracking(kin, problem, w.track_position, w.track_rotation)
         if problem.packed is not None:
@@ -208,7 +210,7 @@ class TrajectoryOptimizer:
         inner[[0, -1]] = w.smooth
         band[0] += np.repeat(inner, n)
         band[n, : (T - 1) * n] -= w.smooth
-        excess = np.abs(delta) - self.chain.velocity * self.dt
+        excess = np.abs(delta) - self._step_limit
         active = excess > 0
         if np.any(active):
             cost += 0.5 * w_vel * float(np.sum(excess[active] ** 2))
@@ -239,6 +241,8 @@ class TrajectoryOptimizer:
         escalations: int = 3,
         tolerance: float = 1e-3,
         stall: float = 1e-3,
+        position_tolerance: float | None = None,
+        rotation_tolerance: float | None = None,
     ) -> TrajOptResult:
         """Optimise T joint waypoints.
 
@@ -253,64 +257,101 @@ class TrajectoryOptimizer:
         object, TCP frame) checked against the obstacles too, with attached_margins (A,), (T,A)
         or (T,A,O) [m].
         max_iterations: LM steps per weight level; tolerance: the relative decrease (actual
-        and predicted) below which a weight level has converged.
+        and predicted) below which a weight level has converged; stall: the relative decrease
+        below which a level with a margin still violated is left for higher weights.
+        position_tolerance [m], rotation_tolerance [rad]: once the margins hold, tracked steps
+        still beyond these get their tracking weight raised ×10 (up to ``escalations`` times).
         """
         t0, c0 = time.perf_counter(), time.process_time()
         problem = self.problem(targets, q_start, q_end=q_end, q_init=q_init, obstacles=obstacles,
                                track_mask=track_mask, sphere_margins=sphere_margins, attached=attached,
                                attached_margins=attached_margins)
-        n, T = self.chain.dof, self.horizon
+        T = self.horizon
         Q = problem.q_init.copy()
         first, last = 1, T - 1 if problem.q_end is not None else T
-        cols = slice(first * n, last * n)
         w_col, w_vel = self.weights.collision, self.weights.velocity
-        iters, status = 0, "max_iterations"
+        iters, col_rounds, track_rounds = 0, 0, 0
+        mask = problem.mask.copy()
+        met = None  # the last iterate meeting every margin: what a tracking escalation may not lose
         cost, grad, band, kin = self._evaluate(Q, problem, w_col, w_vel)
-        for round_ in range(escalations + 1):
-            lam, nu = 1e-3, 2.0
-            for _ in range(max_iterations):
-                iters += 1
-                sub = band[:, cols].copy()
-                diag = sub[0].copy()
-                sub[0] += lam * diag + 1e-9
-                g = grad[first:last].reshape(-1)
-                step = solveh_banded(sub, -g, lower=True, check_finite=False)
-                predicted = 0.5 * float(step @ (lam * diag * step - g))
-                Q_new = Q.copy()
-                Q_new[first:last] += step.reshape(-1, n)
-                np.clip(Q_new, self._lo, self._hi, out=Q_new)
-                c_new, g_new, b_new, k_new = self._evaluate(Q_new, problem, w_col, w_vel)
-                gain = (cost - c_new) / max(predicted, 1e-300)
-                if gain > 0:
-                    scale = tolerance * max(cost, 1e-12)
-                    small = cost - c_new < scale and predicted < scale
-                    stalled = cost - c_new < stall * max(cost, 1e-12)
-                    Q, cost, grad, band, kin = Q_new, c_new, g_new, b_new, k_new
-                    lam *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
-                    nu = 2.0
-                    if small or np.max(np.abs(step)) < 1e-7:
-                        status = "converged"
-                        break
-                    # Creeping along a violated margin: raise the weights now rather than crawl.
-                    if stalled and round_ < escalations and not self._constraints_met(Q, kin, problem):
-                        break
-                else:
-                    lam *= nu
-                    nu *= 2.0
-                    if lam > 1e10:
-                        status = "converged"
-                        break
-            if self._constraints_met(Q, kin, problem):
-                break
-            if round_ < escalations:
+        while True:
+            Q, cost, kin, count, status = self._iterate(Q, problem, w_col, w_vel, (cost, grad, band, kin), first, last,
+                                                        max_iterations, tolerance, stall, col_rounds < escalations)
+            iters += count
+            if not self._constraints_met(Q, kin, problem):
+                if col_rounds == escalations:
+                    status = "constraint_violation"
+                    break
                 clearance, vel_ratio = self._constraint_margins(Q, kin, problem)
                 w_col = w_col * 10 if clearance < -1e-4 else w_col
                 w_vel = w_vel * 10 if vel_ratio > 1.0 + 1e-3 else w_vel
-                cost, grad, band, kin = self._evaluate(Q, problem, w_col, w_vel)
+                col_rounds += 1
             else:
-                status = "constraint_violation"
+                met = (Q, cost, kin, status)
+                off = self._off_track(kin, problem, position_tolerance, rotation_tolerance)
+                if not off.any() or track_rounds == escalations:
+                    break
+                problem.mask[off] *= np.sqrt(10.0)  # ×10 on those steps' tracking weights
+                track_rounds += 1
+            cost, grad, band, kin = self._evaluate(Q, problem, w_col, w_vel)
+        if status == "constraint_violation" and met is not None:
+            Q, cost, kin, status = met
+        problem.mask[:] = mask
         return self.assess(Q, problem, status=status, iterations=iters, solve_time=time.perf_counter() - t0,
                            solve_cpu_time=time.process_time() - c0, cost=cost, kin=kin)
+
+    def _iterate(self, Q, problem: Problem, w_col: float, w_vel: float, state, first: int, last: int,
+                 max_iterations: int, tolerance: float, stall: float, may_escalate: bool):
+        """LM steps at fixed weights from Q with its (cost, gradient, band, kinematics) ``state``
+        until converged, out of steps, or (``may_escalate``) stalled with a margin violated.
+        Returns Q, cost, kinematics, the steps taken and the status."""
+        n = self.dof
+        cols = slice(first * n, last * n)
+        cost, grad, band, kin = state
+        lam, nu, status = 1e-3, 2.0, "max_iterations"
+        for count in range(1, max_iterations + 1):
+            sub = band[:, cols].copy()
+            diag = sub[0].copy()
+            sub[0] += lam * diag + 1e-9
+            g = grad[first:last].reshape(-1)
+            step = solveh_banded(sub, -g, lower=True, check_finite=False)
+            predicted = 0.5 * float(step @ (lam * diag * step - g))
+            Q_new = Q.copy()
+            Q_new[first:last] += step.reshape(-1, n)
+            np.clip(Q_new, self._lo, self._hi, out=Q_new)
+            c_new, g_new, b_new, k_new = self._evaluate(Q_new, problem, w_col, w_vel)
+            gain = (cost - c_new) / max(predicted, 1e-300)
+            if gain > 0:
+                scale = tolerance * max(cost, 1e-12)
+                small = cost - c_new < scale and predicted < scale
+                stalled = cost - c_new < stall * max(cost, 1e-12)
+                Q, cost, grad, band, kin = Q_new, c_new, g_new, b_new, k_new
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+                nu = 2.0
+                if small or np.max(np.abs(step)) < 1e-7:
+                    return Q, cost, kin, count, "converged"
+                # Creeping along a violated margin: raise the weights now rather than crawl.
+                if stalled and may_escalate and not self._constraints_met(Q, kin, problem):
+                    return Q, cost, kin, count, status
+            else:
+                lam *= nu
+                nu *= 2.0
+                if lam > 1e10:
+                    return Q, cost, kin, count, "converged"
+        return Q, cost, kin, max_iterations, status
+
+    def _off_track(self, kin, problem: Problem, position_tolerance, rotation_tolerance) -> np.ndarray:
+        """(T,) bool: tracked steps beyond the tolerances [m], [rad] (none without them)."""
+        off = np.zeros(self.horizon, bool)
+        if problem.targets is None or (position_tolerance is None and rotation_tolerance is None):
+            return off
+        tracked = problem.mask > 0
+        if position_tolerance is not None:
+            off |= np.linalg.norm(kin.tips[:, :3, 3] - problem.targets[:, :3, 3], axis=1) > position_tolerance
+        if rotation_tolerance is not None:
+            rel = np.einsum("tji,tjk->tik", kin.tips[:, :3, :3], problem.targets[:, :3, :3])
+            off |= np.trace(rel, axis1=1, axis2=2) < 1 + 2 * np.cos(rotation_tolerance)
+        return off & tracked
 
     def cost(self, Q: np.ndarray, problem: Problem) -> float:
         """The module docstring's cost of Q (T,n) at the base weights (zero penalties when the
@@ -322,7 +363,7 @@ class TrajectoryOptimizer:
         return clearance >= -1e-4 and vel_ratio <= 1.0 + 1e-3
 
     def _constraint_margins(self, Q: np.ndarray, kin, problem: Problem) -> tuple[float, float]:
-        vel_ratio = float(np.max(np.abs(np.diff(Q, axis=0)) / (self.chain.velocity * self.dt)))
+        vel_ratio = float(np.max(np.abs(np.diff(Q, axis=0)) / self._step_limit))
         if problem.packed is None:
             return np.inf, vel_ratio
         d = self.terms.distances(kin, problem, self._radii(problem))

@@ -20,6 +20,9 @@ from physflow.plan.rigid.kinematics import KinematicChain
 from physflow.plan.rigid.packed_obstacles import PackedObstacles
 
 COLLISION_UNIT = 0.01  # [m]: collision residuals are margin violations in cm
+# [m] The hinge acts this far beyond ε, so a converged trajectory ends just inside the margin
+# instead of chattering on it (Panda benchmark: at most 16 LM steps instead of 32).
+MARGIN_BUFFER = 0.001
 
 
 @dataclass
@@ -83,7 +86,7 @@ class TrajectoryTerms:
         import casadi as ca
 
         self.chain, self.horizon, self.spheres = chain, horizon, spheres
-        n = chain.dof
+        n = self.dof = chain.dof
         q = ca.SX.sym("q", n)
         poses = chain.symbolic_link_poses(q)
         active = chain.active
@@ -112,7 +115,7 @@ class TrajectoryTerms:
 
     def kinematics(self, Q: np.ndarray, attached: np.ndarray) -> Kinematics:
         """FK of Q (T,n), with the attached sphere centres (A,3, TCP frame) moved along."""
-        T, n = self.horizon, self.chain.dof
+        T, n = self.horizon, self.dof
         self._q[:] = Q.ravel()
         self._eval()
         tips = self._out[0].reshape(T, 4, 4).transpose(0, 2, 1).copy()
@@ -133,7 +136,7 @@ class TrajectoryTerms:
 
     def tracking(self, kin: Kinematics, problem: Problem, w_pos: float, w_rot: float):
         """½ Σ m_t² (w_p |p − p*|² + w_R |R − R*|²_F): cost, gradient (T,n), GN blocks (T,n,n)."""
-        T, n = self.horizon, self.chain.dof
+        T, n = self.horizon, self.dof
         if problem.targets is None or not np.any(problem.mask):
             return 0.0, np.zeros((T, n)), np.zeros((T, n, n))
         m2 = problem.mask**2
@@ -146,22 +149,24 @@ class TrajectoryTerms:
         # ∂/∂q_k ½|R − R*|² = Σ_c (a_k × R_c)·E_c = a_k · Σ_c R_c × E_c
         twist = cross(rot.transpose(0, 2, 1), e_r.transpose(0, 2, 1)).sum(axis=1)
         cost = 0.5 * float(m2 @ (w_pos * np.sum(e_p**2, axis=1) + w_rot * np.sum(e_r**2, axis=(1, 2))))
-        grad = m2[:, None] * (w_pos * np.einsum("tkd,td->tk", lin, e_p) + w_rot * np.einsum("tkd,td->tk", ang, twist))
-        blocks = m2[:, None, None] * (w_pos * np.einsum("tkd,tld->tkl", lin, lin)
-                                      + 2.0 * w_rot * np.einsum("tkd,tld->tkl", ang, ang))
+        # Batched matmul: several times faster than einsum for these (T,n,3) products.
+        grad = m2[:, None] * (w_pos * (lin @ e_p[:, :, None])[..., 0] + w_rot * (ang @ twist[:, :, None])[..., 0])
+        blocks = m2[:, None, None] * (w_pos * (lin @ lin.transpose(0, 2, 1))
+                                      + 2.0 * w_rot * (ang @ ang.transpose(0, 2, 1)))
         return cost, grad, blocks
 
     def collision(self, kin: Kinematics, problem: Problem, radii: np.ndarray, w_col: float):
-        """½ w_c Σ max(0, (ε − d)/1 cm)² over sphere–obstacle pairs: cost, gradient, GN blocks.
+        """½ w_c Σ max(0, (ε + 1 mm − d)/1 cm)² over sphere–obstacle pairs (``MARGIN_BUFFER``):
+        cost, gradient, GN blocks.
 
         radii (S,): link spheres, then the attached ones. Gradients only for the active pairs."""
-        T, n = self.horizon, self.chain.dof
+        T, n = self.horizon, self.dof
         packed = problem.packed
         grad, blocks = np.zeros((T, n)), np.zeros((T, n, n))
         if packed is None or not len(packed):
             return 0.0, grad, blocks
         dist = packed.distances(kin.centres) - radii[None, :, None]
-        viol = (problem.margins - dist) / COLLISION_UNIT
+        viol = (problem.margins + MARGIN_BUFFER - dist) / COLLISION_UNIT
         t_i, s_i, o_i = np.nonzero(viol > 0)
         if not len(t_i):
             return 0.0, grad, blocks
@@ -170,7 +175,7 @@ class TrajectoryTerms:
         g_c = packed.gradients(points, o_i)
         lin = self._linear(kin.axes[t_i], kin.origins[t_i], points)  # (A,n,3)
         moves = np.vstack([self._moves, np.ones((kin.centres.shape[1] - len(self._moves), n))])
-        dr = -np.einsum("akd,ad->ak", lin, g_c) * moves[s_i] / COLLISION_UNIT
+        dr = -(lin @ g_c[:, :, None])[..., 0] * moves[s_i] / COLLISION_UNIT
         # np.nonzero lists the pairs step by step: sum each step's run (no BLAS: its threads cost
         # more than these small products).
         steps, starts = np.unique(t_i, return_index=True)

@@ -1,0 +1,111 @@
+"""The held object as collision geometry: points on the convex hull of its perceived cloud, as
+zero-radius spheres on the TCP link, so the follow keeps the object (not only the arm) clear of
+the table and obstacles.
+
+The points are drawn from the hull's vertices and points sampled on its faces: first its
+support points in 26 directions about the cloud's principal axes (a box's corners, edges and
+faces: where a flat obstacle touches first), then by farthest-point sampling. The hull contains the object, so a point never lies
+inside it; between the points a face is represented only to the sampling's spacing, which the
+margin (``RigidExecutorSettings.held_object_margin``) partly covers.
+
+During the follow the object starts on its support and may end in contact with its goal (set
+down on the table, in the board's hole, on the peg): the flow puts it there on purpose. So
+``held_margins`` relaxes the margin only over the leading and trailing stretches of steps
+where the object, carried exactly along the flow, is already closer than the margin to an
+obstacle (there it may come as close as the flow takes it, less ``slack``, not closer); between
+them it keeps the full margin, so a flow that carries the object through an obstacle on the
+way is avoided, or reported as not trackable.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from physflow.plan.rigid.collision import Obstacles, RobotSpheres
+from physflow.plan.rigid.packed_obstacles import PackedObstacles
+
+
+def observed_cloud(obs) -> np.ndarray:
+    """The object's points (N,3) world in an ``ExecutorObservation``, symmetry-completed (the
+    hidden back mirrored, as the grasp sampler sees it)."""
+    from physflow.plan.rigid.grasp import complete_by_symmetry, object_points_from_depth
+
+    pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
+    return complete_by_symmetry(pts, np.zeros_like(pts))[0]
+
+
+def cloud_box(points: np.ndarray, transform: np.ndarray):
+    """The world AABB of ``points`` (N,3) as a box (centre, rotation, half extents ≥ 5 mm) in the
+    frame ``transform`` (4,4) maps world points into."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = transform[:3, :3] @ (0.5 * (lo + hi)) + transform[:3, 3]
+    return centre, transform[:3, :3], np.maximum(0.5 * (hi - lo), 0.005)
+
+
+def held_object_spheres(points: np.ndarray, grasp_pose: np.ndarray, tip_link: str, *,
+                        count: int = 32, seed: int = 0) -> RobotSpheres:
+    """``count`` zero-radius spheres on ``tip_link`` on the hull of ``points`` (N,3) [m], world
+    frame, for the TCP at ``grasp_pose`` (4,4) world: centres in the TCP frame. Raises
+    ValueError on a cloud that spans no volume (fewer than 4 points, or flat)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = np.asarray(points, float).reshape(-1, 3)
+    if len(pts) < 4:
+        raise ValueError(f"held_object_spheres: need >= 4 object points; got {len(pts)}")
+    inv = np.linalg.inv(np.asarray(grasp_pose, float))
+    local = pts @ inv[:3, :3].T + inv[:3, 3]
+    try:
+        hull = ConvexHull(local)
+    except QhullError as err:
+        raise ValueError(f"held_object_spheres: the object cloud spans no volume ({len(pts)} points)") from err
+    # Points on the hull's faces, area-weighted (uniform barycentric draws).
+    tri = local[hull.simplices]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    rng = np.random.default_rng(seed)
+    face = rng.choice(len(tri), size=1000, p=area / area.sum())
+    u, v = rng.random((2, 1000))
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    on_faces = tri[face, 0] + u[:, None] * (tri[face, 1] - tri[face, 0]) + v[:, None] * (tri[face, 2] - tri[face, 0])
+    cand = np.vstack([local[hull.vertices], on_faces])
+    # First the hull's support points in 26 directions about the cloud's principal axes (a box's
+    # corners, edge and face extremes: where a flat obstacle meets it first), then the points
+    # farthest from those chosen.
+    centred = local - local.mean(axis=0)
+    axes = np.linalg.svd(centred, full_matrices=False)[2]
+    grid = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)], float)
+    chosen = list(dict.fromkeys(np.argmax(cand @ (grid @ axes).T, axis=0).tolist()))[:count]
+    dist = np.linalg.norm(cand[:, None] - cand[chosen][None], axis=-1).min(axis=1)
+    while len(chosen) < min(count, len(cand)):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(cand - cand[chosen[-1]], axis=1))
+    return RobotSpheres(tuple([tip_link] * len(chosen)), cand[chosen], np.zeros(len(chosen)))
+
+
+def held_margins(spheres: RobotSpheres, targets: np.ndarray, obstacles: Obstacles, *, margin: float,
+                 slack: float = 0.002) -> np.ndarray:
+    """(T,A) margins [m] of the held spheres for a follow along TCP ``targets`` (T,4,4), base
+    frame (see the module docstring): ``margin`` except over the leading and trailing steps at
+    which the object, carried exactly there, is within ``margin`` of an obstacle."""
+    targets = np.asarray(targets, float)
+    T = len(targets)
+    out = np.full((T, len(spheres)), float(margin))
+    packed = PackedObstacles(obstacles)
+    if not len(packed) or not len(spheres):
+        return out
+    centres = np.einsum("tij,aj->tai", targets[:, :3, :3], spheres.centers) + targets[:, None, :3, 3]
+    nominal = packed.distances(centres).min(axis=-1) - spheres.radii  # (T,A)
+    near = nominal.min(axis=1) < margin
+    lead = int(np.argmin(near)) if not near.all() else T
+    trail = int(np.argmin(near[::-1])) if not near.all() else 0
+    for steps in (slice(0, lead), slice(T - trail, T)):
+        out[steps] = np.minimum(margin, nominal[steps] - slack)
+    return out
+
+
+def moved_in_hand(spheres: RobotSpheres, transform: np.ndarray) -> RobotSpheres:
+    """The held spheres after the object moved by ``transform`` (4,4) in the TCP frame (a grasp
+    that pushed it, an in-hand slip seen at a checkpoint)."""
+    transform = np.asarray(transform, float)
+    centres = spheres.centers @ transform[:3, :3].T + transform[:3, 3]
+    return RobotSpheres(spheres.links, centres, spheres.radii)
