@@ -47,21 +47,21 @@ def test_held_spheres_lie_on_the_hull_and_reach_the_corners():
         held_object_spheres(np.c_[rng.random((50, 2)), np.zeros(50)], np.eye(4), "tcp")
 
 
-def test_held_margins_relax_only_the_contact_at_both_ends():
+def test_held_margins_skip_only_the_contact_at_both_ends():
     # A point at the TCP rises off the table (z = 0), passes through a box on the way and comes
-    # back down to 3 mm over the table: the margin gives way at both ends only.
+    # back down to 3 mm over the table: only the table, at both ends, goes unchecked.
     z = np.r_[np.linspace(0.0, 0.2, 11), np.full(5, 0.2), np.linspace(0.2, 0.003, 11)]
     targets = np.tile(np.eye(4), (len(z), 1, 1))
     targets[:, 2, 3] = z
     targets[:, 0, 3] = np.linspace(0.0, 0.6, len(z))
     obstacles = Obstacles().add_table(0.0).add_box([0.3, 0.0, 0.2], [0.05, 0.05, 0.05])
     point = RobotSpheres(("tcp",), np.zeros((1, 3)), np.zeros(1))
-    margins = held_margins(point, targets, obstacles, margin=0.01, slack=0.002)[:, 0]
+    margins = held_margins(point, targets, obstacles, margin=0.01)[:, 0]  # (T, table / box)
+    assert margins.shape == (len(z), 2)
     inside = np.abs(targets[:, 0, 3] - 0.3) <= 0.05
     assert inside.any() and np.all(margins[inside] == 0.01)  # on the way: the full margin
-    lead, trail = z[:11] < 0.01, z[16:] < 0.01
-    assert lead.sum() == 1 and trail.sum() == 1  # z = 0 at the start, 3 mm at the end
-    assert margins[0] == pytest.approx(-0.002) and margins[-1] == pytest.approx(0.001)
+    # z = 0 at the start and 3 mm at the end are the only steps within 1 cm of the table
+    assert np.isinf(margins[[0, -1], 0]).all() and np.all(margins[[0, -1], 1] == 0.01)
     assert np.all(margins[1:-1] == 0.01)
 
 

@@ -138,3 +138,26 @@ def test_margins_shapes_and_unchecked_pairs():
     assert np.isinf(d[..., 0]).all() and d[..., 1].min() == pytest.approx(1.0 - 0.02 - 0.05 - 0.01, abs=1e-9)
     with pytest.raises(ValueError, match="sphere_margins must be"):
         opt.problem(None, q[0], q_init=q, obstacles=obstacles, sphere_margins=np.zeros((5, 2)))
+
+
+def test_tracking_tolerances_trade_rotation_for_position_beside_a_box(panda):
+    # A 15 cm line with a box beside it (the benchmark's first Panda case): keeping the hand's
+    # margin, least squares ends 6.5 mm off the path; with tolerances the steps still beyond 5 mm
+    # get a higher position weight and the hand turns within its 2 deg instead (IPOPT: 4.9 mm).
+    q0 = np.array([0.03771906632801799, 0.3530676227113336, 0.1921267951329846, -1.9320253733477089,
+                   -0.16070081194833327, 2.46467300666519, 1.1765981769364895])
+    start = panda.chain.fk(q0)
+    targets = np.tile(start, (50, 1, 1))
+    targets[:, :3, 3] += np.linspace(0, 1, 50)[:, None] * np.array(
+        [0.09939819644678827, -0.07385853579418286, -0.13280872160224683])
+    obstacles = (Obstacles().add_box([start[0, 3], start[1, 3], -0.02], [0.5, 0.5, 0.02])
+                 .add_box([0.6015191603384711, -0.018129183315558642, 0.15816608011512331], [0.03] * 3))
+    opt = TrajectoryOptimizer(panda.chain, 50, dt=0.05, spheres=panda.spheres, q_rest=panda.rest)
+    q_end = opt._ik_solver().solve(targets[-1], seeds=q0[None], max_solutions=1).q
+    init = np.linspace(q0, q_end, 50)
+    plain = opt.solve(targets, q0, q_init=init, obstacles=obstacles)
+    assert plain.max_constraint_violation <= 1e-3 and np.nanmax(plain.position_error) > 0.006
+    tol = opt.solve(targets, q0, q_init=init, obstacles=obstacles, position_tolerance=0.005,
+                    rotation_tolerance=np.radians(2))
+    assert tol.within(0.005, np.radians(2))
+    assert np.degrees(np.nanmax(tol.rotation_error)) > 3 * np.degrees(np.nanmax(plain.rotation_error))

@@ -117,6 +117,10 @@ class RigidConfig(_Strict):
     follow_steps (``trajopt``): control steps the follow phase takes (0.05 s each), however many
     frames the flow has: more is slower, and an arm that trails its targets at speed (Spot's,
     by up to 2 cm) trails less.
+    held_object, held_object_margin [m] (``trajopt``): during the follow a rigid object is part of
+    the collision model (points on the hull of its observed cloud, on the TCP), kept this far
+    from the table and obstacles except where the flow itself sets it down
+    (``physflow.plan.rigid.held_object``).
     """
 
     executor: Literal["trajopt", "ee"] = "trajopt"
@@ -139,6 +143,8 @@ class RigidConfig(_Strict):
     pose_noise_factor: float | None = Field(None, gt=1)
     pose_hold_rotation_below: float = Field(0.0, ge=0, lt=1)
     follow_steps: int = Field(120, ge=10, le=1000)
+    held_object: bool = True
+    held_object_margin: float = Field(0.005, ge=0, le=0.05)
 
 
 class DeformableConfig(_Strict):

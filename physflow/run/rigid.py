@@ -130,7 +130,9 @@ def rigid_executor(robot: str, cfg):
                                                       pose_hold_rotation_below=r.pose_hold_rotation_below,
                                                       side_grasp_fallback=r.side_grasp_fallback,
                                                       more_grasps_fallback=r.more_grasps_fallback,
-                                                      follow_steps=r.follow_steps, trajopt_weights=_trajopt_weights(cfg)))
+                                                      follow_steps=r.follow_steps, held_object=r.held_object,
+                                                      held_object_margin=r.held_object_margin,
+                                                      trajopt_weights=_trajopt_weights(cfg)))
 
 
 class _SteppedEnv:

@@ -24,8 +24,8 @@ from physflow.plan.rigid.handle import handle_cloud
 from physflow.plan.rigid.held_object import cloud_box, held_margins, held_object_spheres, observed_cloud
 from physflow.plan.rigid.ik import IKError, IKSolver
 from physflow.plan.rigid.kabsch import DegenerateFlowError, poses_from_flow, resample_poses
-from physflow.plan.rigid.path_ik import final_ik, path_initialisation, solve_keeping_base
-from physflow.plan.rigid.phase_obstacles import PhaseObstacles
+from physflow.plan.rigid.path_ik import final_ik, path_initialisation, shifted, solve_keeping_base, straight_line
+from physflow.plan.rigid.phase_obstacles import PhaseObstacles, margin_check
 from physflow.plan.types import ExecutorObservation, Plan, PlanningError, PlanSegment
 from physflow.robots import CONTROL_DT
 from physflow.plan.rigid.robot_models import RobotModel, robot_model
@@ -68,16 +68,6 @@ class RigidExecutorSettings:
     held_object_margin: float = 0.005
     trajopt_weights: TrajOptWeights = TrajOptWeights()
     seed: int = 0
-
-
-def _line(start: np.ndarray, end: np.ndarray, count: int) -> np.ndarray:
-    return resample_poses(np.stack([start, end]), count)
-
-
-def _shift(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    out = pose.copy()
-    out[:3, 3] += offset
-    return out
 
 
 class RigidExecutor:
@@ -229,11 +219,6 @@ class RigidExecutor:
         """IK keeping a mobile base where it stands if the arm alone reaches (``path_ik``)."""
         return solve_keeping_base(self.ik, target, **kw)
 
-    def _collision_free(self, spheres: RobotSpheres, obstacles: Obstacles, margins=None):
-        chain = self.model.chain
-        margin = self.settings.safety_margin if margins is None else margins
-        return lambda q: bool(np.all(signed_distances(spheres.world(chain, q), spheres.radii, obstacles) >= margin))
-
     def _plan_for_grasp(self, grasp: Grasp, ctx: dict):
         """The phases for one grasp, or a string saying why it is infeasible."""
         st, m = self.settings, self.model
@@ -241,7 +226,7 @@ class RigidExecutor:
         lo, hi = ctx["bounds"]
         approach_dir = grasp.pose[:3, :3] @ np.array(m.gripper.approach_axis, float)
         grasp_base = base_inv @ grasp.pose
-        pre = _shift(grasp_base, -st.pre_grasp_distance * (base_inv[:3, :3] @ approach_dir))
+        pre = shifted(grasp_base, -st.pre_grasp_distance * (base_inv[:3, :3] @ approach_dir))
         ee = base_inv @ resample_poses(ctx["motion"] @ grasp.pose, st.follow_steps)
         held = None
         if ctx["cloud"] is not None:
@@ -256,8 +241,8 @@ class RigidExecutor:
                                     reference=q_now, random_bounds=(lo, hi),
                                     accept=lambda q: phase.free(m.arm_spheres, m.chain, q)).q
             q_pre = self._solve_ik(pre, seeds=q_grasp[None], random_seeds=4, seed=st.seed, reference=q_grasp,
-                                  random_bounds=(lo, hi), accept=self._collision_free(m.spheres, ctx["transit_obs"],
-                                                                            ctx["start_margins"])).q
+                                  random_bounds=(lo, hi), accept=margin_check(m.spheres, m.chain, ctx["transit_obs"],
+                                                                     ctx["start_margins"])).q
         except IKError as err:
             return str(err)
         try:  # NovaFlow's initialisation: interpolate between the IK solutions at both ends
@@ -269,7 +254,7 @@ class RigidExecutor:
             return after
         ctx["follow"] = phase
         grasp_line = self._optimizer(st.grasp_steps, m.arm_spheres).solve(
-            _line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=phase.obstacles,
+            straight_line(pre, ee[0], st.grasp_steps), q_pre, q_end=q_grasp, obstacles=phase.obstacles,
             sphere_margins=phase.approach_margins(st.grasp_steps), q_init=np.linspace(q_pre, q_grasp, st.grasp_steps))
         # Enough transit steps to stay inside the velocity limits with a 2x reserve.
         need = np.max(np.abs(q_pre - q_now) / (m.chain.velocity * st.control_dt))
@@ -357,7 +342,8 @@ class RigidExecutor:
                 phase.held, ee, phase.obstacles, margin=st.held_object_margin))
             follow = self._optimizer(steps, m.arm_spheres).solve(
                 ee, q_grasp, obstacles=phase.obstacles, sphere_margins=phase.follow_margins(steps),
-                q_init=init, **held)
+                q_init=init, position_tolerance=st.position_tolerance, rotation_tolerance=np.radians(self._rot_tol()),
+                **held)
             if self._tracks(follow) or follow.max_velocity_ratio <= 1.0 + 1e-3:
                 break
             # a huge ratio is a joint-space flip, not a slow flow: cap the horizon (memory, time)
@@ -370,7 +356,7 @@ class RigidExecutor:
         end = m.chain.fk(follow.q[-1])
         retreat_dir = end[:3, :3] @ np.array(m.gripper.approach_axis, float)
         retreat = self._optimizer(st.retreat_steps, m.arm_spheres).solve(
-            _line(end, _shift(end, -st.retreat_distance * retreat_dir), st.retreat_steps), follow.q[-1],
+            straight_line(end, shifted(end, -st.retreat_distance * retreat_dir), st.retreat_steps), follow.q[-1],
             obstacles=phase.obstacles, sphere_margins=phase.follow_margins(st.retreat_steps),
             q_init=np.tile(follow.q[-1], (st.retreat_steps, 1)))
         if retreat.max_constraint_violation > 1e-3:
@@ -386,11 +372,15 @@ class RigidExecutor:
         """The follow's last configuration (``path_ik.final_ik``)."""
         return final_ik(self._solve_ik, ee, q_grasp, bounds, self.settings.seed)
 
+    def _rot_tol(self) -> float:
+        """The largest TCP rotation error [deg] of a trackable follow."""
+        st = self.settings
+        return self.model.rotation_tolerance_deg if st.rotation_tolerance_deg is None else st.rotation_tolerance_deg
+
     def _tracks(self, result) -> bool:
         st = self.settings
-        rot_tol = self.model.rotation_tolerance_deg if st.rotation_tolerance_deg is None else st.rotation_tolerance_deg
         return (np.nanmax(result.position_error) <= st.position_tolerance
-                and np.degrees(np.nanmax(result.rotation_error)) <= rot_tol
+                and np.degrees(np.nanmax(result.rotation_error)) <= self._rot_tol()
                 and result.max_limit_violation <= 1e-6 and result.max_velocity_ratio <= 1.0 + 1e-3)
 
 

@@ -10,11 +10,12 @@ margin (``RigidExecutorSettings.held_object_margin``) partly covers.
 
 During the follow the object starts on its support and may end in contact with its goal (set
 down on the table, in the board's hole, on the peg): the flow puts it there on purpose. So
-``held_margins`` relaxes the margin only over the leading and trailing stretches of steps
-where the object, carried exactly along the flow, is already closer than the margin to an
-obstacle (there it may come as close as the flow takes it, less ``slack``, not closer); between
-them it keeps the full margin, so a flow that carries the object through an obstacle on the
-way is avoided, or reported as not trackable.
+``held_margins`` leaves the obstacles it touches unchecked over the leading and trailing
+stretches of steps where the object, carried exactly along the flow, is closer than the
+margin to one (as the arm's spheres skip the goal boxes; "not deeper than the flow" is no
+constraint inside a box, whose nearest face flips); everywhere else the full margin holds, so
+a flow that carries the object through an obstacle on the way is avoided, or reported as not
+trackable.
 """
 
 from __future__ import annotations
@@ -82,24 +83,24 @@ def held_object_spheres(points: np.ndarray, grasp_pose: np.ndarray, tip_link: st
     return RobotSpheres(tuple([tip_link] * len(chosen)), cand[chosen], np.zeros(len(chosen)))
 
 
-def held_margins(spheres: RobotSpheres, targets: np.ndarray, obstacles: Obstacles, *, margin: float,
-                 slack: float = 0.002) -> np.ndarray:
-    """(T,A) margins [m] of the held spheres for a follow along TCP ``targets`` (T,4,4), base
-    frame (see the module docstring): ``margin`` except over the leading and trailing steps at
-    which the object, carried exactly there, is within ``margin`` of an obstacle."""
+def held_margins(spheres: RobotSpheres, targets: np.ndarray, obstacles: Obstacles, *, margin: float) -> np.ndarray:
+    """(T,A,O) margins [m] of the held spheres for a follow along TCP ``targets`` (T,4,4), base
+    frame (see the module docstring): ``margin``, and −inf (unchecked) for an obstacle the
+    object, carried exactly along the flow, is within ``margin`` of during the leading and the
+    trailing steps at which it is within ``margin`` of any."""
     targets = np.asarray(targets, float)
-    T = len(targets)
-    out = np.full((T, len(spheres)), float(margin))
     packed = PackedObstacles(obstacles)
+    T = len(targets)
+    out = np.full((T, len(spheres), len(packed)), float(margin))
     if not len(packed) or not len(spheres):
         return out
     centres = np.einsum("tij,aj->tai", targets[:, :3, :3], spheres.centers) + targets[:, None, :3, 3]
-    nominal = packed.distances(centres).min(axis=-1) - spheres.radii  # (T,A)
-    near = nominal.min(axis=1) < margin
-    lead = int(np.argmin(near)) if not near.all() else T
-    trail = int(np.argmin(near[::-1])) if not near.all() else 0
+    touching = (packed.distances(centres) - spheres.radii[None, :, None]).min(axis=1) < margin  # (T,O)
+    near = touching.any(axis=1)
+    lead = T if near.all() else int(np.argmin(near))
+    trail = 0 if near.all() else int(np.argmin(near[::-1]))
     for steps in (slice(0, lead), slice(T - trail, T)):
-        out[steps] = np.minimum(margin, nominal[steps] - slack)
+        out[steps] = np.where(touching[steps][:, None, :], -np.inf, margin)
     return out
 
 

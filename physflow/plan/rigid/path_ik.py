@@ -1,5 +1,5 @@
-"""IK along the flow's end-effector path: the follow's last configuration, and the initial
-trajectory of the follow's optimisation.
+"""End-effector paths: IK along the flow's path (the follow's last configuration, and the initial
+trajectory of the follow's optimisation), and the straight TCP lines of the grasp and retreat.
 
 ``solve(target, **kw) -> IKResult`` is the executor's IK (``RigidExecutor._solve_ik``: a mobile
 base kept where it stands when the arm alone reaches); every keyframe is seeded by the one
@@ -11,6 +11,19 @@ from __future__ import annotations
 import numpy as np
 
 from physflow.plan.rigid.ik import IKError
+from physflow.plan.rigid.kabsch import resample_poses
+
+
+def straight_line(start: np.ndarray, end: np.ndarray, count: int) -> np.ndarray:
+    """(count,4,4) poses from ``start`` to ``end`` (4,4): positions linear, rotations slerped."""
+    return resample_poses(np.stack([start, end]), count)
+
+
+def shifted(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """``pose`` (4,4) translated by ``offset`` (3,) [m]."""
+    out = pose.copy()
+    out[:3, 3] += offset
+    return out
 
 
 def solve_keeping_base(ik, target: np.ndarray, **kw):

@@ -29,6 +29,13 @@ def boxes_containing(obstacles: Obstacles, points: np.ndarray) -> np.ndarray:
                      for c, rot, half in obstacles.boxes], bool)
 
 
+def margin_check(spheres: RobotSpheres, chain: KinematicChain, obstacles: Obstacles, margins):
+    """``accept(q) -> bool`` for IK: every sphere at least its margin (S,) [m] from every obstacle."""
+    packed = PackedObstacles(obstacles)
+    return lambda q: bool(np.all(packed.distances(spheres.world(chain, q)) - spheres.radii[:, None]
+                                 >= np.asarray(margins)[:, None]))
+
+
 def pair_margins(spheres: RobotSpheres, chain: KinematicChain, q: np.ndarray, obstacles: Obstacles,
                  margin: float) -> np.ndarray:
     """(S,O) margins [m]: ``margin``, or a pair's distance at ``q`` less 1 mm where smaller."""

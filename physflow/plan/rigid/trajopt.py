@@ -15,8 +15,9 @@ The schedule: Marquardt-scaled LM steps with Nielsen's damping update (the gain 
 actual to the predicted decrease sets λ, so a plateau shrinks λ instead of ending the solve);
 while a margin is still violated once the steps stall, the collision and velocity weights are
 raised ×10 (up to ``escalations`` times), so the penalties act as the hard constraints NovaFlow
-intends; then, given tracking tolerances, the steps still beyond them get their tracking
-weight raised ×10 (a margin that pushes the TCP off its path is traded back within tolerance). ``physflow.plan.rigid.trajopt_reference`` solves the same problem with hard
+intends; then, given tracking tolerances, the steps still beyond them get that error's weight
+raised ×10 (a margin that pushes the TCP off its path is traded back within tolerance, e.g.
+for some of the rotation's). ``physflow.plan.rigid.trajopt_reference`` solves the same problem with hard
 constraints by IPOPT (benchmarks and tests).
 """
 
@@ -260,7 +261,8 @@ class TrajectoryOptimizer:
         and predicted) below which a weight level has converged; stall: the relative decrease
         below which a level with a margin still violated is left for higher weights.
         position_tolerance [m], rotation_tolerance [rad]: once the margins hold, tracked steps
-        still beyond these get their tracking weight raised ×10 (up to ``escalations`` times).
+        still beyond these get the weight of the error that is off raised ×10 (up to
+        ``escalations`` times; the last iterate meeting every margin is kept).
         """
         t0, c0 = time.perf_counter(), time.process_time()
         problem = self.problem(targets, q_start, q_end=q_end, q_init=q_init, obstacles=obstacles,
@@ -271,7 +273,6 @@ class TrajectoryOptimizer:
         first, last = 1, T - 1 if problem.q_end is not None else T
         w_col, w_vel = self.weights.collision, self.weights.velocity
         iters, col_rounds, track_rounds = 0, 0, 0
-        mask = problem.mask.copy()
         met = None  # the last iterate meeting every margin: what a tracking escalation may not lose
         cost, grad, band, kin = self._evaluate(Q, problem, w_col, w_vel)
         while True:
@@ -291,12 +292,13 @@ class TrajectoryOptimizer:
                 off = self._off_track(kin, problem, position_tolerance, rotation_tolerance)
                 if not off.any() or track_rounds == escalations:
                     break
-                problem.mask[off] *= np.sqrt(10.0)  # ×10 on those steps' tracking weights
+                # ×10 on the weight that is off at those steps only: the other error may grow
+                # within its tolerance (a hand turned off an obstacle to reach its position).
+                problem.boost[off] *= np.sqrt(10.0)
                 track_rounds += 1
             cost, grad, band, kin = self._evaluate(Q, problem, w_col, w_vel)
         if status == "constraint_violation" and met is not None:
             Q, cost, kin, status = met
-        problem.mask[:] = mask
         return self.assess(Q, problem, status=status, iterations=iters, solve_time=time.perf_counter() - t0,
                            solve_cpu_time=time.process_time() - c0, cost=cost, kin=kin)
 
@@ -341,17 +343,17 @@ class TrajectoryOptimizer:
         return Q, cost, kin, max_iterations, status
 
     def _off_track(self, kin, problem: Problem, position_tolerance, rotation_tolerance) -> np.ndarray:
-        """(T,) bool: tracked steps beyond the tolerances [m], [rad] (none without them)."""
-        off = np.zeros(self.horizon, bool)
-        if problem.targets is None or (position_tolerance is None and rotation_tolerance is None):
+        """(T,2) bool: tracked steps whose position / rotation is beyond its tolerance [m], [rad]."""
+        off = np.zeros((self.horizon, 2), bool)
+        if problem.targets is None:
             return off
         tracked = problem.mask > 0
         if position_tolerance is not None:
-            off |= np.linalg.norm(kin.tips[:, :3, 3] - problem.targets[:, :3, 3], axis=1) > position_tolerance
+            off[:, 0] = np.linalg.norm(kin.tips[:, :3, 3] - problem.targets[:, :3, 3], axis=1) > position_tolerance
         if rotation_tolerance is not None:
             rel = np.einsum("tji,tjk->tik", kin.tips[:, :3, :3], problem.targets[:, :3, :3])
-            off |= np.trace(rel, axis1=1, axis2=2) < 1 + 2 * np.cos(rotation_tolerance)
-        return off & tracked
+            off[:, 1] = np.trace(rel, axis1=1, axis2=2) < 1 + 2 * np.cos(rotation_tolerance)
+        return off & tracked[:, None]
 
     def cost(self, Q: np.ndarray, problem: Problem) -> float:
         """The module docstring's cost of Q (T,n) at the base weights (zero penalties when the

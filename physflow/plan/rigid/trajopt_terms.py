@@ -40,7 +40,8 @@ class Kinematics:
 class Problem:
     """One solve's data, checked and normalised by ``TrajectoryOptimizer.problem``.
 
-    targets (T,4,4) or None; mask (T,) tracking multiplier per step; q_start, q_end (n,) (q_end
+    targets (T,4,4) or None; mask (T,) tracking multiplier per step, and boost (T,2) the
+    optimiser's own multipliers of its position and rotation weights; q_start, q_end (n,) (q_end
     None: free); q_init (T,n) the initial trajectory (clipped, ends fixed); obstacles
     (``Obstacles`` or None: no collision terms) and packed (their arrays); attached (A,3)
     sphere centres in the TCP frame [m] with attached_radii (A,) (a held object); margins
@@ -57,6 +58,11 @@ class Problem:
     attached: np.ndarray
     attached_radii: np.ndarray
     margins: np.ndarray | None
+    boost: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.boost is None:
+            self.boost = np.ones((len(self.mask), 2))
 
     @property
     def targets_flat(self) -> np.ndarray:
@@ -139,7 +145,8 @@ class TrajectoryTerms:
         T, n = self.horizon, self.dof
         if problem.targets is None or not np.any(problem.mask):
             return 0.0, np.zeros((T, n)), np.zeros((T, n, n))
-        m2 = problem.mask**2
+        m2_pos = (problem.mask * problem.boost[:, 0]) ** 2
+        m2_rot = (problem.mask * problem.boost[:, 1]) ** 2
         tgt = problem.targets
         e_p = kin.tips[:, :3, 3] - tgt[:, :3, 3]
         rot = kin.tips[:, :3, :3]
@@ -148,11 +155,12 @@ class TrajectoryTerms:
         ang = np.where(self.prismatic[None, :, None], 0.0, kin.axes)
         # ∂/∂q_k ½|R − R*|² = Σ_c (a_k × R_c)·E_c = a_k · Σ_c R_c × E_c
         twist = cross(rot.transpose(0, 2, 1), e_r.transpose(0, 2, 1)).sum(axis=1)
-        cost = 0.5 * float(m2 @ (w_pos * np.sum(e_p**2, axis=1) + w_rot * np.sum(e_r**2, axis=(1, 2))))
+        wp, wr = w_pos * m2_pos, w_rot * m2_rot
+        cost = 0.5 * float(wp @ np.sum(e_p**2, axis=1) + wr @ np.sum(e_r**2, axis=(1, 2)))
         # Batched matmul: several times faster than einsum for these (T,n,3) products.
-        grad = m2[:, None] * (w_pos * (lin @ e_p[:, :, None])[..., 0] + w_rot * (ang @ twist[:, :, None])[..., 0])
-        blocks = m2[:, None, None] * (w_pos * (lin @ lin.transpose(0, 2, 1))
-                                      + 2.0 * w_rot * (ang @ ang.transpose(0, 2, 1)))
+        grad = wp[:, None] * (lin @ e_p[:, :, None])[..., 0] + wr[:, None] * (ang @ twist[:, :, None])[..., 0]
+        blocks = (wp[:, None, None] * (lin @ lin.transpose(0, 2, 1))
+                  + 2.0 * wr[:, None, None] * (ang @ ang.transpose(0, 2, 1)))
         return cost, grad, blocks
 
     def collision(self, kin: Kinematics, problem: Problem, radii: np.ndarray, w_col: float):
