@@ -82,3 +82,13 @@ def test_closed_loop_and_pose_fit_keys_reach_the_executor():
                 dict(follow_steps=5)):
         with pytest.raises(ValueError):
             _cfg(**bad)
+
+
+def test_held_object_keys_reach_the_executor():
+    st = rigid_executor("panda", _cfg(held_object=False, held_object_margin=0.012)).settings
+    assert (st.held_object, st.held_object_margin) == (False, 0.012)
+    default = rigid_executor("panda", _cfg()).settings
+    assert (default.held_object, default.held_object_margin) == (True, 0.005)
+    for bad in (dict(held_object_margin=-0.001), dict(held_object_margin=0.2)):
+        with pytest.raises(ValueError, match="held_object_margin"):
+            _cfg(**bad)
