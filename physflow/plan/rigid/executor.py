@@ -245,7 +245,7 @@ class RigidExecutor:
                                                                      ctx["start_margins"])).q
         except IKError as err:
             return str(err)
-        try:  # NovaFlow's initialisation: interpolate between the IK solutions at both ends
+        try:  # the follow's end; its initial trajectory runs through IK solutions along the path
             q_last = self._final_ik(ee, q_grasp, (lo, hi))
         except IKError as err:
             return f"the flow's final end-effector pose is unreachable: {err}"
