@@ -1,19 +1,27 @@
 """Rigid executor benchmark: Kabsch accuracy vs outliers, trajopt solve times, task success.
 
-    python benchmarks/rigid_executor.py --json out.json [--seeds 10] [--task-seeds 3]
-        [--robots panda spot_arm] [--tasks PhysflowPlaceCup-v1 ...] [--skip-tasks | --only-tasks]
+    python benchmarks/rigid_executor.py --json out.json [--seeds 10] [--cases 30] [--no-reference]
+        [--task-seeds 3] [--robots panda spot_arm] [--tasks PhysflowPlaceCup-v1 ...]
+        [--skip-tasks | --only-tasks]
 
-Sections of the JSON: ``kabsch`` (rotation [deg] / translation [mm] errors per outlier fraction,
-RANSAC and plain), ``trajopt`` (solve time median / p90 [ms] for T = 50 per robot, with and
-without collision terms), ``tasks`` (success per task and robot over seeds, with the flow of
-each scene's reference motion).
+Sections of the JSON: ``machine`` (CPU, versions, load average at start and end), ``kabsch``
+(rotation [deg] / translation [mm] errors per outlier fraction, RANSAC and plain), ``trajopt``
+(per robot, T = 50: the LM optimiser without and with collision terms, wall and CPU time
+median / p90 [ms]; with them, IPOPT's labels: the feasible fraction, the fraction of feasible
+cases the optimiser solves within 5 mm / 2 deg with every constraint met, both solvers' times
+on the feasible cases, the median CPU speed-up and relative cost gap at the base weights;
+``replan_5mm``: the solved cases again with the targets moved 5 mm, from the interpolation
+(cold) and from the previous trajectory (warm)), ``tasks`` (success per task and robot over
+seeds, with the flow of each scene's reference motion).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import sys
 import time
 
 import numpy as np
@@ -74,44 +82,125 @@ def _trajopt_case(model, rng, horizon, dt):
     return q0, targets, obstacles
 
 
-def trajopt_section(seeds: int, horizon: int = 50, dt: float = 0.05) -> dict:
+def _stats(values) -> dict:
+    """median and p90 [ms] of times [s]."""
+    v = 1000 * np.asarray(values, float)
+    return {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90))} if len(v) else {}
+
+
+TOLERANCE = (0.005, np.radians(2.0))  # [m], [rad]: "solved" means every waypoint within these
+
+
+def _trajopt_rows(model, cases: int, horizon: int, dt: float, reference: bool) -> list[dict]:
+    """``cases`` solved problems of ``_trajopt_case``: the LM optimiser without and with collision
+    terms, the re-plan for targets moved 5 mm (cold and warm), IPOPT (if ``reference``)."""
     from physflow.plan.rigid.ik import IKError, IKSolver
-    from physflow.plan.rigid.robot_models import robot_model
     from physflow.plan.rigid.trajopt import TrajectoryOptimizer
+    from physflow.plan.rigid.trajopt_reference import ReferenceTrajectorySolver
+
+    tol = dict(position_tolerance=TOLERANCE[0], rotation_tolerance=TOLERANCE[1])
+    ik = IKSolver(model.chain)
+    free = TrajectoryOptimizer(model.chain, horizon, dt=dt, q_rest=model.rest)
+    opt = TrajectoryOptimizer(model.chain, horizon, dt=dt, q_rest=model.rest, spheres=model.spheres)
+    # IPOPT aims 2 % inside the tolerances so that its optimum passes the same strict check.
+    ref = ReferenceTrajectorySolver(opt, position_tolerance=0.98 * TOLERANCE[0], rotation_tolerance=0.98 * TOLERANCE[1])
+    rng = np.random.default_rng(0)
+    rows = []
+    while len(rows) < cases:
+        q0, targets, obstacles = _trajopt_case(model, rng, horizon, dt)
+        t0 = time.perf_counter()
+        try:
+            q_end = ik.solve(targets[-1], seeds=q0[None], max_solutions=1).q
+        except IKError:
+            continue
+        init = np.linspace(q0, q_end, horizon)
+        row = {"ik_s": time.perf_counter() - t0, "free": free.solve(targets, q0, q_init=init),
+               "lm": opt.solve(targets, q0, q_init=init, obstacles=obstacles, **tol),
+               "start_clearance": opt.clearance(np.tile(q0, (horizon, 1)), obstacles)}
+        row["lm_cost"] = opt.cost(row["lm"].q, opt.problem(targets, q0, q_init=init, obstacles=obstacles))
+        # A re-plan: the targets moved 5 mm (an object pushed while grasped), phased in over the first
+        # 10 steps (the start is fixed), solved from the interpolation and from the previous plan.
+        moved = targets.copy()
+        moved[:, :3, 3] += np.minimum(np.arange(horizon) / 10, 1)[:, None] * [0.004, -0.003, 0.0]
+        row["cold"], row["warm"] = (opt.solve(moved, q0, q_init=q, obstacles=obstacles, **tol)
+                                    for q in (init, row["lm"].q))
+        if reference:
+            row["ipopt"] = ref.solve(targets, q0, q_init=init, obstacles=obstacles)
+        rows.append(row)
+        print(model.uid, len(rows), row["lm"].status, f"{row['lm'].solve_cpu_time * 1000:.1f} ms",
+              reference and row["ipopt"].status, flush=True)
+    return rows
+
+
+def _errors(result) -> dict:
+    return {"max_position_error_mm": 1000 * float(np.nanmax(result.position_error)),
+            "max_rotation_error_deg": float(np.degrees(np.nanmax(result.rotation_error))),
+            "min_clearance_mm": 1000 * result.min_clearance, "status": result.status}
+
+
+def _trajopt_summary(rows: list[dict], reference: bool) -> dict:
+    """The section's figures for one robot (see the module docstring)."""
+    lm_ok = np.array([r["lm"].within(*TOLERANCE) for r in rows])
+    solved = [r for r, ok in zip(rows, lm_ok) if ok]
+    out = {
+        "ik_end_median_ms": 1000 * float(np.median([r["ik_s"] for r in rows])),
+        "no_collision": {"within_5mm_2deg": float(np.mean([r["free"].within(*TOLERANCE) for r in rows])),
+                         "wall": _stats([r["free"].solve_time for r in rows]),
+                         "cpu": _stats([r["free"].solve_cpu_time for r in rows]),
+                         "median_iterations": float(np.median([r["free"].iterations for r in rows]))},
+        "collision": {"within_5mm_2deg_all_cases": float(lm_ok.mean()),
+                      "start_within_margin": int(sum(r["start_clearance"] < -1e-3 for r in rows)),
+                      "wall": _stats([r["lm"].solve_time for r in rows]),
+                      "cpu": _stats([r["lm"].solve_cpu_time for r in rows]),
+                      "median_iterations": float(np.median([r["lm"].iterations for r in rows]))},
+        "replan_5mm": {name: {"cpu": _stats([r[name].solve_cpu_time for r in solved]),
+                              "median_iterations": float(np.median([r[name].iterations for r in solved])),
+                              "within_5mm_2deg": float(np.mean([r[name].within(*TOLERANCE) for r in solved]))}
+                       for name in ("cold", "warm")} if solved else {},
+    }
+    if not reference:
+        return out
+    feasible = np.array([r["ipopt"].within(*TOLERANCE) for r in rows])
+    fea = [r for r, f in zip(rows, feasible) if f]
+    both = [r for r, f, ok in zip(rows, feasible, lm_ok) if f and ok]
+    statuses = [r["ipopt"].status for r in rows]
+    out["collision"].update({
+        "feasible_fraction": float(feasible.mean()),
+        "ipopt_status_counts": {k: statuses.count(k) for k in sorted(set(statuses))},
+        "solved_fraction_of_feasible": float(lm_ok[feasible].mean()) if feasible.any() else None,
+        "solved_but_not_feasible_by_ipopt": int((lm_ok & ~feasible).sum()),
+        "lm_on_feasible": {"wall": _stats([r["lm"].solve_time for r in fea]),
+                           "cpu": _stats([r["lm"].solve_cpu_time for r in fea])},
+        "ipopt_on_feasible": {"wall": _stats([r["ipopt"].solve_time for r in fea]),
+                              "cpu": _stats([r["ipopt"].solve_cpu_time for r in fea]),
+                              "median_iterations": float(np.median([r["ipopt"].iterations for r in fea])) if fea else None},
+        "speedup_cpu_median": float(np.median([r["ipopt"].solve_cpu_time / r["lm"].solve_cpu_time for r in both]))
+        if both else None,
+        "cost_gap_median": float(np.median([(r["lm_cost"] - r["ipopt"].cost) / r["ipopt"].cost for r in both]))
+        if both else None,
+        "unsolved_feasible": [{"case": i, **_errors(r["lm"])} for i, (r, f, ok) in enumerate(zip(rows, feasible, lm_ok))
+                              if f and not ok],
+    })
+    out["per_case"] = [{"feasible": bool(f), "solved": bool(ok), "lm_cpu_ms": 1000 * r["lm"].solve_cpu_time,
+                        "ipopt_cpu_ms": 1000 * r["ipopt"].solve_cpu_time, "ipopt_status": r["ipopt"].status,
+                        "start_clearance_mm": 1000 * r["start_clearance"]}
+                       for r, f, ok in zip(rows, feasible, lm_ok)]
+    return out
+
+
+def trajopt_section(cases: int, robots=("panda", "spot_arm"), horizon: int = 50, dt: float = 0.05,
+                    reference: bool = True) -> dict:
+    """Per robot: the LM optimiser on ``cases`` problems without and with collisions; with them,
+    IPOPT (``trajopt_reference``) from the same initialisation says which are feasible (a
+    trajectory within 5 mm / 2 deg and every margin met) and how long it takes there."""
+    from physflow.plan.rigid.robot_models import robot_model
 
     out = {}
-    for uid in ("panda", "spot_arm"):
+    for uid in robots:
         model = robot_model(uid)
-        ik = IKSolver(model.chain)
-        for collisions in (False, True):
-            opt = TrajectoryOptimizer(model.chain, horizon, dt=dt, q_rest=model.rest,
-                                      spheres=model.spheres if collisions else None)
-            times, cpu, ik_times, ok, iters = [], [], [], 0, []
-            rng = np.random.default_rng(0)
-            done = 0
-            while done < seeds:
-                q0, targets, obstacles = _trajopt_case(model, rng, horizon, dt)
-                t0 = time.perf_counter()
-                try:
-                    q_end = ik.solve(targets[-1], seeds=q0[None], max_solutions=1).q
-                except IKError:
-                    continue
-                ik_times.append(time.perf_counter() - t0)
-                res = opt.solve(targets, q0, q_init=np.linspace(q0, q_end, horizon),
-                                obstacles=obstacles if collisions else None)
-                times.append(res.solve_time)
-                cpu.append(res.solve_cpu_time)
-                iters.append(res.iterations)
-                ok += int(np.nanmax(res.position_error) <= 0.005 and np.degrees(np.nanmax(res.rotation_error)) <= 2
-                          and res.max_constraint_violation <= 1e-3)
-                done += 1
-            key = f"{uid}/{'collision' if collisions else 'no_collision'}"
-            out[key] = {"horizon": horizon, "spheres": len(model.spheres) if collisions else 0,
-                        "median_ms": 1000 * float(np.median(times)), "p90_ms": 1000 * float(np.percentile(times, 90)),
-                        "cpu_median_ms": 1000 * float(np.median(cpu)), "cpu_p90_ms": 1000 * float(np.percentile(cpu, 90)),
-                        "median_iterations": float(np.median(iters)), "ik_end_median_ms": 1000 * float(np.median(ik_times)),
-                        "within_5mm_2deg_and_constraints": ok / seeds, "runs": seeds}
-            print(key, out[key], flush=True)
+        out[uid] = {"horizon": horizon, "dt_s": dt, "cases": cases, "spheres": len(model.spheres),
+                    **_trajopt_summary(_trajopt_rows(model, cases, horizon, dt, reference), reference)}
+        print(uid, json.dumps({k: v for k, v in out[uid].items() if k != "per_case"}, indent=1), flush=True)
     return out
 
 
@@ -158,18 +247,28 @@ def task_section(tasks, robots, seeds: int) -> dict:
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", required=True, help="output file")
-    parser.add_argument("--seeds", type=int, default=10, help="seeds for the Kabsch and trajopt sections")
+    parser.add_argument("--seeds", type=int, default=10, help="seeds for the Kabsch section")
+    parser.add_argument("--cases", type=int, default=30, help="trajectory-optimisation problems per robot")
+    parser.add_argument("--no-reference", action="store_true", help="leave out IPOPT (no feasibility labels)")
     parser.add_argument("--task-seeds", type=int, default=3, help="seeds per task and robot")
-    parser.add_argument("--robots", nargs="+", default=["panda"], choices=["panda", "spot_arm"])
+    parser.add_argument("--robots", nargs="+", default=["panda", "spot_arm"], choices=["panda", "spot_arm"])
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--skip-tasks", action="store_true", help="only the Kabsch and trajopt sections")
     parser.add_argument("--only-tasks", action="store_true", help="only the task section")
     args = parser.parse_args()
-    result = {"machine": {"cpu": platform.processor() or platform.machine(), "python": platform.python_version()}}
+    import casadi
+
+    from machine import cpu_name
+
+    result = {"machine": {"cpu": cpu_name(), "python": platform.python_version(), "numpy": np.__version__,
+                          "casadi": casadi.__version__, "load_average_start": list(os.getloadavg())},
+              "command": "python benchmarks/rigid_executor.py " + " ".join(sys.argv[1:])}
     if not args.only_tasks:
-        result.update(kabsch=kabsch_section(args.seeds), trajopt=trajopt_section(args.seeds))
+        result.update(kabsch=kabsch_section(args.seeds),
+                      trajopt=trajopt_section(args.cases, robots=args.robots, reference=not args.no_reference))
     if not args.skip_tasks:
         result["tasks"] = task_section(args.tasks, args.robots, args.task_seeds)
+    result["machine"]["load_average_end"] = list(os.getloadavg())
     with open(args.json, "w") as fh:
         json.dump(result, fh, indent=2)
     print(json.dumps({k: v for k, v in result.items() if k != "tasks"}, indent=2))
