@@ -173,7 +173,8 @@ def _trajopt_summary(rows: list[dict], reference: bool) -> dict:
                            "cpu": _stats([r["lm"].solve_cpu_time for r in fea])},
         "ipopt_on_feasible": {"wall": _stats([r["ipopt"].solve_time for r in fea]),
                               "cpu": _stats([r["ipopt"].solve_cpu_time for r in fea]),
-                              "median_iterations": float(np.median([r["ipopt"].iterations for r in fea])) if fea else None},
+                              "median_iterations": float(np.median([r["ipopt"].iterations for r in fea]))
+                              if fea else None},
         "speedup_cpu_median": float(np.median([r["ipopt"].solve_cpu_time / r["lm"].solve_cpu_time for r in both]))
         if both else None,
         "cost_gap_median": float(np.median([(r["lm_cost"] - r["ipopt"].cost) / r["ipopt"].cost for r in both]))

@@ -11,7 +11,7 @@ from test_rigid_executor import _box_observation
 from physflow.flow.types import ObjectFlow
 from physflow.plan.rigid.collision import Obstacles, RobotSpheres
 from physflow.plan.rigid.executor import RigidExecutor, RigidExecutorSettings
-from physflow.plan.rigid.held_object import held_margins, held_object_spheres
+from physflow.plan.rigid.held_object import held_margins, held_object_points, held_object_spheres
 from physflow.plan.rigid.phase_obstacles import PhaseObstacles
 from physflow.plan.rigid.robot_models import robot_model
 
@@ -33,7 +33,7 @@ def test_held_spheres_lie_on_the_hull_and_reach_the_corners():
     grasp = np.eye(4)
     grasp[:3, :3] = np.diag([1.0, -1.0, -1.0])
     grasp[:3, 3] = [0.4, 0.1, 0.06]
-    spheres = held_object_spheres(world, grasp, "tcp", count=32)
+    spheres = held_object_spheres(held_object_points(world, count=32), grasp, "tcp")
     assert spheres.links == ("tcp",) * 32 and np.all(spheres.radii == 0)
     # Back in the box's frame: every point inside it, each face reached (where a flat obstacle
     # touches first) and every corner within 4 mm of one (the cloud's own are up to 3 mm in).
@@ -44,7 +44,7 @@ def test_held_spheres_lie_on_the_hull_and_reach_the_corners():
     corners = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]) * half
     assert np.linalg.norm(corners[:, None] - local[None], axis=-1).min(axis=1).max() < 0.004
     with pytest.raises(ValueError, match="no volume"):
-        held_object_spheres(np.c_[rng.random((50, 2)), np.zeros(50)], np.eye(4), "tcp")
+        held_object_points(np.c_[rng.random((50, 2)), np.zeros(50)])
 
 
 def test_held_margins_skip_only_the_contact_at_both_ends():

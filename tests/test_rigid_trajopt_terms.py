@@ -103,7 +103,8 @@ def test_attached_spheres_keep_a_held_point_clear_of_a_box(panda):
     assert carried.min_clearance >= -1e-4 and held_clearance(carried.q) >= 0.002 - 2e-4
     assert np.nanmax(carried.position_error) < 0.01 and carried.max_velocity_ratio <= 1 + 1e-3
     with pytest.raises(ValueError, match="tip link"):
-        opt.solve(targets, q0, obstacles=obstacles, attached=RobotSpheres(("panda_link3",), np.zeros((1, 3)), np.zeros(1)))
+        opt.solve(targets, q0, obstacles=obstacles,
+                  attached=RobotSpheres(("panda_link3",), np.zeros((1, 3)), np.zeros(1)))
 
 
 def test_reference_solves_the_same_problem_and_labels_an_unreachable_line(panda):

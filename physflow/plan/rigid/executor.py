@@ -21,7 +21,8 @@ from physflow.plan.rigid.collision import Obstacles, RobotSpheres, signed_distan
 from physflow.plan.rigid.grasp import (Grasp, NoGraspError, complete_by_symmetry, estimate_normals,
                                  object_points_from_depth, sample_grasps)
 from physflow.plan.rigid.handle import handle_cloud
-from physflow.plan.rigid.held_object import cloud_box, held_margins, held_object_spheres, observed_cloud
+from physflow.plan.rigid.held_object import (cloud_box, held_margins, held_object_points, held_object_spheres,
+                                             observed_cloud)
 from physflow.plan.rigid.ik import IKError, IKSolver
 from physflow.plan.rigid.kabsch import DegenerateFlowError, poses_from_flow, resample_poses
 from physflow.plan.rigid.path_ik import final_ik, path_initialisation, shifted, solve_keeping_base, straight_line
@@ -167,7 +168,7 @@ class RigidExecutor:
         start_margins = np.minimum(st.safety_margin, start_d - 1e-3)
         ctx = dict(q_now=q_now, obstacles=obstacles, transit_obs=transit_obs, start_margins=start_margins,
                    base_inv=base_inv, motion=motion, bounds=m.ik_bounds(q_now),
-                   cloud=cloud if st.held_object and observation.object_kind == "rigid" else None)
+                   held=self._held_points(cloud) if st.held_object and observation.object_kind == "rigid" else None)
         t0 = time.perf_counter()
         reasons = []
         tried = grasps[: 2 * st.max_grasps_tried]
@@ -215,6 +216,14 @@ class RigidExecutor:
         except NoGraspError:
             return []
 
+    @staticmethod
+    def _held_points(cloud: np.ndarray) -> np.ndarray | None:
+        """The held object's hull points (K,3) world, None for a cloud with no volume to model."""
+        try:
+            return held_object_points(cloud)
+        except ValueError:
+            return None
+
     def _solve_ik(self, target: np.ndarray, **kw):
         """IK keeping a mobile base where it stands if the arm alone reaches (``path_ik``)."""
         return solve_keeping_base(self.ik, target, **kw)
@@ -228,12 +237,7 @@ class RigidExecutor:
         grasp_base = base_inv @ grasp.pose
         pre = shifted(grasp_base, -st.pre_grasp_distance * (base_inv[:3, :3] @ approach_dir))
         ee = base_inv @ resample_poses(ctx["motion"] @ grasp.pose, st.follow_steps)
-        held = None
-        if ctx["cloud"] is not None:
-            try:
-                held = held_object_spheres(ctx["cloud"], grasp.pose, m.chain.tip_link)
-            except ValueError:
-                held = None  # a flat cloud: no volume to model
+        held = None if ctx["held"] is None else held_object_spheres(ctx["held"], grasp.pose, m.chain.tip_link)
         phase = PhaseObstacles.of(ctx["obstacles"], grasp_base[:3, 3], np.vstack([ee[:, :3, 3], pre[None, :3, 3]]),
                                   m.arm_spheres, m.chain, q_now, st.safety_margin, held)
         try:
@@ -349,10 +353,10 @@ class RigidExecutor:
             # a huge ratio is a joint-space flip, not a slow flow: cap the horizon (memory, time)
             steps = min(int(np.ceil(steps * max(1.5, follow.max_velocity_ratio))), 4 * base_steps)
         if not self._tracks(follow):
+            blocked = f", clearance {follow.min_clearance * 1000:.0f} mm" if follow.min_clearance < -1e-3 else ""
             return (f"the flow's end-effector path is not trackable (max error "
                     f"{np.nanmax(follow.position_error) * 1000:.0f} mm / "
-                    f"{np.degrees(np.nanmax(follow.rotation_error)):.0f} deg, status {follow.status}"
-                    f"{', clearance ' + format(follow.min_clearance * 1000, '.0f') + ' mm' if follow.min_clearance < -1e-3 else ''})")
+                    f"{np.degrees(np.nanmax(follow.rotation_error)):.0f} deg, status {follow.status}{blocked})")
         end = m.chain.fk(follow.q[-1])
         retreat_dir = end[:3, :3] @ np.array(m.gripper.approach_axis, float)
         retreat = self._optimizer(st.retreat_steps, m.arm_spheres).solve(

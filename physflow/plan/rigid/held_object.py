@@ -4,8 +4,9 @@ the table and obstacles.
 
 The points are drawn from the hull's vertices and points sampled on its faces: first its
 support points in 26 directions about the cloud's principal axes (a box's corners, edges and
-faces: where a flat obstacle touches first), then by farthest-point sampling. The hull contains the object, so a point never lies
-inside it; between the points a face is represented only to the sampling's spacing, which the
+faces: where a flat obstacle touches first), then by farthest-point sampling. The hull
+contains the object, so no point lies inside it; between the points a face is represented
+only to the sampling's spacing, which the
 margin (``RigidExecutorSettings.held_object_margin``) partly covers.
 
 During the follow the object starts on its support and may end in contact with its goal (set
@@ -43,22 +44,19 @@ def cloud_box(points: np.ndarray, transform: np.ndarray):
     return centre, transform[:3, :3], np.maximum(0.5 * (hi - lo), 0.005)
 
 
-def held_object_spheres(points: np.ndarray, grasp_pose: np.ndarray, tip_link: str, *,
-                        count: int = 32, seed: int = 0) -> RobotSpheres:
-    """``count`` zero-radius spheres on ``tip_link`` on the hull of ``points`` (N,3) [m], world
-    frame, for the TCP at ``grasp_pose`` (4,4) world: centres in the TCP frame. Raises
-    ValueError on a cloud that spans no volume (fewer than 4 points, or flat)."""
+def held_object_points(points: np.ndarray, *, count: int = 32, seed: int = 0) -> np.ndarray:
+    """``count`` points (count,3) [m] on the hull of ``points`` (N,3) [m], in their frame (the
+    choice does not depend on it). Raises ValueError on a cloud that spans no volume (fewer than
+    4 points, or flat)."""
     from scipy.spatial import ConvexHull, QhullError
 
-    pts = np.asarray(points, float).reshape(-1, 3)
-    if len(pts) < 4:
-        raise ValueError(f"held_object_spheres: need >= 4 object points; got {len(pts)}")
-    inv = np.linalg.inv(np.asarray(grasp_pose, float))
-    local = pts @ inv[:3, :3].T + inv[:3, 3]
+    local = np.asarray(points, float).reshape(-1, 3)
+    if len(local) < 4:
+        raise ValueError(f"held_object_points: need >= 4 object points; got {len(local)}")
     try:
         hull = ConvexHull(local)
     except QhullError as err:
-        raise ValueError(f"held_object_spheres: the object cloud spans no volume ({len(pts)} points)") from err
+        raise ValueError(f"held_object_points: the object cloud spans no volume ({len(local)} points)") from err
     # Points on the hull's faces, area-weighted (uniform barycentric draws).
     tri = local[hull.simplices]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
@@ -74,13 +72,21 @@ def held_object_spheres(points: np.ndarray, grasp_pose: np.ndarray, tip_link: st
     # farthest from those chosen.
     centred = local - local.mean(axis=0)
     axes = np.linalg.svd(centred, full_matrices=False)[2]
-    grid = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)], float)
+    grid = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)], float) - 1.0
     chosen = list(dict.fromkeys(np.argmax(cand @ (grid @ axes).T, axis=0).tolist()))[:count]
     dist = np.linalg.norm(cand[:, None] - cand[chosen][None], axis=-1).min(axis=1)
     while len(chosen) < min(count, len(cand)):
         chosen.append(int(np.argmax(dist)))
         dist = np.minimum(dist, np.linalg.norm(cand - cand[chosen[-1]], axis=1))
-    return RobotSpheres(tuple([tip_link] * len(chosen)), cand[chosen], np.zeros(len(chosen)))
+    return cand[chosen]
+
+
+def held_object_spheres(points: np.ndarray, grasp_pose: np.ndarray, tip_link: str) -> RobotSpheres:
+    """The held object's points (K,3) [m], world (``held_object_points``), as zero-radius spheres
+    on ``tip_link`` for the TCP at ``grasp_pose`` (4,4) world: centres in the TCP frame."""
+    inv = np.linalg.inv(np.asarray(grasp_pose, float))
+    centres = np.asarray(points, float) @ inv[:3, :3].T + inv[:3, 3]
+    return RobotSpheres(tuple([tip_link] * len(centres)), centres, np.zeros(len(centres)))
 
 
 def held_margins(spheres: RobotSpheres, targets: np.ndarray, obstacles: Obstacles, *, margin: float) -> np.ndarray:

@@ -7,7 +7,8 @@ Cost (½ Σ residual²) over Q = (q_0 … q_{T-1}):
   rest      w_r |q_t − q_rest|²
   limits    w_l |max(0, q − q_max)|² + |max(0, q_min − q)|²    (iterates are also projected)
   velocity  w_v |max(0, |q_t − q_{t−1}| − v_max·dt)|²
-  collision w_c |max(0, ε − d(sphere, obstacle)) / 1 cm|²     per sphere and obstacle
+  collision w_c |max(0, ε − d(sphere, obstacle)) / 1 cm|²     per sphere and obstacle (the
+            hinge acts 1 mm beyond ε, ``trajopt_terms.MARGIN_BUFFER``)
 The spheres are the robot's (on its links) and, optionally, ones attached to the TCP (a held
 object, ``physflow.plan.rigid.held_object``). q_0 (and q_{T−1} if given) are fixed.
 
@@ -17,8 +18,8 @@ while a margin is still violated once the steps stall, the collision and velocit
 raised ×10 (up to ``escalations`` times), so the penalties act as the hard constraints NovaFlow
 intends; then, given tracking tolerances, the steps still beyond them get that error's weight
 raised ×10 (a margin that pushes the TCP off its path is traded back within tolerance, e.g.
-for some of the rotation's). ``physflow.plan.rigid.trajopt_reference`` solves the same problem with hard
-constraints by IPOPT (benchmarks and tests).
+for some of the rotation's). ``physflow.plan.rigid.trajopt_reference`` solves the same
+problem with hard constraints by IPOPT (benchmarks and tests).
 """
 
 from __future__ import annotations
@@ -51,9 +52,9 @@ class TrajOptWeights:
 
 @dataclass(frozen=True)
 class TrajOptResult:
-    """q (T,n); solve_time [s] wall clock and solve_cpu_time [s] of this process;
-    position_error (T,) [m] and rotation_error (T,) [rad] per waypoint (NaN where not
-    tracked); min_clearance [m] = min signed distance − ε over steps, spheres (the attached
+    """q (T,n); cost: the objective at the final (escalated) weights; solve_time [s] wall clock
+    and solve_cpu_time [s] of this process; position_error (T,) [m] and rotation_error (T,)
+    [rad] per waypoint (NaN where not tracked); min_clearance [m] = min signed distance − ε over steps, spheres (the attached
     ones included) and obstacles (≥ 0 when the margin holds); max_limit_violation [rad];
     max_velocity_ratio = max |Δq|/(v_max·dt) (≤ 1 within limits)."""
 
@@ -162,9 +163,9 @@ class TrajectoryOptimizer:
         margins = None
         packed = PackedObstacles(obstacles) if use else None
         if use:
-            margins = np.concatenate([self._margins_of(sphere_margins, len(self.spheres), len(packed), "sphere_margins"),
-                                      self._margins_of(attached_margins, len(held), len(packed), "attached_margins")],
-                                     axis=1)
+            n_obs = len(packed)
+            margins = np.concatenate([self._margins_of(sphere_margins, len(self.spheres), n_obs, "sphere_margins"),
+                                      self._margins_of(attached_margins, len(held), n_obs, "attached_margins")], axis=1)
         return Problem(targets, mask, q_start, q_end, Q, obstacles if use else None, packed, held, held_r, margins)
 
     def _margins_of(self, margins, count: int, n_obs: int, name: str) -> np.ndarray:

@@ -35,9 +35,10 @@ def _box_distance(ca, c, centre, rot, half):
 
 
 class ReferenceTrajectorySolver:
-    """IPOPT (CasADi ``nlpsol``) on ``optimizer``'s problem (its chain, horizon, dt, spheres,
-    weights, margin and rest pose). position_tolerance [m], rotation_tolerance [rad]: the
-    tracking constraints; the NLP is built once per obstacle count and reused."""
+    """IPOPT (CasADi ``nlpsol``, exact Hessians, MUMPS) on ``optimizer``'s problem (its chain,
+    horizon, dt, robot spheres, weights, margin and rest pose; no attached spheres).
+    position_tolerance [m], rotation_tolerance [rad]: the tracking constraints; the NLP is built
+    once per obstacle count and reused."""
 
     def __init__(self, optimizer: TrajectoryOptimizer, *, position_tolerance: float = 0.005,
                  rotation_tolerance: float = np.radians(2.0), max_iterations: int = 3000):
