@@ -38,13 +38,15 @@ class ReferenceTrajectorySolver:
     """IPOPT (CasADi ``nlpsol``, exact Hessians, MUMPS) on ``optimizer``'s problem (its chain,
     horizon, dt, robot spheres, weights, margin and rest pose; no attached spheres).
     position_tolerance [m], rotation_tolerance [rad]: the tracking constraints; the NLP is built
-    once per obstacle count and reused."""
+    once per obstacle count and reused. max_cpu_seconds: IPOPT's CPU budget per solve (a case it
+    cannot settle in it is labelled by where it stopped, not waited on)."""
 
     def __init__(self, optimizer: TrajectoryOptimizer, *, position_tolerance: float = 0.005,
-                 rotation_tolerance: float = np.radians(2.0), max_iterations: int = 3000):
+                 rotation_tolerance: float = np.radians(2.0), max_iterations: int = 3000,
+                 max_cpu_seconds: float = 30.0):
         self.opt = optimizer
         self.position_tolerance, self.rotation_tolerance = float(position_tolerance), float(rotation_tolerance)
-        self.max_iterations = int(max_iterations)
+        self.max_iterations, self.max_cpu_seconds = int(max_iterations), float(max_cpu_seconds)
         self._solvers: dict = {}
 
     def _step_function(self, counts: tuple[int, int, int]):
@@ -113,7 +115,8 @@ class ReferenceTrajectorySolver:
         g = ca.vertcat(ca.vec(delta / ca.repmat(vel, 1, delta.shape[1])), ca.vec(track), ca.vec(col))
         p = ca.vertcat(*[ca.vec(v) for v in params])
         options = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                   "ipopt.max_iter": self.max_iterations, "expand": True}
+                   "ipopt.max_iter": self.max_iterations,
+                   "ipopt.max_cpu_time": self.max_cpu_seconds, "expand": True}
         solver = ca.nlpsol("trajopt_reference", "ipopt", {"x": x, "f": f, "g": g, "p": p}, options)
         self._solvers[key] = (solver, m, delta.shape[1], track.numel(), col.numel())
         return self._solvers[key]
