@@ -340,14 +340,17 @@ class RigidExecutor:
         base_steps = steps
         for _ in range(3):
             ee = base_inv @ resample_poses(ee_world, steps)
-            warm = q_init is not None and len(q_init) == steps
-            init = q_init if warm else path_initialisation(self._solve_ik, ee, q_grasp, q_last)
+            opt = self._optimizer(steps, m.arm_spheres)
             held = {} if phase.held is None else dict(attached=phase.held, attached_margins=held_margins(
                 phase.held, ee, phase.obstacles, margin=st.held_object_margin))
-            follow = self._optimizer(steps, m.arm_spheres).solve(
-                ee, q_grasp, obstacles=phase.obstacles, sphere_margins=phase.follow_margins(steps),
-                q_init=init, position_tolerance=st.position_tolerance, rotation_tolerance=np.radians(self._rot_tol()),
-                **held)
+            terms = dict(obstacles=phase.obstacles, sphere_margins=phase.follow_margins(steps), **held)
+            if q_init is not None and len(q_init) == steps:
+                init = q_init
+            else:  # the cheaper start of NovaFlow's line between the ends and IK along the path
+                inits = [np.linspace(q_grasp, q_last, steps), path_initialisation(self._solve_ik, ee, q_grasp, q_last)]
+                init = min(inits, key=lambda q: opt.cost(q, opt.problem(ee, q_grasp, q_init=q, **terms)))
+            follow = opt.solve(ee, q_grasp, q_init=init, position_tolerance=st.position_tolerance,
+                               rotation_tolerance=np.radians(self._rot_tol()), **terms)
             if self._tracks(follow) or follow.max_velocity_ratio <= 1.0 + 1e-3:
                 break
             # a huge ratio is a joint-space flip, not a slow flow: cap the horizon (memory, time)
