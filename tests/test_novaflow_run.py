@@ -5,7 +5,7 @@ formats, made by physflow's own embedded generator in the same scene (rendered c
 videos, LK tracks lifted with the rendered depth, segmentation masks): the flow it converts must
 move the cup to the task's goal, and the run must succeed. The files the run keeps in
 ``novaflow/`` then feed ``flow.source: artifacts`` with a VLM (a local chat-completions server)
-told to pick the candidate the geometric selector did not.
+told to pick the candidate the default (perceived) selector did not.
 """
 
 import json
@@ -89,7 +89,7 @@ def test_run_with_the_server_then_with_its_files_and_a_vlm(generated, tmp_path):
     assert [c["label"] for c in results["candidates"]] == ["seed42", "seed43"]
     assert all(c["error"] is None for c in results["candidates"])
     chosen = results["selection"]["choice"]
-    assert results["selection"]["method"] == "geometric"
+    assert results["selection"]["method"] == "perceived"  # PlaceCup's default: the selector without the true goal
     flow = ObjectFlow.load(out / "flows" / f"candidate_{results['selected_flow']:02d}.npz")
     assert flow.source == f"novaflow:seed{SEEDS[chosen]}"
     moved = np.nanmedian(flow.points[-1][flow.visible[-1]] - flow.points[0][flow.visible[-1]], axis=0)

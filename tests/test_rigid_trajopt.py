@@ -80,7 +80,7 @@ def test_warm_start_and_reuse_are_consistent(panda):
     # one iteration from the optimum stays on it; one from the default start is far from it
     warm = opt.solve(targets, q0, q_init=first.q, max_iterations=1, escalations=0)
     cold = opt.solve(targets, q0, max_iterations=1, escalations=0)
-    assert np.abs(warm.q - first.q).max() < 1e-6
+    assert np.abs(warm.q - first.q).max() < 1e-4  # [rad]: the optimum is met to the tolerances, not exactly
     assert np.abs(cold.q - first.q).max() > 0.05  # [rad]
 
 
