@@ -1,0 +1,210 @@
+"""The hidden rope plant: a PhysTwin-style volumetric rope whose parameters the planner never reads.
+
+Geometry: particles fill a capsule (radius ``radius``, length ``length``, hemispherical ends)
+laid along a centreline, on a jittered body-centred lattice of pitch ``spacing``: slices every
+``spacing`` along the axis, a square grid of pitch ``spacing`` in each slice, odd slices offset
+by half a pitch. Springs join each particle to its nearest neighbours within ``spring_radius``
+(at most ``max_neighbours``), as PhysTwin builds them from a point cloud; springs longer than
+the lattice pitch resist bending, so the rope has shape memory (its rest shape is the one it
+was built in). The defaults give ~400 particles and ~5,000 springs, the size of PhysTwin's rope
+(432 particles, ~6,100 springs).
+
+Parameters are drawn per seed from ``RANGES``, each inside the interval PhysTwin's stage-1
+search allows (``configs/real.yaml`` defaults and CMA-ES bounds: spring Y 0–1e5 N, start 3e4;
+dashpot 0–200, default 100; drag 0–20 1/s, default 3; ground friction 0–2, default 0.3;
+elasticity 0–1, default 0.5; object radius 0.01–0.05 m, default 0.02; neighbours 10–50,
+default 30). PhysTwin fixes every particle's mass at 1 kg and so identifies Y/m; here the mass
+is drawn too. Spring Y spans 3e3–5e4 N (16.7x), Y/m 1.5e3–7.1e4 (48x). Per-spring Y scatters
+log-normally about the drawn global (PhysTwin's stage 2 fits Y per spring).
+
+This module lives in ``physflow.tasks``, which ``physflow.plan`` may not import
+(docs/ARCHITECTURE.md): no planning component can read the drawn values.
+Units: m, s, kg, N.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["RANGES", "RopeGeometry", "HiddenRope", "draw_hidden_values", "build_hidden_rope",
+           "draw_hidden_rope", "capsule_particles", "straight_centreline"]
+
+# name -> (low, high, log-uniform); see the module docstring for PhysTwin's intervals
+RANGES: dict[str, tuple[float, float, bool]] = {
+    "spring_Y": (3e3, 5e4, True),
+    "spring_spread": (0.1, 0.4, False),  # std of log Y per spring about the global
+    "dashpot_damping": (30.0, 200.0, True),
+    "drag_damping": (0.5, 8.0, True),
+    "ground_friction": (0.2, 1.2, False),
+    "ground_elasticity": (0.0, 0.6, False),
+    "particle_mass": (0.7, 2.0, True),  # below ~0.6 kg the stiffest draws diverge at dt 5e-5
+    "spring_radius": (0.012, 0.022, False),
+    "max_neighbours": (16, 32, False),
+}
+SPRING_Y_MAX = 1e5  # PhysTwin's spring_Y_max: a scattered per-spring Y is clipped to it
+
+
+@dataclass(frozen=True)
+class RopeGeometry:
+    """Capsule and lattice: ``length`` (axis, without the caps) [m], ``radius`` of the rope
+    surface [m], ``particle_radius`` [m] (the sphere each particle stands for; particles fill
+    radius − particle_radius), lattice ``spacing`` [m], ``jitter`` (fraction of spacing)."""
+
+    length: float = 0.40
+    radius: float = 0.0065
+    particle_radius: float = 0.0025
+    spacing: float = 0.004
+    jitter: float = 0.1
+
+    def __post_init__(self):
+        if not (self.length > 0 and self.spacing > 0 and 0 < self.particle_radius < self.radius):
+            raise ValueError(f"RopeGeometry needs length, spacing > 0 and 0 < particle_radius < radius: {self}")
+        if not 0 <= self.jitter < 0.25:
+            raise ValueError(f"RopeGeometry.jitter must lie in [0, 0.25), got {self.jitter}")
+
+
+def straight_centreline(length: float, height: float, count: int = 2) -> np.ndarray:
+    """A straight centreline along x, centred at the origin, at ``height`` [m]: (count, 3)."""
+    x = np.linspace(-length / 2, length / 2, count)
+    return np.c_[x, np.zeros(count), np.full(count, float(height))]
+
+
+def _frames(centreline: np.ndarray, s: np.ndarray):
+    """Point, tangent, horizontal normal and binormal of the centreline at arc lengths ``s``."""
+    seg = np.diff(centreline, axis=0)
+    cum = np.r_[0.0, np.cumsum(np.linalg.norm(seg, axis=1))]
+    point = np.stack([np.interp(s, cum, centreline[:, a]) for a in range(3)], 1)
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    t = seg[k] / np.linalg.norm(seg[k], axis=1, keepdims=True)
+    n = np.cross([0.0, 0.0, 1.0], t)
+    n_len = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(n_len > 1e-9, n / np.maximum(n_len, 1e-12), [0.0, 1.0, 0.0])  # vertical tangent: any normal
+    return point, t, n, np.cross(t, n), cum[-1]
+
+
+def capsule_particles(geometry: RopeGeometry, rng: np.random.Generator):
+    """Lattice particles of the capsule in rope coordinates: (axial s [m] in [-r, L + r], (N,2) cross offsets [m])."""
+    g = geometry
+    fill = g.radius - g.particle_radius
+    half = int(np.ceil(fill / g.spacing)) + 1
+    grid = np.arange(-half, half + 1) * g.spacing
+    axial, cross = [], []
+    for k, s in enumerate(np.arange(-fill, g.length + fill + 1e-9, g.spacing)):
+        shift = 0.5 * g.spacing * (k % 2)
+        u, v = np.meshgrid(grid + shift, grid + shift, indexing="ij")
+        u, v = u.ravel(), v.ravel()
+        beyond = s - np.clip(s, 0.0, g.length)  # distance past an end, inside a cap
+        keep = u**2 + v**2 + beyond**2 <= fill**2 + 1e-12
+        axial.append(np.full(keep.sum(), s))
+        cross.append(np.c_[u[keep], v[keep]])
+    axial, cross = np.concatenate(axial), np.concatenate(cross)
+    wobble = rng.uniform(-g.jitter, g.jitter, size=(len(axial), 3)) * g.spacing
+    return axial + wobble[:, 0], cross + wobble[:, 1:]
+
+
+def place_on(centreline: np.ndarray, axial: np.ndarray, cross: np.ndarray) -> np.ndarray:
+    """World positions (N,3) of particles with rope coordinates (axial, cross) on ``centreline`` (M,3).
+
+    Beyond the ends the tangent continues straight (the caps). The normal is horizontal, so a
+    rope lying on the table keeps its cross-section upright.
+    """
+    centreline = np.asarray(centreline, dtype=np.float64)
+    length = np.linalg.norm(np.diff(centreline, axis=0), axis=1).sum()
+    s = np.clip(axial, 0.0, length)
+    point, t, n, b, _ = _frames(centreline, s)
+    return point + t * (axial - s)[:, None] + n * cross[:, :1] + b * cross[:, 1:]
+
+
+def draw_hidden_values(seed: int, ranges: dict | None = None) -> dict:
+    """The hidden parameters of seed ``seed``: one value per ``RANGES`` entry (deterministic)."""
+    rng = np.random.default_rng([int(seed), 21])
+    out = {}
+    for name, (lo, hi, log) in (ranges or RANGES).items():
+        u = rng.uniform()
+        out[name] = float(np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo)))) if log else float(lo + u * (hi - lo))
+    out["max_neighbours"] = int(round(out["max_neighbours"]))
+    return out
+
+
+@dataclass(frozen=True)
+class HiddenRope:
+    """A drawn plant. points (N,3) rest positions [m]; axial (N,) arc length along the
+    centreline [m] (< 0 or > length in the caps); cross (N,2) offsets from the axis [m];
+    springs (S,2); stiffness (S,) Y [N]; params: the plant's ``SimParams``; values: the draws."""
+
+    seed: int
+    geometry: RopeGeometry
+    values: dict
+    points: np.ndarray
+    axial: np.ndarray
+    cross: np.ndarray
+    springs: np.ndarray
+    stiffness: np.ndarray
+    params: object
+    centreline: np.ndarray = field(repr=False)
+
+    @property
+    def particle_count(self) -> int:
+        return len(self.points)
+
+    @property
+    def particle_mass(self) -> float:
+        return self.values["particle_mass"]
+
+    def builder(self, positions: np.ndarray | None = None):
+        """A ``SpringMassBuilder`` of the rope (rest lengths from ``points``), particles at ``positions``."""
+        from physflow.sim import SpringMassBuilder
+
+        b = SpringMassBuilder()
+        b.add_particles(self.points if positions is None else positions, mass=self.particle_mass)
+        rest = np.linalg.norm(self.points[self.springs[:, 1]] - self.points[self.springs[:, 0]], axis=1)
+        for (i, j), y, r in zip(self.springs, self.stiffness, rest):
+            b.add_spring(int(i), int(j), stiffness=float(y), rest_length=float(r))
+        return b
+
+    def placed_on(self, centreline: np.ndarray) -> np.ndarray:
+        """The particles moved onto another centreline of the same length (bent, not rebuilt): (N,3)."""
+        return place_on(centreline, self.axial, self.cross)
+
+    def privileged(self) -> dict:
+        """The drawn values for a run's record (an oracle's view: never for a planner)."""
+        return {"seed": self.seed, **self.values, "particle_count": self.particle_count,
+                "spring_count": int(len(self.springs))}
+
+
+def build_hidden_rope(values: dict, *, seed: int = 0, centreline: np.ndarray | None = None,
+                      geometry: RopeGeometry = RopeGeometry(), ground_height: float = 0.0) -> HiddenRope:
+    """The plant with the given ``values`` (``RANGES`` names), built at rest along ``centreline``
+    (M,3) [m] (default: straight along x, lying on the ground at ``ground_height``)."""
+    from physflow.sim import SimParams
+    from physflow.sim.objects import connect_springs
+
+    missing = set(RANGES) - set(values)
+    if missing:
+        raise ValueError(f"build_hidden_rope: values lack {sorted(missing)}")
+    g = geometry
+    if centreline is None:
+        centreline = straight_centreline(g.length, ground_height + g.radius)
+    centreline = np.asarray(centreline, dtype=np.float64)
+    length = np.linalg.norm(np.diff(centreline, axis=0), axis=1).sum()
+    if abs(length - g.length) > 1e-6 * max(1.0, g.length):
+        raise ValueError(f"centreline is {length:.4f} m long; the geometry's rope is {g.length} m")
+    rng = np.random.default_rng([int(seed), 22])
+    axial, cross = capsule_particles(g, rng)
+    points = place_on(centreline, axial, cross)
+    springs = connect_springs(points, values["spring_radius"], int(values["max_neighbours"]))
+    scatter = np.clip(rng.normal(0.0, 1.0, len(springs)), -2.0, 2.0) * values["spring_spread"]  # within 2 sigma
+    stiffness = np.minimum(values["spring_Y"] * np.exp(scatter), SPRING_Y_MAX)
+    params = SimParams(dashpot_damping=values["dashpot_damping"], drag_damping=values["drag_damping"],
+                       ground_friction=values["ground_friction"], ground_elasticity=values["ground_elasticity"],
+                       ground_height=ground_height, spring_Y_max=SPRING_Y_MAX)
+    return HiddenRope(int(seed), g, dict(values), points, axial, cross, springs, stiffness, params, centreline)
+
+
+def draw_hidden_rope(seed: int, *, centreline: np.ndarray | None = None, geometry: RopeGeometry = RopeGeometry(),
+                     ground_height: float = 0.0) -> HiddenRope:
+    """The plant of ``seed``: values from ``draw_hidden_values(seed)``, built by ``build_hidden_rope``."""
+    return build_hidden_rope(draw_hidden_values(seed), seed=seed, centreline=centreline, geometry=geometry,
+                             ground_height=ground_height)
