@@ -53,8 +53,8 @@ class RopeGeometry:
     radius − particle_radius), lattice ``spacing`` [m], ``jitter`` (fraction of spacing)."""
 
     length: float = 0.40
-    radius: float = 0.0065
-    particle_radius: float = 0.0025
+    radius: float = 0.0075
+    particle_radius: float = 0.0035  # spheres of neighbours (4-4.9 mm apart) overlap: a closed surface
     spacing: float = 0.004
     jitter: float = 0.1
 
