@@ -12,6 +12,10 @@ env with ManiSkill::
 accepts ``robot_uids="panda"`` or ``"spot_arm"``; see ``physflow.tasks.spec`` for the
 ``TaskSpec`` every env exposes and ``physflow.tasks.camera.read_camera`` for RGB / depth /
 segmentation / K / pose.
+
+``physflow.tasks.volumetric_rope`` draws the hidden rope plant of a seed (its parameters stay
+out of ``physflow.plan``'s reach); ``physflow.tasks.rope_sensors`` makes the depth sensors'
+segmented, noisy, partial clouds of a particle object.
 """
 
 # registered id -> the module of physflow.tasks whose import registers it

@@ -1,2 +1,3 @@
 """The deformable executor: sampling MPC (MPPI, iCEM) over batched spring-mass rollouts of a
-planning model, with the correspondence cost to the flow (``DeformableExecutor``)."""
+planning model, with the correspondence cost to the flow (``DeformableExecutor``); the twin's
+particle state from the sensors' point clouds (``state_estimate.CloudStateEstimator``)."""

@@ -1,18 +1,22 @@
 """The twin's particle state from segmented point clouds, with the twin's prediction as the prior.
 
 Each step the sensors give partial, noisy clouds of the object (its camera-facing surface, less
-what the gripper hides). A cloud point p on the surface of particle i's sphere (radius rho, the
-twin's particle radius) satisfies |p − x_i| = rho, and on the union of spheres the particle
-nearest p is its owner. Registration alternates, ICP-style:
+what the gripper hides); the object is the union of spheres of radius rho about its particles.
+Only surface particles (``surface_particles`` on the twin's rest shape) may own cloud points:
+an interior particle must not stand in for the surface of a displaced prediction. Registration
+alternates, ICP-style:
 
-1. match every cloud point to its nearest particle of the current estimate; keep it if its
-   sphere residual | |p − x_i| − rho | is below ``match_distance`` (Tukey-weighted inside);
-   its target for x_i is p − rho · (p − x_i)/|p − x_i|;
-2. solve for the correction d = x − prediction (per axis, one sparse system):
-   min  sum_i w_i |x_i − t_i|²  +  smoothness · sum_springs |d_i − d_j|²  +  prior · sum_i |d_i|²,
-   so matched particles move onto the cloud, and occluded ones (the interior, the far side,
-   under the gripper) follow their spring neighbours' correction and otherwise keep the
-   prediction.
+1. fit each cloud point's surface normal n (its neighbours' least-variance axis, turned to face
+   its sensor) and drop isolated points (flying pixels); match each point p to its nearest
+   surface particle i; its residual is n·(p − x_i) − depth (depth: a surface particle's mean
+   depth below the smoothed surface, < rho), kept below a limit that shrinks from
+   ``capture_distance`` to ``match_distance`` over the rounds (Tukey-weighted);
+2. solve one sparse system for the correction d = x − prediction:
+   min  sum_points w (n·(x_i − p) + depth)²  +  smoothness · sum_springs |d_i − d_j|²  +  prior · sum_i |d_i|²
+   (+ the floor: a particle found below it is held on it). A point constrains its particle only
+   along n, so the cloud's bumps do not drag particles along the surface; sliding along the
+   rope is seen only at its ends and bends, and otherwise follows the prediction. Occluded
+   particles (the interior, the far side, under the gripper) follow their spring neighbours.
 
 Velocities are finite differences of successive estimates over the frame (the mean velocity
 over the last frame). Only arrays: the estimator never sees the simulator's true state.
