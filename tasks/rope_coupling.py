@@ -1,8 +1,9 @@
 """A physflow spring-mass rope driven by a robot gripper (one-way coupling), for the rope task.
 
-The rope is a chain of ``count`` particles (mass 1, PhysTwin's convention) joined by springs
-between neighbours only, so it has no shape memory: any curve with the rest spacing is at
-rest. The gripper is PhysTwin-MPC's: 8 controller points on a +-1 cm cube around the TCP,
+The default rope is a chain of ``count`` particles (mass 1, PhysTwin's convention) joined by
+springs between neighbours only, so it has no shape memory: any curve with the rest spacing is
+at rest. Given a ``HiddenRope`` (``physflow.tasks.volumetric_rope``) the coupling simulates that
+volumetric rope instead, with its own springs, masses, damping and friction. The gripper is PhysTwin-MPC's: 8 controller points on a +-1 cm cube around the TCP,
 following the TCP pose. ``grasp()`` attaches each point to the particles within
 ``grasp_radius`` (controller springs), ``release()`` removes them. The ground plane (the table
 top) is at ``ground_height``; the rope does not push back on the robot or collide with objects.
@@ -88,22 +89,29 @@ def straightness(points: np.ndarray) -> tuple[float, float]:
 class RopeCoupling:
     """The rope model, its state and the gripper controllers (one world, CPU)."""
 
-    def __init__(self, cfg: RopeConfig = RopeConfig(), device: str = "cpu"):
+    def __init__(self, cfg: RopeConfig = RopeConfig(), device: str = "cpu", hidden=None):
+        """hidden: a ``HiddenRope`` to simulate (its particles, springs and ``params``; the
+        substep, grasp radius and speed limit are this coupling's), else the chain of ``cfg``."""
         from physflow.sim import SimParams, Solver, SpringMassBuilder
 
         self.cfg = cfg
-        b = SpringMassBuilder()
-        h = cfg.ground_height
-        ids = b.add_chain((-cfg.length / 2, 0, h), (cfg.length / 2, 0, h), cfg.count, stiffness=cfg.stiffness,
-                          bending=False)
+        coupling = dict(dt=cfg.dt, substeps=1000, controller_radius=cfg.grasp_radius, controller_max_neighbours=16,
+                        max_speed=20.0)
+        if hidden is None:
+            b = SpringMassBuilder()
+            h = cfg.ground_height
+            b.add_chain((-cfg.length / 2, 0, h), (cfg.length / 2, 0, h), cfg.count, stiffness=cfg.stiffness,
+                        bending=False)
+            params = SimParams(ground_height=h, ground_friction=cfg.ground_friction,
+                               ground_elasticity=cfg.ground_elasticity, drag_damping=cfg.drag_damping,
+                               dashpot_damping=cfg.dashpot_damping, **coupling)
+        else:
+            b = hidden.builder()
+            params = hidden.params.replace(**coupling)
         self.offsets = cube_offsets()
         for off in self.offsets:
             b.add_controller(off + [0, 0, 0.5])
-        params = SimParams(dt=cfg.dt, substeps=1000, ground_height=h, ground_friction=cfg.ground_friction,
-                           ground_elasticity=cfg.ground_elasticity, drag_damping=cfg.drag_damping,
-                           dashpot_damping=cfg.dashpot_damping, controller_radius=cfg.grasp_radius,
-                           controller_max_neighbours=16, max_speed=20.0)
-        self.ids = ids
+        self.particle_count = b.particle_count
         self.model = b.finalize(device=device, params=params)
         self.state = self.model.state()
         self.control = self.model.control()
@@ -122,8 +130,8 @@ class RopeCoupling:
     def reset(self, points: np.ndarray, tcp: np.ndarray) -> None:
         """Place the rope at ``points`` (N,3) at rest, gripper open at ``tcp`` (4,4)."""
         pts = np.asarray(points, float)
-        if pts.shape != (self.cfg.count, 3):
-            raise ValueError(f"RopeCoupling.reset: points must be ({self.cfg.count}, 3), got {pts.shape}")
+        if pts.shape != (self.particle_count, 3):
+            raise ValueError(f"RopeCoupling.reset: points must be ({self.particle_count}, 3), got {pts.shape}")
         self.state.set_positions(pts)
         self.state.set_velocities(np.zeros_like(pts))
         self.state.set_controller_positions(self.controller_points(tcp))

@@ -14,6 +14,13 @@ Goal: the straight line of the same length through the current centroid, along t
 end-to-end direction. Success: end-to-end >= 0.9 x length and every particle within 2 cm of
 the line through the ends. Metrics: end_to_end [m], max_deviation [m].
 State: ``get_state_dict()["rope"]`` (and the flat ``get_state``) include the rope.
+
+``rope_plant="volumetric"``: the rope is instead the hidden PhysTwin-style volumetric rope of
+the episode seed (``volumetric_rope.draw_hidden_rope``), built at rest on the episode's curve,
+coupled to the gripper the same way. ``rope_positions()`` is then its centreline (``count``
+points: slice means, ``HiddenRope.centreline_weights``), which the beads draw and success
+judges; ``plant_particles()`` are its particles; ``hidden_plant()`` its drawn values, for
+the run's record (evaluation only: no planner reads them).
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from mani_skill.utils.registration import register_env
 from .rope_coupling import RopeConfig, RopeCoupling, curve_points, straightness
 from .scene_base import PhysflowTaskEnv, _to_np
 from .spec import DeformableGoal
+from .volumetric_rope import RopeGeometry, draw_hidden_rope
 from .textures import speckle_texture, stripe_texture, textured_material
 
 ROPE_REGION = ((0.0, 0.0), (0.04, 0.06))
@@ -38,6 +46,8 @@ END_RATIO, MAX_DEVIATION = 0.9, 0.02
 GRIP_OFFSET = {"panda": (0.0, 0.0, 0.0), "spot_arm": (0.03, 0.0, 0.0)}
 BAND = 6  # beads per colour band
 _ROPE_KEYS = ("positions", "velocities", "controllers", "attach_particle", "attach_rest")
+ROPE_PLANTS = ("chain", "volumetric")
+PLACEMENT_MARGIN = 5e-4  # m the volumetric rope is laid above the table: its jittered lowest particles clear it
 
 
 @register_env("PhysflowStraightenRope-v1", max_episode_steps=400)
@@ -47,9 +57,13 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     OBJECT_NAME = "rope"
     OBJECT_KIND = "deformable"
 
-    def __init__(self, *args, rope_config: RopeConfig = RopeConfig(), **kwargs):
-        self.rope_config = rope_config
-        self.rope = RopeCoupling(rope_config)
+    def __init__(self, *args, rope_config: RopeConfig = RopeConfig(), rope_plant: str = "chain", **kwargs):
+        if rope_plant not in ROPE_PLANTS:
+            raise ValueError(f"rope_plant must be one of {ROPE_PLANTS}, got {rope_plant!r}")
+        self.rope_config, self.rope_plant = rope_config, rope_plant
+        self.geometry = RopeGeometry(length=rope_config.length)
+        self.hidden, self._centreline = None, None
+        self.rope = RopeCoupling(rope_config)  # the volumetric plant replaces it at each reset
         super().__init__(*args, **kwargs)
 
     def _build_objects(self):
@@ -62,7 +76,8 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         for i in range(n):
             b = self.scene.create_actor_builder()
             mat = mats[-1] if i in (0, n - 1) else mats[(i // BAND) % 4]
-            b.add_sphere_visual(radius=self.rope_config.radius, material=mat)
+            radius = self.geometry.radius if self.rope_plant == "volumetric" else self.rope_config.radius
+            b.add_sphere_visual(radius=radius, material=mat)
             b.initial_pose = sapien.Pose([0, 0, 0.5 + 0.01 * i])
             self.beads.append(b.build_kinematic(name=f"rope_bead_{i}"))
 
@@ -89,6 +104,15 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     def _place_objects(self, rng, options):
         centre = np.asarray(ROPE_REGION[0]) + rng.uniform(-1, 1, 2) * np.asarray(ROPE_REGION[1])
         pts = curve_points(np.random.default_rng(rng.randint(2**31)), self.rope_config, centre)
+        if self.rope_plant == "volumetric":
+            table = 0.0  # the table top (TaskSpec.table_height)
+            pts[:, 2] = table + self.geometry.radius + PLACEMENT_MARGIN
+            # at rest on the curve (its rest shape); particle centres stay a sphere radius above the table
+            self.hidden = draw_hidden_rope(int(self._episode_seed[0]), centreline=pts, geometry=self.geometry,
+                                           ground_height=table + self.geometry.particle_radius)
+            self.rope = RopeCoupling(self.rope_config, hidden=self.hidden)
+            self._centreline = self.hidden.centreline_weights(self.rope_config.count)
+            pts = self.hidden.points
         self.rope.reset(pts, self.grip_matrix())
         self._was_closed = self._gripper_closed()
         self._update_beads()
@@ -105,19 +129,33 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         self._update_beads()
 
     def _update_beads(self):
-        for bead, p in zip(self.beads, self.rope.positions()):
+        for bead, p in zip(self.beads, self.rope_positions()):
             bead._objs[0].set_pose(sapien.Pose(p))  # raw entity pose: ~us per bead, no tensor round-trip
 
     # ---- interfaces -----------------------------------------------------------------------
     def rope_positions(self) -> np.ndarray:
-        """(N,3) particle positions [m], particle 0 and N-1 are the ends."""
+        """(count,3) the rope's points [m], 0 and count-1 the ends: the chain's particles, or
+        the volumetric plant's centreline."""
+        if self._centreline is None:
+            return self.rope.positions().copy()
+        return self._centreline @ self.rope.positions().astype(np.float64)
+
+    def plant_particles(self) -> np.ndarray:
+        """(N,3) every particle of the plant [m] (the chain's, or the volumetric rope's)."""
         return self.rope.positions().copy()
 
+    def hidden_plant(self) -> dict | None:
+        """The volumetric plant's drawn values (``HiddenRope.privileged``) for evaluation; None for the chain."""
+        return None if self.hidden is None else self.hidden.privileged()
+
     def set_rope_particles(self, points) -> None:
-        """Set the rope's particle positions (N,3) kinematically (zero velocity, grasp kept)."""
+        """Set the rope's points (count,3) kinematically (zero velocity, grasp kept); the
+        volumetric plant is laid along them (``HiddenRope.placed_on``)."""
         pts = np.asarray(points, float)
         if pts.shape != (self.rope_config.count, 3) or not np.isfinite(pts).all():
             raise ValueError(f"set_rope_particles: need finite ({self.rope_config.count}, 3), got {pts.shape}")
+        if self.hidden is not None:
+            pts = self.hidden.placed_on(pts)
         self.rope.state.set_positions(pts)
         self.rope.state.set_velocities(np.zeros_like(pts))
         self._update_beads()
@@ -136,7 +174,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         return [i for b in self.beads for i in self.actor_seg_ids(b)]
 
     def _metrics(self):
-        e2e, dev = straightness(self.rope.positions())
+        e2e, dev = straightness(self.rope_positions())
         return torch.tensor([e2e], dtype=torch.float32), torch.tensor([dev], dtype=torch.float32)
 
     def _evaluate(self):
@@ -146,7 +184,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
                     grasped=torch.tensor([self.rope.grasped]))
 
     def _reach_point(self) -> torch.Tensor:
-        pts = self.rope.positions()
+        pts = self.rope_positions()
         tcp = self._tcp_matrix()[:3, 3]
         end = pts[0] if np.linalg.norm(pts[0] - tcp) < np.linalg.norm(pts[-1] - tcp) else pts[-1]
         return torch.tensor(end, dtype=torch.float32)[None]
@@ -156,7 +194,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         return torch.clamp(self.rope_config.length - e2e, min=0) + dev
 
     def _privileged_obs(self) -> dict:
-        return dict(rope_positions=torch.tensor(self.rope.positions(), dtype=torch.float32).reshape(1, -1))
+        return dict(rope_positions=torch.tensor(self.rope_positions(), dtype=torch.float32).reshape(1, -1))
 
     # ---- state ----------------------------------------------------------------------------
     def get_state_dict(self):
@@ -173,7 +211,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
             self._set_rope_state({k: _to_np(v)[0] for k, v in rope.items()})
 
     def _set_rope_state(self, flat: dict):
-        n, c = self.rope_config.count, len(self.rope.offsets)
+        n, c = self.rope.particle_count, len(self.rope.offsets)
         self.rope.set_state(dict(positions=flat["positions"].reshape(n, 3), velocities=flat["velocities"].reshape(n, 3),
                                  controllers=flat["controllers"].reshape(c, 3),
                                  attach_particle=np.round(flat["attach_particle"]).astype(np.int32),

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["RANGES", "RopeGeometry", "HiddenRope", "draw_hidden_values", "build_hidden_rope",
-           "draw_hidden_rope", "capsule_particles", "straight_centreline"]
+           "draw_hidden_rope", "capsule_particles", "straight_centreline", "centreline_weights"]
 
 # name -> (low, high, log-uniform); see the module docstring for PhysTwin's intervals
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -117,6 +117,21 @@ def place_on(centreline: np.ndarray, axial: np.ndarray, cross: np.ndarray) -> np
     return point + t * (axial - s)[:, None] + n * cross[:, :1] + b * cross[:, 1:]
 
 
+def centreline_weights(axial: np.ndarray, length: float, count: int, pitch: float) -> np.ndarray:
+    """(count, N) row-stochastic weights: row k averages the particles whose rest arc length
+    ``axial`` (N,) [m] lies within ``pitch`` [m] of s_k = k·length/(count − 1), weighted
+    1 − |axial − s_k| / pitch (cap particles count at the end they cap). ``weights @ positions``
+    is the rope's centreline at ``count`` evenly spaced points: the lattice's slice means,
+    linearly interpolated (a window of two pitches always holds a slice)."""
+    s = np.linspace(0.0, float(length), int(count))
+    a = np.clip(np.asarray(axial, dtype=np.float64), 0.0, float(length))
+    w = np.maximum(0.0, 1.0 - np.abs(a[None, :] - s[:, None]) / float(pitch))
+    total = w.sum(1, keepdims=True)
+    if not (total > 0).all():
+        raise ValueError(f"centreline_weights: a centreline point has no particle within {pitch} m")
+    return w / total
+
+
 def draw_hidden_values(seed: int, ranges: dict | None = None) -> dict:
     """The hidden parameters of seed ``seed``: one value per ``RANGES`` entry (deterministic)."""
     rng = np.random.default_rng([int(seed), 21])
@@ -163,6 +178,10 @@ class HiddenRope:
         for (i, j), y, r in zip(self.springs, self.stiffness, rest):
             b.add_spring(int(i), int(j), stiffness=float(y), rest_length=float(r))
         return b
+
+    def centreline_weights(self, count: int) -> np.ndarray:
+        """(count, N) weights: ``weights @ positions`` is the centreline at ``count`` points (``centreline_weights``)."""
+        return centreline_weights(self.axial, self.geometry.length, count, self.geometry.spacing)
 
     def placed_on(self, centreline: np.ndarray) -> np.ndarray:
         """The particles moved onto another centreline of the same length (bent, not rebuilt): (N,3)."""

@@ -172,6 +172,9 @@ class DeformableConfig(StrictSection):
     control step. model_stiffness [N], model_dt [s]: the planning model's springs and substep
     (coarser than the env's rope: the MPC only needs its shape response). extra_steps: MPC
     steps after the flow ends. lift_clearance [m]: TCP height above the rope when grasping.
+    plant: the env's rope: ``chain`` (a neighbour-only spring chain) or ``volumetric`` (the
+    hidden PhysTwin-style rope drawn from the seed, ``physflow.tasks.volumetric_rope``; its
+    drawn values go to ``results.json`` ``plant``, for evaluation only).
     """
 
     planner: Literal["mppi", "icem"] = _MPC.planner
@@ -188,6 +191,7 @@ class DeformableConfig(StrictSection):
     extra_steps: int = Field(_MPC.extra_steps, ge=0, le=100)
     max_steps: int = Field(40, ge=1, le=1000)
     release_at_end: bool = True
+    plant: Literal["chain", "volumetric"] = "chain"
 
 
 class ExecutionConfig(StrictSection):

@@ -5,7 +5,7 @@ selects the 3D object flow (``physflow.flow.generator``, or loads ``flow.file``)
 (rope: sampling MPC on the env's spring-mass rope; rigid / drawer: grasp + object-centric TCP
 targets, by trajectory optimisation or the EE controller: ``rigid.executor``) and evaluates the task's success. The run folder (``physflow.viz.run_files`` layout)::
 
-    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config
+    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config, plant (rope)
     RUN_DIR/images/        flow images of the candidates (candidate_<i>.png)
     RUN_DIR/video.mp4      the execution seen by the render camera
     RUN_DIR/plots/         mpc_cost.png (rope), tracking_error.png
@@ -54,6 +54,8 @@ def make_env(cfg, **env_kwargs):
 
     w, h = cfg.camera.width, cfg.camera.height
     mode = "pd_ee_delta_pose" if cfg.task == ROPE_TASK_ID else control_mode_for(cfg)
+    if cfg.task == ROPE_TASK_ID:
+        env_kwargs = dict(env_kwargs, rope_plant=cfg.deformable.plant)
     return gym.make(cfg.task, **env_kwargs, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
                     reward_mode="none", control_mode=mode, render_mode="rgb_array",
                     sensor_configs=dict(width=w, height=h),
@@ -336,6 +338,8 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
                 "privileged": truths.used, "conditioning": perception.conditioning,
             }
+            if hasattr(u, "hidden_plant"):  # the rope's plant: for evaluation only, no planner reads it
+                results["plant"] = {"kind": u.rope_plant, **(u.hidden_plant() or {})}
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
         results["seconds"]["write"] = round(timer.seconds["write"], 3)
         results["seconds"]["total"] = round(sum(v for k, v in timer.seconds.items()), 3)
