@@ -33,6 +33,7 @@ from mani_skill.utils.registration import register_env
 
 from .rope_coupling import RopeConfig, RopeCoupling, curve_points, straightness
 from .scene_base import PhysflowTaskEnv, _to_np
+from .rope_sensors import sensor_clouds
 from .spec import DeformableGoal
 from .volumetric_rope import RopeGeometry, draw_hidden_rope
 from .textures import speckle_texture, stripe_texture, textured_material
@@ -129,13 +130,17 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         self._update_beads()
 
     def _update_beads(self):
-        for bead, p in zip(self.beads, self.rope_positions()):
+        for bead, p in zip(self.beads, self._rope_points()):
             bead._objs[0].set_pose(sapien.Pose(p))  # raw entity pose: ~us per bead, no tensor round-trip
 
     # ---- interfaces -----------------------------------------------------------------------
     def rope_positions(self) -> np.ndarray:
         """(count,3) the rope's points [m], 0 and count-1 the ends: the chain's particles, or
         the volumetric plant's centreline."""
+        return self._rope_points()
+
+    def _rope_points(self) -> np.ndarray:
+        # the env's own reads (beads, goal, evaluation) go here, not through the public accessor
         if self._centreline is None:
             return self.rope.positions().copy()
         return self._centreline @ self.rope.positions().astype(np.float64)
@@ -143,6 +148,13 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     def plant_particles(self) -> np.ndarray:
         """(N,3) every particle of the plant [m] (the chain's, or the volumetric rope's)."""
         return self.rope.positions().copy()
+
+    def rope_clouds(self, sensors, *, rng: np.random.Generator, occluders=()) -> list[np.ndarray]:
+        """What the depth ``sensors`` (``rope_sensors.DepthSensor``) see of the rope now: one
+        segmented, noisy, occluded world-frame cloud (N_i,3) [m] each (``sensor_clouds`` of the
+        plant's particles as spheres). A sensor's render, like the camera's image."""
+        radius = self.geometry.particle_radius if self.hidden is not None else self.rope_config.radius
+        return sensor_clouds(self.rope.positions(), sensors, particle_radius=radius, rng=rng, occluders=occluders)
 
     def hidden_plant(self) -> dict | None:
         """The volumetric plant's drawn values (``HiddenRope.privileged``) for evaluation; None for the chain."""
@@ -161,7 +173,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         self._update_beads()
 
     def _goal(self) -> DeformableGoal:
-        pts = self.rope_positions()
+        pts = self._rope_points()
         d = pts[-1] - pts[0]
         d[2] = 0.0
         u = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else np.array([1.0, 0, 0])
@@ -174,7 +186,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         return [i for b in self.beads for i in self.actor_seg_ids(b)]
 
     def _metrics(self):
-        e2e, dev = straightness(self.rope_positions())
+        e2e, dev = straightness(self._rope_points())
         return torch.tensor([e2e], dtype=torch.float32), torch.tensor([dev], dtype=torch.float32)
 
     def _evaluate(self):
@@ -184,7 +196,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
                     grasped=torch.tensor([self.rope.grasped]))
 
     def _reach_point(self) -> torch.Tensor:
-        pts = self.rope_positions()
+        pts = self._rope_points()
         tcp = self._tcp_matrix()[:3, 3]
         end = pts[0] if np.linalg.norm(pts[0] - tcp) < np.linalg.norm(pts[-1] - tcp) else pts[-1]
         return torch.tensor(end, dtype=torch.float32)[None]
@@ -194,7 +206,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         return torch.clamp(self.rope_config.length - e2e, min=0) + dev
 
     def _privileged_obs(self) -> dict:
-        return dict(rope_positions=torch.tensor(self.rope_positions(), dtype=torch.float32).reshape(1, -1))
+        return dict(rope_positions=torch.tensor(self._rope_points(), dtype=torch.float32).reshape(1, -1))
 
     # ---- state ----------------------------------------------------------------------------
     def get_state_dict(self):

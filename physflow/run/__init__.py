@@ -5,6 +5,7 @@ The only package that combines ``physflow.flow``, ``physflow.plan`` and ``physfl
 ``folders`` (what a run may write and replace: run folders, ``--force``, partial folders),
 ``observe`` (what the robot's camera and joints give the executors), ``rigid`` and ``rope`` (the
 executors wired to the env), ``plants`` (the env-facing TCP driver and the rope plant),
+``rope_sensing`` (the volumetric rope's state from three depth sensors, for the rope plant),
 ``joint_plan`` (a joint-space plan executed in the env), ``rope_video`` (the imagined rope
 motions), ``flow_sources`` (the NovaFlow server or artifact folder as the video source, and the
 configured selector), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``, with

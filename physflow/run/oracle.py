@@ -101,7 +101,8 @@ def _perceived_paths() -> dict:
         "grounding": lambda cfg: cfg.task in TASK_OBJECTS,  # the task states its object's size and colour
         "table_height": lambda cfg: cfg.task != ROPE_TASK_ID,  # the observed plane
         "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
-        "rope_particles": lambda cfg: cfg.task != ROPE_TASK_ID,
+        # the volumetric plant's state from three depth sensors (physflow.run.rope_sensing)
+        "rope_particles": lambda cfg: cfg.task != ROPE_TASK_ID or cfg.deformable.plant == "volumetric",
         "object_at_rest": lambda cfg: True,  # the released object is given the whole settle time
         "robot_hidden": lambda cfg: True,  # the robot in view, its pixels from its kinematics
         "video_robot_hidden": lambda cfg: True,  # the video shows the robot standing still (tracks suffer)

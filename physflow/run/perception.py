@@ -48,6 +48,7 @@ class Perception:
         self.render_anchor = pose().matrix() if spec.object_kind == "rigid" and pose is not None else None
         self._parsed: tuple | None = None
         self.conditioning: dict | None = None  # what the imagined videos were conditioned on (results.json)
+        self.rope_sensing = None  # physflow.run.rope_sensing.PerceivedRope, from the rope's first look
 
     def observe(self):
         """A new ``RobotView`` of the scene now."""

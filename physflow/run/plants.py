@@ -7,8 +7,9 @@ controllers (the Panda's rotates the TCP opposite to the world axis), so it is m
 a tiny test rotation instead of assumed.
 
 ``ManiSkillRopePlant`` implements ``physflow.plan.deformable.executor.RopePlant`` on
-``PhysflowStraightenRope-v1``: ``observe`` reads the env's spring-mass rope particles and the
-actual pinch point of the gripper (the env's ``grip_matrix()``: the TCP for the Panda, 3 cm
+``PhysflowStraightenRope-v1``: ``observe`` reads the env's spring-mass rope particles (or, given
+a ``physflow.run.rope_sensing.PerceivedRope``, the rope's centreline estimated from three depth
+sensors: then no method reads the plant's particles) and the actual pinch point of the gripper (the env's ``grip_matrix()``: the TCP for the Panda, 3 cm
 beyond it between Spot's jaw tips), which is the "TCP" the MPC plans; ``grasp_at`` descends
 onto the rope and closes the gripper (the env attaches the particles near the pinch point);
 ``apply`` moves the TCP target by one MPC action over ``env_steps`` control steps. Units: m,
@@ -135,10 +136,13 @@ class ManiSkillRopePlant:
         grasp_height: TCP height above the table when closing [m]. end_overhang: how far beyond
             an end particle the TCP closes when asked to grasp the rope's end [m].
         on_step: callback after every control step.
+        perceived: a ``PerceivedRope``: the rope's points and velocities from the sensors'
+            estimate (None: the env's true particles, ``oracle.rope_particles``).
+        table_height: the table top [m] (None: the task's, read now).
     """
 
     def __init__(self, env, *, env_steps: int = 2, grasp_height: float = 0.012, approach: float = 0.08,
-                 end_overhang: float = 0.015, on_step=None) -> None:
+                 end_overhang: float = 0.015, on_step=None, perceived=None, table_height: float | None = None) -> None:
         self.u = env.unwrapped
         if not hasattr(self.u, "rope_positions"):
             raise ValueError(f"ManiSkillRopePlant needs the rope task env, got {type(self.u).__name__}")
@@ -148,12 +152,25 @@ class ManiSkillRopePlant:
         self.rotation = None
         self.target = None
         self.tcp_error: list[float] = []  # |commanded - actual| TCP after each MPC step [m]
+        self.perceived = perceived
+        self.table_height = float(self.u.task_spec().table_height if table_height is None else table_height)
+
+    def _rope_points(self) -> np.ndarray:
+        """(count,3) the rope's points now [m]: the estimate's centreline, or the env's particles."""
+        if self.perceived is None:
+            return self.u.rope_positions()
+        self.perceived.update(self.driver.closed)
+        return self.perceived.centreline()
 
     def observe(self):
         from physflow.plan.deformable.rope_rollout import RopeObservation
 
-        vel = self.u.rope.state.velocities()[0].astype(np.float64)
-        return RopeObservation(self.u.rope_positions(), self.grip_point(), vel, 0.0)
+        points = self._rope_points()
+        if self.perceived is None:
+            vel = self.u.rope.state.velocities()[0].astype(np.float64)
+        else:
+            vel = self.perceived.centreline_velocities()
+        return RopeObservation(points, self.grip_point(), vel, 0.0)
 
     def grip_point(self) -> np.ndarray:
         """(3,) actual pinch point of the gripper [m]."""
@@ -165,7 +182,7 @@ class ManiSkillRopePlant:
 
     def grasp_at(self, tcp) -> int:
         tcp = np.asarray(tcp, dtype=np.float64)
-        pts = self.u.rope_positions()
+        pts = self._rope_points()
         i = int(np.argmin(np.linalg.norm(pts - tcp, axis=1)))
         tangent = pts[min(i + 1, len(pts) - 1)] - pts[max(i - 1, 0)]
         # fingers close across the rope
@@ -180,13 +197,16 @@ class ManiSkillRopePlant:
             # overhang the end: the held particles keep their curved shape, so hold as few as possible
             out = tangent[:2] / np.linalg.norm(tangent[:2]) * (1.0 if i == len(pts) - 1 else -1.0)
             xy = pts[i, :2] + self.end_overhang * out
-        low = np.r_[xy, self.u.task_spec().table_height + self.grasp_height]
+        low = np.r_[xy, self.table_height + self.grasp_height]
         d = self.driver
         d.closed = False
         d.move(self._tcp_for_grip(low + [0, 0, self.approach]), self.rotation, steps=80, tol=0.006)
         d.move(self._tcp_for_grip(low), self.rotation, steps=50, tol=0.003)
         d.set_gripper(True, steps=8)
         self.target = self.grip_point()
+        if self.perceived is not None:  # what the twin holds: the planner's belief, not the plant's springs
+            self.perceived.update(True)
+            return self.perceived.held()
         return int((self.u.rope.control.attach_particle.numpy() >= 0).sum())
 
     def apply(self, action) -> None:
@@ -205,7 +225,7 @@ class ManiSkillRopePlant:
         the distance commanded. A taut rope sliding along itself straightens: kinetic friction
         opposes the (tangential) motion, leaving the tension's sideways pull on a bow unopposed.
         """
-        pts = self.u.rope_positions()
+        pts = self._rope_points()
         grip = self.grip_point()
         far = pts[-1] if np.linalg.norm(pts[0] - grip) < np.linalg.norm(pts[-1] - grip) else pts[0]
         away = np.r_[grip[:2] - far[:2], 0.0]
@@ -227,7 +247,7 @@ class ManiSkillRopePlant:
         grasp height, where it is: the held particles end just above the table. Pressing them
         into it (or arriving fast) makes the ground contact kick the rope (measured: 2.6 m/s
         at the held end, the far end thrown 3 cm toward it)."""
-        low = np.r_[self.grip_point()[:2], self.u.task_spec().table_height + self.grasp_height + hover]
+        low = np.r_[self.grip_point()[:2], self.table_height + self.grasp_height + hover]
         fast, self.driver.max_step = self.driver.max_step, float(speed)
         try:
             self.driver.move(self._tcp_for_grip(low), self.rotation, steps=steps, tol=0.003)

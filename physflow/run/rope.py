@@ -57,7 +57,9 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     """Closed-loop MPC of the env's rope toward ``flow``; returns (ExecutionLog, plant).
 
     perception: the run's ``physflow.run.perception.Perception``: the MPC observes the rope's
-    true particles (``rope_particles``) over the task's table (``table_height``).
+    true particles (``rope_particles``) over the task's table (``table_height``), or, with the
+    volumetric plant and that oracle off, its centreline estimated from three depth sensors
+    (``physflow.run.rope_sensing``).
 
     The rope is held by the end the flow moves more (``pulled_end``); ``log.particles_held`` is 0
     when the gripper closed on none. progress: an optional callable ``(done_steps, total_steps)``.
@@ -68,9 +70,16 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
 
     u = env.unwrapped
     d = cfg.deformable
-    perception.truths.require("rope_particles", "the rope MPC")
+    perceived = None
+    if getattr(u, "rope_plant", "chain") == "volumetric" and not perception.truths.use("rope_particles"):
+        from physflow.run.rope_sensing import rope_sensing
+
+        perceived = rope_sensing(perception)
+    else:
+        perception.truths.require("rope_particles", "the rope MPC with the chain plant")
     perception.truths.require("table_height", "the rope MPC")
-    plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step)
+    plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step, perceived=perceived,
+                               table_height=u.task_spec().table_height)
     obs = plant.observe()
     builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()))
     points, visible, _ = flow_arrays(flow)

@@ -46,8 +46,9 @@ def pull_direction(points: np.ndarray, grasp: int, reach: float) -> tuple[np.nda
     return best[1], best[0]
 
 
-def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
-    """``CandidateMotion`` list: the planning rope pulled straight, ``cfg_flow.candidates`` variations.
+def rope_motions(spec, cfg_flow, cfg_deform, seed: int, start: np.ndarray | None = None):
+    """``CandidateMotion`` list: the planning rope pulled straight, ``cfg_flow.candidates`` variations,
+    from ``start`` (N,3) [m] (default: the task's true start particles).
 
     The end, grasped ``FLOW_OVERHANG`` beyond it, is drawn ``REACH`` (1.25-1.4) rope lengths from
     the far end, so the whole rope is dragged and lies straight behind it (planning model on the
@@ -62,7 +63,7 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int):
     from physflow.flow.candidates import CandidateMotion, skip_ahead
     from physflow.plan.deformable.rope_model import straightening_flow
 
-    start = np.asarray(spec.goal.start_particles, float)
+    start = np.asarray(spec.goal.start_particles if start is None else start, float)
     ground = float(start[:, 2].min())
     builder, params = planning_model(start, cfg_deform, ground)
     rng = np.random.default_rng(seed)
@@ -115,6 +116,16 @@ def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=No
     elif spec.object_kind != "deformable" or cfg.flow.rope_motion != "one_end":
         truths.require("video_goal", "the imagined video")
         note = {"frame": "observed", "goal": "the task's true goal (oracle.video_goal)"}
+    elif getattr(env.unwrapped, "rope_plant", "chain") == "volumetric" and not truths.use("rope_particles"):
+        from physflow.run.rope_sensing import rope_sensing
+
+        if perception is None:
+            raise ValueError("video_source: the perceived rope (oracle.rope_particles off) needs the perception")
+        note = {"frame": "observed", "goal": "one end pulled until the rope lies straight, from its centreline "
+                                             "estimated from three depth sensors"}
+
+        def motions():
+            return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed, start=rope_sensing(perception).centreline())
     else:
         truths.require("rope_particles", "the imagined rope pull")
         note = {"frame": "observed", "goal": "one end pulled until the rope lies straight, from its true particles "

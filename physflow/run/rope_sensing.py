@@ -1,0 +1,197 @@
+"""The rope as the planner perceives it: three depth sensors, a twin, a state estimator.
+
+With the volumetric plant and ``oracle.rope_particles`` off, nothing on the planner's side reads
+the plant's particles. Three depth sensors around the rope's region see it
+(``physflow.tasks.rope_sensors``, rendered by the env's ``rope_clouds`` as a camera renders its
+image: z-buffered sphere clouds, depth noise, flying pixels, the gripper as an occluder). The
+planner's twin is a volumetric rope of the task's nominal geometry (length and thickness, as a
+task states its object's size) with PhysTwin's default parameters (``TWIN_VALUES``, not the
+plant's draws) on a regular lattice.
+
+1. First look (rope at rest, gripper away): the fused cloud's centreline (``cloud_centreline``),
+   the twin laid on it and registered once to the clouds; the twin is then built at rest on the
+   registered centreline (the rope lies at rest in its own shape).
+2. ``update``: from the last estimate, the twin is simulated through the gripper's motion since
+   (its controller cube grasping and releasing as the robot's gripper is commanded): the
+   prediction; ``CloudStateEstimator.register`` corrects it toward the clouds, with the table
+   (plus a particle radius) as the floor. Velocities: the estimate's change over the elapsed time.
+3. The MPC's particles: the twin's centreline at the planning chain's count (``centreline``:
+   slice means of the estimated twin particles, ``volumetric_rope.centreline_weights``); its
+   velocities the same weights applied to the twin's.
+Units: m, s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "PerceivedRope", "rope_sensing"]
+
+# PhysTwin's configs/real.yaml defaults (spring Y, dashpot, drag, ground friction and
+# elasticity, object radius and neighbours) and its unit particle mass: the twin before identification
+TWIN_VALUES = dict(spring_Y=3e4, spring_spread=0.0, dashpot_damping=100.0, drag_damping=3.0, ground_friction=0.3,
+                   ground_elasticity=0.5, particle_mass=1.0, spring_radius=0.02, max_neighbours=30)
+GRIPPER_RADIUS = 0.03  # m: the occluder the sensors' view loses around the pinch point
+CELL = 0.01  # m: the table-plane cells of the first look's centreline
+PLACEMENT_MARGIN = 5e-4  # m above the table the twin's lattice is laid (as the plant's)
+
+
+def _exact_length(points: np.ndarray, length: float) -> np.ndarray:
+    """The polyline ``points`` (M,3) with every segment rescaled to length / (M − 1), from its middle."""
+    seg = np.diff(points, axis=0)
+    seg = seg / np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12) * (length / (len(points) - 1))
+    out = np.vstack([np.zeros(3), np.cumsum(seg, axis=0)])
+    return out + (points.mean(0) - out.mean(0))
+
+
+def cloud_centreline(cloud: np.ndarray, length: float, height: float, radius: float, count: int = 100) -> np.ndarray:
+    """(count,3) centreline [m] of a rope lying on a table, from its fused cloud (M,3) [m].
+
+    The cloud is binned in ``CELL`` squares of the table plane; the cells' centroids, joined
+    within 1.6 cells, give a minimum spanning tree whose longest path runs end to end (the bands
+    of cells across the rope are its side branches). The path is smoothed (5 cells); each end
+    of the axis lies ``radius`` [m] inside the cloud's tip there (the 98th percentile of the
+    points within 2 cm, along the path's end direction: flying pixels aside); the path is
+    extended or cut to ``length`` about the middle between them, resampled to ``count`` points
+    and laid at ``height``.
+    """
+    from scipy.sparse.csgraph import minimum_spanning_tree, shortest_path
+    from scipy.spatial import cKDTree
+
+    xy = np.asarray(cloud, dtype=np.float64)[:, :2]
+    _, cell = np.unique(np.floor(xy / CELL).astype(np.int64), axis=0, return_inverse=True)
+    cell = cell.ravel()
+    sizes = np.bincount(cell)
+    centres = np.stack([np.bincount(cell, xy[:, a]) for a in range(2)], 1) / sizes[:, None]
+    tree = cKDTree(centres)
+    tree = minimum_spanning_tree(tree.sparse_distance_matrix(tree, 1.6 * CELL, output_type="coo_matrix").tocsr())
+
+    def farthest(start: int):
+        dist, before = shortest_path(tree, directed=False, indices=start, return_predecessors=True)
+        return int(np.argmax(np.where(np.isfinite(dist), dist, -1.0))), before
+
+    a, _ = farthest(int(np.argmax(sizes)))
+    b, before = farthest(a)
+    path = [b]
+    while path[-1] != a:
+        path.append(int(before[path[-1]]))
+    pts = centres[path]
+    if len(pts) >= 5:  # a moving average of five; the end cells kept
+        smooth = np.stack([np.convolve(pts[:, k], np.ones(5) / 5, mode="valid") for k in range(2)], 1)
+        pts = np.vstack([pts[:1], smooth, pts[-1:]])
+    cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    outward = []
+    for inner, outer in ((1, 0), (-2, -1)):
+        direction = (pts[outer] - pts[inner]) / max(np.linalg.norm(pts[outer] - pts[inner]), 1e-12)
+        near = np.linalg.norm(xy - pts[outer], axis=1) < 0.02
+        beyond = np.percentile((xy[near] - pts[outer]) @ direction, 98) if near.any() else radius
+        outward.append((direction, beyond - radius))  # how far the axis end lies past the path's end
+    middle = (cum[-1] + outward[1][1] - outward[0][1]) / 2
+    s = np.linspace(middle - length / 2, middle + length / 2, int(count))
+    out = np.stack([np.interp(s, cum, pts[:, k]) for k in range(2)], 1)
+    for end, (outer, (direction, _)) in ((s < 0, (0, outward[0])), (s > cum[-1], (-1, outward[1]))):
+        past = np.where(s < 0, -s, s - cum[-1])  # continue the path straight beyond its ends
+        out[end] = pts[outer] + past[end, None] * direction
+    return _exact_length(np.c_[out, np.full(int(count), float(height))], float(length))
+
+
+class PerceivedRope:
+    """The rope's state from the env's depth sensors through the twin (see the module docstring).
+
+    Args:
+        env: the rope task env (unwrapped), reset, its gripper open and away from the rope.
+        table_height: the table top [m] (the estimator's floor is a particle radius above it).
+        seed: seeds the sensors' noise.
+        estimator: ``EstimatorSettings`` keywords beyond the particle radius and the floor.
+    """
+
+    def __init__(self, env, *, table_height: float, seed: int = 0, **estimator) -> None:
+        from physflow.plan.deformable.state_estimate import CloudStateEstimator, EstimatorSettings
+        from physflow.tasks.rope_coupling import RopeCoupling
+        from physflow.tasks.rope_sensors import sensors_around
+        from physflow.tasks.volumetric_rope import RopeGeometry, build_hidden_rope
+
+        self.env = env
+        cfg = env.rope_config  # the task's public rope settings: count, grasp radius, length
+        self.geometry = RopeGeometry(length=cfg.length, jitter=0.0)
+        self.count, self.table = int(cfg.count), float(table_height)
+        floor = self.table + self.geometry.particle_radius
+        self.sensors = sensors_around((0.0, 0.0, self.table))
+        self.eyes = [s.position for s in self.sensors]
+        self.rng = np.random.default_rng([int(seed), 31])
+        settings = EstimatorSettings(particle_radius=self.geometry.particle_radius, floor=floor, **estimator)
+        grip = env.grip_matrix()
+        clouds = self._clouds(grip)
+        height = self.table + self.geometry.radius + PLACEMENT_MARGIN
+
+        def twin_on(centreline):
+            return build_hidden_rope(TWIN_VALUES, centreline=centreline, geometry=self.geometry, ground_height=floor)
+
+        first = twin_on(cloud_centreline(np.concatenate(clouds), cfg.length, height, self.geometry.radius, self.count))
+        look = CloudStateEstimator(first.points, first.springs, frame_dt=1.0, settings=settings)
+        seen = first.centreline_weights(self.count) @ look.register(first.points, clouds, self.eyes)[0]
+        seen[:, 2] = height
+        self.twin = twin_on(_exact_length(seen, cfg.length))
+        self.weights = self.twin.centreline_weights(self.count)
+        self.sim = RopeCoupling(cfg, hidden=self.twin)
+        self.sim.reset(self.twin.points, grip)
+        self.estimator = CloudStateEstimator(self.twin.points, self.twin.springs, frame_dt=1.0, settings=settings)
+        x, _, self.residual = self.estimator.register(self.twin.points, clouds, self.eyes)
+        self.positions, self.velocities = x, np.zeros_like(x)
+        self._step = self._clock()
+
+    def _clock(self) -> int:
+        return int(np.asarray(self.env.elapsed_steps).reshape(-1)[0])
+
+    def _clouds(self, grip: np.ndarray) -> list:
+        from physflow.tasks.rope_sensors import Occluder
+
+        return self.env.rope_clouds(self.sensors, rng=self.rng, occluders=[Occluder(tuple(grip[:3, 3]), GRIPPER_RADIUS)])
+
+    def update(self, closed: bool) -> None:
+        """Estimate the rope now, the gripper ``closed`` as commanded; a no-op when no control
+        step ran since the last estimate."""
+        now = self._clock()
+        if now == self._step:
+            if closed != self.sim.grasped:
+                self._hold(closed)
+            return
+        elapsed = (now - self._step) / self.env.control_freq
+        grip = self.env.grip_matrix()
+        self.sim.state.set_positions(self.positions)
+        self.sim.state.set_velocities(self.velocities)
+        self.sim.advance(grip, elapsed)  # the controllers from their last pose to the pinch point now
+        prediction = self.sim.positions().astype(np.float64)
+        x, _, self.residual = self.estimator.register(prediction, self._clouds(grip), self.eyes)
+        self.velocities, self.positions, self._step = (x - self.positions) / elapsed, x, now
+        self.sim.state.set_positions(x)
+        self.sim.state.set_velocities(self.velocities)
+        self._hold(closed)
+
+    def _hold(self, closed: bool) -> None:
+        if closed and not self.sim.grasped:
+            self.sim.grasp()
+        elif not closed and self.sim.grasped:
+            self.sim.release()
+
+    def held(self) -> int:
+        """Twin particles the gripper holds (what the planner believes it grasped)."""
+        return int((self.sim.control.attach_particle.numpy() >= 0).sum())
+
+    def centreline(self) -> np.ndarray:
+        """(count,3) the estimated centreline [m]: the planning chain's particles."""
+        return self.weights @ self.positions
+
+    def centreline_velocities(self) -> np.ndarray:
+        """(count,3) [m/s] the estimated velocities under the same weights."""
+        return self.weights @ self.velocities
+
+
+def rope_sensing(perception) -> PerceivedRope:
+    """The run's ``PerceivedRope`` (made at the first call: the first look; ``perception``: the
+    run's ``Perception``, which keeps it)."""
+    if perception.rope_sensing is None:
+        perception.truths.require("table_height", "the rope's state estimate (its floor)")
+        perception.rope_sensing = PerceivedRope(perception.u, table_height=perception.u.task_spec().table_height,
+                                                seed=perception.cfg.seed)
+    return perception.rope_sensing

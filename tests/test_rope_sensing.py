@@ -1,0 +1,99 @@
+"""The volumetric plant's rope as the planner perceives it: three depth sensors, PhysTwin's
+default twin, the cloud state estimator. Measured against the plant's true centreline; a guard
+that the perceived path reads none of the plant's particles; the oracle's perceived-path table."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from physflow.run.config import validate_config
+from physflow.run.oracle import unreplaced
+from physflow.run.plants import ManiSkillRopePlant
+from physflow.run.rope_sensing import PerceivedRope
+
+
+@pytest.fixture(scope="module")
+def env():
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+
+    e = gym.make("PhysflowStraightenRope-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose",
+                 rope_plant="volumetric")
+    yield e
+    e.close()
+
+
+def _errors(estimate: np.ndarray, true: np.ndarray):
+    """(point-wise, perpendicular) errors [m] of an estimated centreline against the true one
+    (the estimate's end 0 may be either end: the sensors cannot tell the ends apart)."""
+    if np.linalg.norm(estimate[0] - true[0]) > np.linalg.norm(estimate[0] - true[-1]):
+        estimate = estimate[::-1]
+    dense = np.stack([np.interp(np.linspace(0, len(true) - 1, 30 * len(true)), np.arange(len(true)), true[:, a])
+                      for a in range(3)], 1)
+    return np.linalg.norm(estimate - true, axis=1), cKDTree(dense).query(estimate)[0]
+
+
+def _blind(monkeypatch, u):
+    """Every accessor of the plant's state the planner side could call now raises."""
+    def refuse(*_, **__):
+        raise AssertionError("the planner read the plant's particles")
+
+    monkeypatch.setattr(u, "rope_positions", refuse)
+    monkeypatch.setattr(u, "plant_particles", refuse)
+    monkeypatch.setattr(u.rope.state, "velocities", refuse)
+
+
+def test_first_look_finds_the_resting_rope(env):
+    """Measured (seeds 0-2): point-wise mean 3.3-5.3 mm, max 7-10 mm; off the true curve 1.5-1.9 mm."""
+    u = env.unwrapped
+    for seed in (0, 1, 2):
+        env.reset(seed=seed)
+        rope = PerceivedRope(u, table_height=0.0, seed=seed)
+        point, perp = _errors(rope.centreline(), u.rope_positions())
+        print(f"seed {seed}: mean {point.mean():.4f} max {point.max():.4f}; off the curve {perp.mean():.4f} m")
+        assert point.mean() < 6e-3 and point.max() < 12e-3 and perp.mean() < 2.5e-3
+        np.testing.assert_array_equal(rope.centreline_velocities(), 0.0)
+        assert rope.twin.values["spring_Y"] != u.hidden_plant()["spring_Y"]  # PhysTwin's default, not the draw
+
+
+def test_estimate_follows_a_grasp_and_lift_without_reading_the_plant(env, monkeypatch):
+    """Grasp an end, three MPC steps lifting it 1 cm and dragging it 2.2 cm each, every step
+    estimated from the clouds through a twin with PhysTwin's defaults. Measured (seed 1):
+    point-wise mean 3.0-5.8 mm, max <= 11.6 mm; off the true curve <= 3.5 mm mean.
+    (Seed 0 at the same steps: 4.2-6.6 mm; beyond four lifting steps it loses the held end,
+    1-3 cm off: the default twin mispredicts the lifted part by more than the capture distance.)"""
+    u = env.unwrapped
+    env.reset(seed=1)
+    rope = PerceivedRope(u, table_height=0.0, seed=1)
+    plant = ManiSkillRopePlant(env, perceived=rope, table_height=0.0)
+    truth = u.rope_positions  # the test's own reference, taken before the planner side goes blind
+    _blind(monkeypatch, u)
+    obs = plant.observe()
+    assert plant.grasp_at(obs.positions[0]) > 10 and rope.sim.grasped
+    for _ in range(3):
+        plant.apply(np.array([0.02, 0.01, 0.01]))
+        obs = plant.observe()
+        monkeypatch.undo()
+        point, perp = _errors(obs.positions, truth())
+        _blind(monkeypatch, u)
+        print(f"mean {point.mean():.4f} max {point.max():.4f}; off the curve {perp.mean():.4f} m; "
+              f"residual {rope.residual:.4f}")
+        assert point.mean() < 8e-3 and point.max() < 15e-3 and perp.mean() < 5e-3
+        assert np.isfinite(obs.velocities).all()
+    assert np.linalg.norm(obs.velocities, axis=1).mean() > 0.02  # the lifted rope moves
+
+
+def test_guard_catches_a_planner_reading_the_true_particles(env, monkeypatch):
+    u = env.unwrapped
+    env.reset(seed=2)
+    _blind(monkeypatch, u)
+    with pytest.raises(AssertionError, match="read the plant's particles"):
+        ManiSkillRopePlant(env, table_height=0.0).observe()  # the oracle path reads them: the guard sees it
+
+
+def test_oracle_rope_particles_is_replaced_only_for_the_volumetric_plant():
+    off = {"task": "PhysflowStraightenRope-v1", "oracle": {"rope_particles": False}}
+    volumetric = validate_config({**off, "deformable": {"plant": "volumetric"}})
+    assert unreplaced(volumetric) == []
+    chain = volumetric.model_copy(update={"deformable": volumetric.deformable.model_copy(update={"plant": "chain"})})
+    assert unreplaced(chain) == ["rope_particles"]
