@@ -8,6 +8,7 @@ truths a run may read and the record of those it did), ``perception`` (the run's
 answers about the scene: ``robot_camera``, ``self_mask``, ``targets``, ``goal_rules``,
 ``flow_request``), ``rigid`` and ``rope`` (the
 executors wired to the env), ``plants`` (the env-facing TCP driver and the rope plant),
+``rope_sensing`` (the volumetric rope's state from three depth sensors, for the rope plant),
 ``joint_plan`` (a joint-space plan executed in the env), ``rope_video`` (the imagined rope
 motions), ``flow_sources`` (the NovaFlow server or artifact folder as the video source, and the
 configured selector), ``outputs`` (run-folder files), ``evaluate`` (``physflow eval``, with
