@@ -9,8 +9,9 @@ Per mode, each config is written again with its ``oracle:`` section filled in an
   (``physflow.run.oracle.unreplaced`` says which have none; those stay on and the run's
   ``privileged`` lists them);
 - ``oracle``: every switch on.
-The summaries (the ``physflow eval`` format) are copied to ``RESULTS/eval_<mode>_summary.json``
-with the machine, the command and the load average added under ``benchmark``.
+The summaries (``physflow eval``'s ``summary.json`` and ``summary.md``) are copied to
+``RESULTS/eval_<mode>_summary.json`` / ``.md``; ``RESULTS/eval_<mode>_run.json`` names the
+machine, the command, the exit code, the wall time and the load average.
 """
 
 from __future__ import annotations
@@ -77,12 +78,13 @@ def main(argv=None) -> int:
                          str(args.first_seed), "--workers", str(args.workers), "--out", str(args.out / mode),
                          "--no-progress"])
         worst = max(worst, code)
-        summary = json.loads((args.out / mode / "summary.json").read_text())
-        summary["benchmark"] = {"mode": mode, "machine": cpu_name(), "command": " ".join(sys.argv),
-                                "load_average_start": load_start, "load_average_end": os.getloadavg(),
-                                "wall_s": time.time() - t0}
         args.results.mkdir(parents=True, exist_ok=True)
-        (args.results / f"eval_{mode}_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        for name in ("summary.json", "summary.md"):  # the physflow eval files, as they are
+            text = (args.out / mode / name).read_text()
+            (args.results / f"eval_{mode}_{name}").write_text(text)
+        run = {"mode": mode, "machine": cpu_name(), "command": " ".join(sys.argv), "exit_code": code,
+               "load_average_start": load_start, "load_average_end": os.getloadavg(), "wall_s": time.time() - t0}
+        (args.results / f"eval_{mode}_run.json").write_text(json.dumps(run, indent=1) + "\n")
     return worst
 
 
