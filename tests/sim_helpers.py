@@ -1,4 +1,4 @@
-"""Shared constructors for the simulator tests (random spring systems, the NumPy reference loop)."""
+"""Shared constructors for the tests (random spring systems, the NumPy reference loop, the volumetric rope env)."""
 
 from __future__ import annotations
 
@@ -64,3 +64,16 @@ def reference_run(model, q, qd, controller_qd, control, substeps: int):
     for _ in range(substeps):
         q, qd, cq = reference.step(q, qd, cq, cqd, ap, ar, host, model.params)
     return q, qd
+
+
+def volumetric_rope_env():
+    """The rope task env (Panda, end-effector deltas) on the hidden volumetric plant; a generator
+    for a module fixture: yields the env, closes it after."""
+    import gymnasium as gym
+
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+
+    e = gym.make("PhysflowStraightenRope-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose",
+                 rope_plant="volumetric")
+    yield e
+    e.close()

@@ -2,9 +2,9 @@
 episode's curve, coupled to the gripper like the chain, judged on its centreline; and the
 config key that picks it."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
+from sim_helpers import volumetric_rope_env
 
 from physflow.run.config import ConfigError, validate_config
 from physflow.tasks.rope_coupling import straightness
@@ -12,12 +12,7 @@ from physflow.tasks.rope_coupling import straightness
 
 @pytest.fixture(scope="module")
 def env():
-    import physflow.tasks.envs  # noqa: F401  (registers the envs)
-
-    e = gym.make("PhysflowStraightenRope-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose",
-                 rope_plant="volumetric")
-    yield e
-    e.close()
+    yield from volumetric_rope_env()
 
 
 def _slice_centreline(hidden, particles: np.ndarray, count: int) -> np.ndarray:

@@ -2,9 +2,9 @@
 default twin, the cloud state estimator. Measured against the plant's true centreline; a guard
 that the perceived path reads none of the plant's particles; the oracle's perceived-path table."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
+from sim_helpers import volumetric_rope_env
 from scipy.spatial import cKDTree
 
 from physflow.run.config import validate_config
@@ -15,12 +15,7 @@ from physflow.run.rope_sensing import PerceivedRope
 
 @pytest.fixture(scope="module")
 def env():
-    import physflow.tasks.envs  # noqa: F401  (registers the envs)
-
-    e = gym.make("PhysflowStraightenRope-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose",
-                 rope_plant="volumetric")
-    yield e
-    e.close()
+    yield from volumetric_rope_env()
 
 
 def _errors(estimate: np.ndarray, true: np.ndarray):
