@@ -13,7 +13,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["write_atomic", "write_bytes_atomic", "write_text_atomic", "write_npz_atomic", "open_versioned_npz"]
+__all__ = ["write_atomic", "write_bytes_atomic", "write_text_atomic", "write_npz_atomic", "write_figure_atomic",
+           "open_versioned_npz"]
 
 
 def write_atomic(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
@@ -52,6 +53,17 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_figure_atomic(path: str | os.PathLike, fig, **savefig) -> Path:
+    """Save the matplotlib figure ``fig`` as a PNG at ``path`` atomically, then close it (also on
+    error); ``savefig``: further ``Figure.savefig`` arguments (``dpi``)."""
+    import matplotlib.pyplot as plt
+
+    try:
+        return write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", **savefig))
+    finally:
+        plt.close(fig)
 
 
 def write_npz_atomic(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> Path:

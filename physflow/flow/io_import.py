@@ -220,14 +220,19 @@ def _load_stack(path, keys, what: str, frame_count, image_size) -> np.ndarray:
 
 def load_depth_npz(path, *, frame_count: int | None = None, image_size=None) -> np.ndarray:
     """Read depth maps (key ``depth`` or ``depths``, (T,H,W) metres) as float32, 0 = invalid."""
-    depth = _load_stack(path, ("depth", "depths"), "load_depth_npz", frame_count, image_size)
+    return valid_depth(_load_stack(path, ("depth", "depths"), "load_depth_npz", frame_count, image_size), path)
+
+
+def valid_depth(depth: np.ndarray, where, what: str = "depth") -> np.ndarray:
+    """``depth`` [m] as float32 with 0 where it is negative or non-finite; a ``FlowFormatError``
+    naming ``where`` and ``what`` if it is not numeric or no value is valid."""
     if not np.issubdtype(depth.dtype, np.number):
-        raise FlowFormatError(f"{path}: depth has dtype {depth.dtype}, expected numbers in metres")
-    depth = depth.astype(np.float32)
-    depth[~np.isfinite(depth) | (depth < 0)] = 0.0
-    if not (depth > 0).any():
-        raise FlowFormatError(f"{path}: every depth value is invalid (0, negative or non-finite)")
-    return depth
+        raise FlowFormatError(f"{where}: {what} has dtype {depth.dtype}, expected numbers in metres")
+    out = depth.astype(np.float32)
+    out[~np.isfinite(out) | (out < 0)] = 0.0
+    if not (out > 0).any():
+        raise FlowFormatError(f"{where}: every {what} value is invalid (0, negative or non-finite)")
+    return out
 
 
 def load_masks_npz(path, *, frame_count: int | None = None, image_size=None) -> np.ndarray:

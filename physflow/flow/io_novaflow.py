@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from physflow.flow.io_import import tapip3d_tracks
+from physflow.flow.io_import import tapip3d_tracks, valid_depth
 from physflow.flow.types import FlowFormatError, Tracks3D
 
 
@@ -108,18 +108,8 @@ def read_tracker_result(source, *, fps: float, where: str) -> TrackerResult:
     if depths is not None:
         if depths.shape[0] != tracks.frame_count:
             raise FlowFormatError(f"{where}: depths has {depths.shape[0]} frames, coords {tracks.frame_count}")
-        first = DepthImage(_valid_depth(depths[0], where, "depths"), intrinsics[0])
+        first = DepthImage(valid_depth(depths[0], where, "frame-0 depths"), intrinsics[0])
     return TrackerResult(tracks, intrinsics, extrinsics, (int(size[0]), int(size[1])), first)
-
-
-def _valid_depth(depth: np.ndarray, where: str, key: str) -> np.ndarray:
-    if not np.issubdtype(depth.dtype, np.number):
-        raise FlowFormatError(f"{where}: {key} has dtype {depth.dtype}, expected numbers")
-    out = depth.astype(np.float32)
-    out[~np.isfinite(out) | (out < 0)] = 0.0
-    if not (out > 0).any():
-        raise FlowFormatError(f"{where}: every {key} value of frame 0 is invalid (0, negative or non-finite)")
-    return out
 
 
 def read_masks(source, *, where: str, frame_count: int) -> np.ndarray:
@@ -146,4 +136,4 @@ def read_megasam_depth(source, *, where: str) -> DepthImage:
         raise FlowFormatError(f"{where}: depths has shape {depths.shape}, expected (T, H, W)")
     if k.shape != (3, 3) or not np.isfinite(k).all():
         raise FlowFormatError(f"{where}: intrinsic has shape {k.shape}, expected a finite (3, 3)")
-    return DepthImage(_valid_depth(depths[0], where, "depths"), k.astype(np.float64))
+    return DepthImage(valid_depth(depths[0], where, "frame-0 depths"), k.astype(np.float64))

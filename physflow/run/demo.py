@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from physflow.files import write_atomic
+from physflow.files import write_atomic, write_figure_atomic
 from physflow.sim import SimParams, Solver, reference_rope
 
 
@@ -76,8 +76,7 @@ def render(traj, ctrl, fps, out_dir: str) -> tuple[str, str]:
     top.set_title("PhysTwin rope (432 particles) dragged by a controller point (x)")
     fig.tight_layout()
     png = os.path.join(out_dir, "rope_drag.png")
-    write_atomic(png, lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
+    write_figure_atomic(png, fig, dpi=110)
 
     mp4 = os.path.join(out_dir, "rope_drag.mp4")
 

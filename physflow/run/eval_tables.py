@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from physflow.files import write_atomic, write_text_atomic
+from physflow.files import write_figure_atomic, write_text_atomic
 from physflow.plan.types import FAILURE_CLASSES
 from physflow.run.outputs import format_table
 
@@ -142,11 +142,7 @@ def plot_failures(outcomes: list, path: Path) -> Path:
     ax.set_ylabel("trials (success, then failure classes)")
     ax.legend(fontsize=7, ncol=6, loc="lower center", bbox_to_anchor=(0.5, 1.08), frameon=False)
     fig.tight_layout()
-    try:
-        write_atomic(path, lambda tmp: fig.savefig(tmp, format="png"))
-    finally:
-        plt.close(fig)
-    return Path(path)
+    return write_figure_atomic(path, fig)
 
 
 def write_summary(out_dir: Path, outcomes: list) -> str:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from physflow.files import write_atomic
+from physflow.files import write_atomic, write_figure_atomic
 
 
 def _np(x) -> np.ndarray:
@@ -76,11 +76,7 @@ def plot_series(path: Path, series: dict, *, title: str, xlabel: str, ylabel: st
     if len(series) > 1:
         ax.legend()
     fig.tight_layout()
-    try:
-        write_atomic(path, lambda tmp: fig.savefig(tmp, format="png"))
-    finally:
-        plt.close(fig)
-    return Path(path)
+    return write_figure_atomic(path, fig)
 
 
 def summary_table(results: dict) -> str:
