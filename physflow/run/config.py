@@ -179,6 +179,11 @@ class DeformableConfig(StrictSection):
     control step. model_stiffness [N], model_dt [s]: the planning model's springs and substep
     (coarser than the env's rope: the MPC only needs its shape response). extra_steps: MPC
     steps after the flow ends. lift_clearance [m]: TCP height above the rope when grasping.
+    twin: the perceived rope's twin (the volumetric plant without ``oracle.rope_particles``):
+    ``default`` (PhysTwin's default parameters) or ``identified`` (two probes before the task,
+    stiffness and ground friction fitted to the sensors' clouds of the first,
+    ``physflow.run.rope_identify``; ``results.json`` ``twin`` records the fit and its held-out
+    prediction error).
     plant: the env's rope: ``chain`` (a neighbour-only spring chain) or ``volumetric`` (the
     hidden PhysTwin-style rope drawn from the seed, ``physflow.tasks.volumetric_rope``; its
     drawn values go to ``results.json`` ``plant``, for evaluation only).
@@ -195,6 +200,7 @@ class DeformableConfig(StrictSection):
     env_steps_per_mpc_step: int = Field(2, ge=1, le=20)
     model_stiffness: float = Field(1e3, gt=0)
     model_dt: float = Field(1e-3, gt=0, le=0.01)
+    twin: Literal["default", "identified"] = "default"
     extra_steps: int = Field(_MPC.extra_steps, ge=0, le=100)
     max_steps: int = Field(40, ge=1, le=1000)
     release_at_end: bool = True

@@ -49,6 +49,13 @@ def inapplicable_keys(cfg) -> list[str]:
                   for k in sorted(cfg.rigid.model_fields_set)]
         if "keyframes" in cfg.goal.model_fields_set:
             found.append(f"goal.keyframes: rigid object poses, but {cfg.task} moves a rope")
+        from physflow.run.oracle import resolved_switches
+
+        d, truth = cfg.deformable, resolved_switches(cfg)["rope_particles"]
+        if d.twin == "identified" and (d.plant != "volumetric" or truth):
+            found.append(f"deformable.twin: identified: the twin of the perceived rope exists only with "
+                         f"deformable.plant: volumetric and oracle.rope_particles: false (this config: plant "
+                         f"{d.plant}, rope_particles {str(truth).lower()})")
     else:
         found += [f"deformable.{k}: the {cfg.task} task runs the rigid executor; remove the deformable section"
                   for k in sorted(cfg.deformable.model_fields_set)]

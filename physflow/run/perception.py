@@ -49,6 +49,7 @@ class Perception:
         self._parsed: tuple | None = None
         self.conditioning: dict | None = None  # what the imagined videos were conditioned on (results.json)
         self.rope_sensing = None  # physflow.run.rope_sensing.PerceivedRope, from the rope's first look
+        self.twin: dict | None = None  # the rope twin's identification record (results.json twin)
 
     def observe(self):
         """A new ``RobotView`` of the scene now."""

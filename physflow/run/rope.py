@@ -18,13 +18,15 @@ TAUT_PULL = 0.05  # m the held end is drawn on along the rope after the flow (th
 GRIP_FLOOR = 0.017  # m: the pinch point stays 5 mm above its grasp height, the held particles off the table
 
 
-def planning_model(points: np.ndarray, cfg, ground_height: float):
-    """(builder, SimParams) of a chain through ``points`` (N,3) [m] for ``DeformableConfig`` ``cfg``."""
+def planning_model(points: np.ndarray, cfg, ground_height: float, friction: float | None = None):
+    """(builder, SimParams) of a chain through ``points`` (N,3) [m] for ``DeformableConfig`` ``cfg``;
+    ``friction``: the ground's (None: 0.5, the chain plant's)."""
     from physflow.plan.deformable.rope_model import chain_on_curve
     from physflow.sim import SimParams
 
     substeps = max(1, int(round(CONTROL_DT / cfg.model_dt)))
-    params = SimParams(dt=CONTROL_DT / substeps, substeps=substeps, controller_Y=1e3, ground_friction=0.5,
+    params = SimParams(dt=CONTROL_DT / substeps, substeps=substeps, controller_Y=1e3,
+                       ground_friction=0.5 if friction is None else float(friction),
                        ground_elasticity=0.0, ground_height=ground_height)
     return chain_on_curve(np.asarray(points, float), stiffness=cfg.model_stiffness), params
 
@@ -53,13 +55,16 @@ def pulled_end(targets, positions: np.ndarray, span: int | None = None) -> int:
     return 0 if ends[0] @ shift >= ends[1] @ shift else count - 1
 
 
-def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
+def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None, witness=None):
     """Closed-loop MPC of the env's rope toward ``flow``; returns (ExecutionLog, plant).
 
     perception: the run's ``physflow.run.perception.Perception``: the MPC observes the rope's
     true particles (``rope_particles``) over the task's table (``table_height``), or, with the
     volumetric plant and that oracle off, its centreline estimated from three depth sensors
-    (``physflow.run.rope_sensing``).
+    (``physflow.run.rope_sensing``); with ``deformable.twin: identified`` the estimate's twin is
+    first identified on two probes (``physflow.run.rope_identify.identify_on_probes``; its
+    record goes to ``perception.twin``, its friction to the planning chain). witness: an
+    evaluation's callable returning the plant's true centreline, for that record only.
 
     The rope is held by the end the flow moves more (``pulled_end``); ``log.particles_held`` is 0
     when the gripper closed on none. progress: an optional callable ``(done_steps, total_steps)``.
@@ -80,8 +85,14 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     perception.truths.require("table_height", "the rope MPC")
     plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step, perceived=perceived,
                                table_height=u.task_spec().table_height)
+    friction = None
+    if perceived is not None and d.twin == "identified":
+        from physflow.run.rope_identify import identify_on_probes
+
+        perception.twin = identify_on_probes(plant, perceived, seed=cfg.seed, witness=witness)
+        friction = perception.twin["identified"]["values"]["ground_friction"]
     obs = plant.observe()
-    builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()))
+    builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()), friction=friction)
     points, visible, _ = flow_arrays(flow)
     mpc = mpc_config(cfg, u.task_spec().table_height, points[visible], u.rope_config.grasp_radius)
     executor = DeformableExecutor(builder, flow, config=mpc, params=params)

@@ -33,6 +33,10 @@ TWIN_VALUES = dict(spring_Y=3e4, spring_spread=0.0, dashpot_damping=100.0, drag_
                    ground_elasticity=0.5, particle_mass=1.0, spring_radius=0.02, max_neighbours=30)
 GRIPPER_RADIUS = 0.03  # m: the occluder the sensors' view loses around the pinch point
 CELL = 0.01  # m: the table-plane cells of the first look's centreline
+# m: the twin's lattice pitch. Coarser than the plant's 4 mm: 205 particles and 1.7k springs
+# simulate 4.5x faster than 456 and 7k, which the probes' identification (tens of candidate
+# rollouts) needs on a CPU.
+TWIN_SPACING = 0.005
 PLACEMENT_MARGIN = 5e-4  # m above the table the twin's lattice is laid (as the plant's)
 
 
@@ -113,7 +117,7 @@ class PerceivedRope:
 
         self.env = env
         cfg = env.rope_config  # the task's public rope settings: count, grasp radius, length
-        self.geometry = RopeGeometry(length=cfg.length, jitter=0.0)
+        self.geometry = RopeGeometry(length=cfg.length, spacing=TWIN_SPACING, jitter=0.0)
         self.count, self.table = int(cfg.count), float(table_height)
         floor = self.table + self.geometry.particle_radius
         self.sensors = sensors_around((0.0, 0.0, self.table))
@@ -124,21 +128,61 @@ class PerceivedRope:
         clouds = self._clouds(grip)
         height = self.table + self.geometry.radius + PLACEMENT_MARGIN
 
-        def twin_on(centreline):
-            return build_hidden_rope(TWIN_VALUES, centreline=centreline, geometry=self.geometry, ground_height=floor)
-
-        first = twin_on(cloud_centreline(np.concatenate(clouds), cfg.length, height, self.geometry.radius, self.count))
-        look = CloudStateEstimator(first.points, first.springs, frame_dt=1.0, settings=settings)
-        seen = first.centreline_weights(self.count) @ look.register(first.points, clouds, self.eyes)[0]
-        seen[:, 2] = height
-        self.twin = twin_on(_exact_length(seen, cfg.length))
+        self.settings, self.height = settings, height
+        self.twin = build_hidden_rope(TWIN_VALUES, centreline=self._look(clouds), geometry=self.geometry,
+                                      ground_height=floor)
         self.weights = self.twin.centreline_weights(self.count)
         self.sim = RopeCoupling(cfg, hidden=self.twin)
         self.sim.reset(self.twin.points, grip)
         self.estimator = CloudStateEstimator(self.twin.points, self.twin.springs, frame_dt=1.0, settings=settings)
         x, _, self.residual = self.estimator.register(self.twin.points, clouds, self.eyes)
         self.positions, self.velocities = x, np.zeros_like(x)
+        self.last_clouds = clouds  # what the sensors saw at the last estimate
         self._step = self._clock()
+        self.identified: dict | None = None
+
+    def _look(self, clouds) -> np.ndarray:
+        """(count,3) the centreline [m] of the rope at rest on the table in ``clouds``: the fused
+        cloud's centreline, a twin laid on it and registered once to the clouds."""
+        from physflow.plan.deformable.state_estimate import CloudStateEstimator
+        from physflow.tasks.volumetric_rope import build_hidden_rope
+
+        line = cloud_centreline(np.concatenate(clouds), self.geometry.length, self.height, self.geometry.radius,
+                                self.count)
+        first = build_hidden_rope(TWIN_VALUES, centreline=line, geometry=self.geometry, ground_height=self.settings.floor)
+        look = CloudStateEstimator(first.points, first.springs, frame_dt=1.0, settings=self.settings)
+        seen = first.centreline_weights(self.count) @ look.register(first.points, clouds, self.eyes)[0]
+        seen[:, 2] = self.height
+        return _exact_length(seen, self.geometry.length)
+
+    def look_again(self) -> None:
+        """Re-estimate the rope at rest, gripper open and away (after a probe): the twin's
+        particles laid on a first look's centreline (its rest shape kept), registered to the clouds."""
+        if self.sim.grasped:
+            raise RuntimeError("PerceivedRope.look_again: the twin still holds the rope; release it first")
+        self.update(False)
+        clouds = self._clouds(self.env.grip_matrix())
+        line, before = self._look(clouds), self.centreline()
+        if np.linalg.norm(line[::-1] - before, axis=1).mean() < np.linalg.norm(line - before, axis=1).mean():
+            line = line[::-1]  # keep each end the twin's end
+        x, _, self.residual = self.estimator.register(self.twin.placed_on(line), clouds, self.eyes)
+        self.positions, self.velocities, self.last_clouds = x, np.zeros_like(x), clouds
+        self.sim.state.set_positions(x)
+        self.sim.state.set_velocities(self.velocities)
+
+    def adopt(self, values: dict) -> None:
+        """Predict with identified globals ``values`` (``physflow.run.rope_identify.IDENTIFIED``
+        names) from now on: the twin rebuilt with them (same rest shape and springs), its state
+        and grasp kept."""
+        from physflow.tasks.rope_coupling import RopeCoupling
+        from physflow.tasks.volumetric_rope import build_hidden_rope
+
+        kept = self.sim.get_state()
+        self.twin = build_hidden_rope({**self.twin.values, **values}, centreline=self.twin.centreline,
+                                      geometry=self.geometry, ground_height=self.twin.params.ground_height)
+        self.sim = RopeCoupling(self.env.rope_config, hidden=self.twin)
+        self.sim.set_state(kept)
+        self.identified = dict(values)
 
     def _clock(self) -> int:
         return int(np.asarray(self.env.elapsed_steps).reshape(-1)[0])
@@ -162,7 +206,8 @@ class PerceivedRope:
         self.sim.state.set_velocities(self.velocities)
         self.sim.advance(grip, elapsed)  # the controllers from their last pose to the pinch point now
         prediction = self.sim.positions().astype(np.float64)
-        x, _, self.residual = self.estimator.register(prediction, self._clouds(grip), self.eyes)
+        self.last_clouds = self._clouds(grip)
+        x, _, self.residual = self.estimator.register(prediction, self.last_clouds, self.eyes)
         self.velocities, self.positions, self._step = (x - self.positions) / elapsed, x, now
         self.sim.state.set_positions(x)
         self.sim.state.set_velocities(self.velocities)

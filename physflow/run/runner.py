@@ -5,7 +5,7 @@ selects the 3D object flow (``physflow.flow.generator``, or loads ``flow.file``)
 (rope: sampling MPC on the env's spring-mass rope; rigid / drawer: grasp + object-centric TCP
 targets, by trajectory optimisation or the EE controller: ``rigid.executor``) and evaluates the task's success. The run folder (``physflow.viz.run_files`` layout)::
 
-    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config, plant (rope)
+    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config, plant and twin (rope)
     RUN_DIR/images/        flow images of the candidates (candidate_<i>.png)
     RUN_DIR/video.mp4      the execution seen by the render camera
     RUN_DIR/plots/         mpc_cost.png (rope), tracking_error.png
@@ -233,7 +233,8 @@ def _execute(env, flow, cfg, perception, recorder, timer, show):
 
         bar = _bar(show, cfg.deformable.max_steps, "MPC steps")
         with timer("execute"):
-            log, plant = execute_rope(env, flow, cfg, perception, on_step=recorder,
+            # the witness: the plant's centreline for the twin's held-out score, evaluation only
+            log, plant = execute_rope(env, flow, cfg, perception, on_step=recorder, witness=env.unwrapped.rope_positions,
                                       progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
         bar.close()
         held = log.particles_held
@@ -347,6 +348,8 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
             }
             if hasattr(u, "hidden_plant"):  # the rope's plant: for evaluation only, no planner reads it
                 results["plant"] = {"kind": u.rope_plant, **(u.hidden_plant() or {})}
+            if perception.twin is not None:
+                results["twin"] = perception.twin
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)
         results["seconds"]["write"] = round(timer.seconds["write"], 3)
         results["seconds"]["total"] = round(sum(v for k, v in timer.seconds.items()), 3)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["MotionObservation", "ObservationError", "LossWeights", "tracking_error", "chamfer_error",
-           "trajectory_loss"]
+           "chamfer_to_clouds", "trajectory_loss"]
 
 FIRST_FRAME_TOLERANCE = 0.05  # [m] a tracked point this far from its particle at frame 0 is a mismatch
 
@@ -55,7 +55,8 @@ class MotionObservation:
 
     Attributes:
         points: (T, K, 3) tracked point positions [m], world frame; ignored where not visible.
-        visible: (T, K) bool.
+        visible: (T, K) bool; all False with ``clouds`` given: a cloud-only observation, fitted
+            by the Chamfer term alone (depth sensors that give clouds but no tracks).
         controller_points: (T, C, 3) controller point positions [m] at every frame (C must equal
             the model's controller count, in the builder's order).
         fps: frames per second; must equal 1 / SimParams.frame_dt of the model it is fitted with.
@@ -84,8 +85,9 @@ class MotionObservation:
             raise ObservationError(f"visible must have shape {(T, K)} to match points (T, K, 3), got {vis.shape}")
         if vis.dtype != np.bool_:
             raise ObservationError(f"visible must be a bool array, got dtype {vis.dtype}")
-        if not vis[1:].any():
-            raise ObservationError("all tracked points are invisible in frames 1..T-1: nothing to fit")
+        if not vis[1:].any() and self.clouds is None:
+            raise ObservationError("all tracked points are invisible in frames 1..T-1 and there are no clouds: "
+                                   "nothing to fit")
         bad = vis & ~np.isfinite(pts).all(axis=2)
         if bad.any():
             t, k = np.argwhere(bad)[0]
@@ -170,25 +172,30 @@ class MotionObservation:
 def tracking_error(traj: np.ndarray, obs: MotionObservation, particle_index: np.ndarray,
                    frames: slice = slice(1, None)) -> float:
     """Mean distance [m] between simulated (T, N, 3) tracked particles and visible observed points."""
-    sim = traj[frames][:, particle_index]
     vis = obs.visible[frames]
+    if not vis.any():  # a cloud-only observation
+        return 0.0
+    sim = traj[frames][:, particle_index]
     d = np.linalg.norm(sim - obs.points[frames], axis=2)
     return float(d[vis].mean())
 
 
+def chamfer_to_clouds(traj: np.ndarray, clouds, frames: slice = slice(1, None)) -> float:
+    """Mean over frames of the mean distance [m] from each cloud point (``clouds``: one (M_t, 3)
+    array a frame, empty ones skipped) to the nearest simulated particle of (T, N, 3) ``traj``."""
+    from scipy.spatial import cKDTree
+
+    total, count = 0.0, 0
+    for t in range(len(traj))[frames]:
+        if len(clouds[t]):
+            total += float(cKDTree(traj[t]).query(clouds[t])[0].mean())
+            count += 1
+    return total / max(count, 1)
+
+
 def chamfer_error(traj: np.ndarray, obs: MotionObservation, frames: slice = slice(1, None)) -> float:
     """Mean over frames of the mean distance [m] from observed cloud points to the nearest particle."""
-    if obs.clouds is None:
-        return 0.0
-    total, count = 0.0, 0
-    for t in range(obs.frame_count)[frames]:
-        cloud = obs.clouds[t]
-        if len(cloud) == 0:
-            continue
-        d2 = ((cloud[:, None, :] - traj[t][None, :, :]) ** 2).sum(axis=2)
-        total += float(np.sqrt(d2.min(axis=1)).mean())
-        count += 1
-    return total / max(count, 1)
+    return 0.0 if obs.clouds is None else chamfer_to_clouds(traj, obs.clouds, frames)
 
 
 def trajectory_loss(traj: np.ndarray, obs: MotionObservation, particle_index: np.ndarray,
