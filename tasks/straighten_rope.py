@@ -21,6 +21,15 @@ coupled to the gripper the same way. ``rope_positions()`` is then its centreline
 points: slice means, ``HiddenRope.centreline_weights``), which the beads draw and success
 judges; ``plant_particles()`` are its particles; ``hidden_plant()`` its drawn values, for
 the run's record (evaluation only: no planner reads them).
+
+``rope_plant="physx_chain"``: the rope is an articulated chain of capsules in SAPIEN/PhysX
+(``physx_rope.PhysxChain``: another engine's physics), laid on the episode's curve, drawn by its
+own capsules (no beads), colliding with the table and the robot. The robot's real fingers
+close on a capsule and hold it by friction (no attachment springs, no drive to the TCP).
+``rope_positions()`` is the chain's axis at ``count`` points, ``plant_particles()`` points along
+every capsule's axis (4 per link: the sensors see them as spheres of the capsule radius, whose
+union is the capsule), ``hidden_plant()`` the chain's link count, masses, damping and friction;
+the articulation's state is in ManiSkill's own state dict.
 """
 
 from __future__ import annotations
@@ -35,6 +44,7 @@ from .rope_coupling import RopeConfig, RopeCoupling, curve_points, straightness
 from .scene_base import PhysflowTaskEnv, _to_np
 from .rope_sensors import sensor_clouds
 from .spec import DeformableGoal
+from .physx_rope import PhysxChain, PhysxChainConfig
 from .volumetric_rope import RopeGeometry, draw_hidden_rope
 from .textures import speckle_texture, stripe_texture, textured_material
 
@@ -47,7 +57,7 @@ END_RATIO, MAX_DEVIATION = 0.9, 0.02
 GRIP_OFFSET = {"panda": (0.0, 0.0, 0.0), "spot_arm": (0.03, 0.0, 0.0)}
 BAND = 6  # beads per colour band
 _ROPE_KEYS = ("positions", "velocities", "controllers", "attach_particle", "attach_rest")
-ROPE_PLANTS = ("chain", "volumetric")
+ROPE_PLANTS = ("chain", "volumetric", "physx_chain")
 PLACEMENT_MARGIN = 5e-4  # m the volumetric rope is laid above the table: its jittered lowest particles clear it
 
 
@@ -58,21 +68,29 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     OBJECT_NAME = "rope"
     OBJECT_KIND = "deformable"
 
-    def __init__(self, *args, rope_config: RopeConfig = RopeConfig(), rope_plant: str = "chain", **kwargs):
+    def __init__(self, *args, rope_config: RopeConfig = RopeConfig(), rope_plant: str = "chain",
+                 chain_config: PhysxChainConfig | None = None, **kwargs):
+        """chain_config: the ``physx_chain`` plant's settings (default: the task rope's length)."""
         if rope_plant not in ROPE_PLANTS:
             raise ValueError(f"rope_plant must be one of {ROPE_PLANTS}, got {rope_plant!r}")
         self.rope_config, self.rope_plant = rope_config, rope_plant
         self.geometry = RopeGeometry(length=rope_config.length)
         self.hidden, self._centreline = None, None
-        self.rope = RopeCoupling(rope_config)  # the volumetric plant replaces it at each reset
+        self.chain_config = chain_config or PhysxChainConfig(length=rope_config.length)
+        self.chain: PhysxChain | None = None  # built in _build_objects for the physx plant
+        # the spring-mass rope (the volumetric plant replaces it at each reset); none for physx
+        self.rope = None if rope_plant == "physx_chain" else RopeCoupling(rope_config)
         super().__init__(*args, **kwargs)
 
     def _build_objects(self):
         colours = [(0.85, 0.2, 0.15), (0.95, 0.85, 0.75), (0.15, 0.35, 0.8), (0.95, 0.75, 0.1)]
         mats = [textured_material(stripe_texture(c, tuple(0.6 * np.asarray(c)), seed=70 + k, stripes=6))
                 for k, c in enumerate(colours)]
-        mats.append(textured_material(speckle_texture((0.1, 0.1, 0.1), seed=79)))  # dark end markers
         self.beads = []
+        if self.rope_plant == "physx_chain":  # the capsules draw themselves
+            self.chain = PhysxChain(self.scene, self.chain_config, materials=mats)
+            return
+        mats.append(textured_material(speckle_texture((0.1, 0.1, 0.1), seed=79)))  # dark end markers
         n = self.rope_config.count
         for i in range(n):
             b = self.scene.create_actor_builder()
@@ -105,6 +123,10 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     def _place_objects(self, rng, options):
         centre = np.asarray(ROPE_REGION[0]) + rng.uniform(-1, 1, 2) * np.asarray(ROPE_REGION[1])
         pts = curve_points(np.random.default_rng(rng.randint(2**31)), self.rope_config, centre)
+        if self.chain is not None:
+            pts[:, 2] = self.chain_config.radius + self.chain_config.placement_margin  # on the table top (z = 0)
+            self.chain.place(pts)
+            return
         if self.rope_plant == "volumetric":
             table = 0.0  # the table top (TaskSpec.table_height)
             pts[:, 2] = table + self.geometry.radius + PLACEMENT_MARGIN
@@ -120,6 +142,8 @@ class StraightenRopeEnv(PhysflowTaskEnv):
 
     def _after_control_step(self):
         super()._after_control_step()
+        if self.chain is not None:  # PhysX has stepped the chain with the robot
+            return
         closed = self._gripper_closed()
         if closed and not self._was_closed:
             self.rope.grasp()
@@ -141,23 +165,59 @@ class StraightenRopeEnv(PhysflowTaskEnv):
 
     def _rope_points(self) -> np.ndarray:
         # the env's own reads (beads, goal, evaluation) go here, not through the public accessor
+        if self.chain is not None:
+            return self.chain.axis_points(self.rope_config.count)
         if self._centreline is None:
             return self.rope.positions().copy()
         return self._centreline @ self.rope.positions().astype(np.float64)
 
     def plant_particles(self) -> np.ndarray:
-        """(N,3) every particle of the plant [m] (the chain's, or the volumetric rope's)."""
+        """(N,3) every particle of the plant [m] (the chain's, or the volumetric rope's; for
+        physx, 4 points per capsule along its axis and the far end)."""
+        if self.chain is not None:
+            return self.chain.axis_points(4 * self.chain_config.link_count + 1)
         return self.rope.positions().copy()
+
+    def rope_velocities(self) -> np.ndarray:
+        """(count,3) velocities [m/s] of the ``rope_positions()`` points."""
+        if self.chain is not None:
+            return self.chain.axis_velocities(self.rope_config.count)
+        v = self.rope.state.velocities()[0].astype(np.float64)
+        return v if self._centreline is None else self._centreline @ v
+
+    def rope_held(self) -> int:
+        """How much of the rope the gripper holds: attached particles (spring-mass plants) or
+        capsules touched by two gripper links (physx)."""
+        if self.chain is not None:
+            return len(self.chain.held_links(self.scene.get_contacts(), self._gripper_entities()))
+        return int((self.rope.control.attach_particle.numpy() >= 0).sum())
+
+    def _gripper_entities(self) -> set:
+        """The entities of the gripper's jaws: the links its joints move, and the link they hang
+        from (Spot's fixed jaw; the Panda's hand, which two fingers outnumber)."""
+        joints = self.agent.robot.active_joints_map
+        out = set()
+        for name in self.robot_description().gripper_joint_names:
+            joint = joints[name]._objs[0]
+            out |= {joint.child_link.entity, joint.parent_link.entity}
+        return out
 
     def rope_clouds(self, sensors, *, rng: np.random.Generator, occluders=()) -> list[np.ndarray]:
         """What the depth ``sensors`` (``rope_sensors.DepthSensor``) see of the rope now: one
         segmented, noisy, occluded world-frame cloud (N_i,3) [m] each (``sensor_clouds`` of the
-        plant's particles as spheres). A sensor's render, like the camera's image."""
+        plant's particles as spheres; the physx chain's axis points as spheres of the capsule
+        radius: their union is the capsules). A sensor's render, like the camera's image."""
+        if self.chain is not None:
+            return sensor_clouds(self.plant_particles(), sensors, particle_radius=self.chain_config.radius, rng=rng,
+                                 occluders=occluders)
         radius = self.geometry.particle_radius if self.hidden is not None else self.rope_config.radius
         return sensor_clouds(self.rope.positions(), sensors, particle_radius=radius, rng=rng, occluders=occluders)
 
     def hidden_plant(self) -> dict | None:
-        """The volumetric plant's drawn values (``HiddenRope.privileged``) for evaluation; None for the chain."""
+        """The volumetric plant's drawn values (``HiddenRope.privileged``) or the physx chain's
+        (``PhysxChain.privileged``) for evaluation; None for the chain."""
+        if self.chain is not None:
+            return self.chain.privileged()
         return None if self.hidden is None else self.hidden.privileged()
 
     def set_rope_particles(self, points) -> None:
@@ -166,6 +226,9 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         pts = np.asarray(points, float)
         if pts.shape != (self.rope_config.count, 3) or not np.isfinite(pts).all():
             raise ValueError(f"set_rope_particles: need finite ({self.rope_config.count}, 3), got {pts.shape}")
+        if self.chain is not None:  # the chain laid along them (its length kept), at rest
+            self.chain.place(pts)
+            return
         if self.hidden is not None:
             pts = self.hidden.placed_on(pts)
         self.rope.state.set_positions(pts)
@@ -183,6 +246,8 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         return DeformableGoal(start_particles=pts, goal_particles=goal)
 
     def _object_seg_ids(self):
+        if self.chain is not None:
+            return self.chain.seg_ids()
         return [i for b in self.beads for i in self.actor_seg_ids(b)]
 
     def _metrics(self):
@@ -193,7 +258,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         e2e, dev = self._metrics()
         success = (e2e >= END_RATIO * self.rope_config.length) & (dev <= MAX_DEVIATION)
         return dict(success=success, end_to_end=e2e, max_deviation=dev,
-                    grasped=torch.tensor([self.rope.grasped]))
+                    grasped=torch.tensor([self.rope_held() > 0 if self.chain is not None else self.rope.grasped]))
 
     def _reach_point(self) -> torch.Tensor:
         pts = self._rope_points()
@@ -210,7 +275,10 @@ class StraightenRopeEnv(PhysflowTaskEnv):
 
     # ---- state ----------------------------------------------------------------------------
     def get_state_dict(self):
+        """ManiSkill's state (the physx chain's articulation included) and the spring-mass rope's arrays."""
         state = super().get_state_dict()
+        if self.rope is None:
+            return state
         rope = self.rope.get_state()
         state["rope"] = {k: torch.tensor(rope[k], dtype=torch.float32).reshape(1, -1) for k in _ROPE_KEYS}
         return state
@@ -232,13 +300,27 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         self._update_beads()
 
     def _rope_sizes(self) -> list[int]:
+        if self.rope is None:
+            return []
         rope = self.rope.get_state()
         return [rope[k].size for k in _ROPE_KEYS]
+
+    def _set_flat_sim_state(self, state: torch.Tensor, env_idx=None) -> None:
+        """Set ManiSkill's sim state from its flat form, split as ``get_state_dict()`` lays it out."""
+        nested, start = {}, 0
+        for group, items in self.get_state_dict().items():
+            nested[group] = {}
+            for key, value in items.items():
+                nested[group][key] = state[:, start:start + value.shape[-1]]
+                start += value.shape[-1]
+        self.set_state_dict(nested, env_idx)
 
     def set_state(self, state, env_idx=None):
         """Flat state (``get_state()``): the rope's arrays are the last entries, in _ROPE_KEYS order."""
         state = torch.as_tensor(state)
         sizes = self._rope_sizes()
+        if not sizes:  # the physx chain: ManiSkill's own unflattening needs a dynamic actor in the scene
+            return self._set_flat_sim_state(state, env_idx)
         tail = state[:, -sum(sizes):]
         super().set_state(state[:, :-sum(sizes)], env_idx)
         parts = torch.split(tail, sizes, dim=1)
