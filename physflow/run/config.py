@@ -181,7 +181,9 @@ class DeformableConfig(StrictSection):
     steps after the flow ends. lift_clearance [m]: TCP height above the rope when grasping.
     plant: the env's rope: ``chain`` (a neighbour-only spring chain) or ``volumetric`` (the
     hidden PhysTwin-style rope drawn from the seed, ``physflow.tasks.volumetric_rope``; its
-    drawn values go to ``results.json`` ``plant``, for evaluation only).
+    drawn values go to ``results.json`` ``plant``, for evaluation only) or ``physx_chain`` (an
+    articulated capsule chain in SAPIEN/PhysX, ``physflow.tasks.physx_rope``: another engine's
+    rope, held by the robot's real fingers; its link count, masses and damping go to ``plant``).
     """
 
     planner: Literal["mppi", "icem"] = _MPC.planner
@@ -198,7 +200,7 @@ class DeformableConfig(StrictSection):
     extra_steps: int = Field(_MPC.extra_steps, ge=0, le=100)
     max_steps: int = Field(40, ge=1, le=1000)
     release_at_end: bool = True
-    plant: Literal["chain", "volumetric"] = "chain"
+    plant: Literal["chain", "volumetric", "physx_chain"] = "chain"
 
 
 class ExecutionConfig(StrictSection):

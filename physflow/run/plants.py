@@ -11,7 +11,8 @@ a tiny test rotation instead of assumed.
 a ``physflow.run.rope_sensing.PerceivedRope``, the rope's centreline estimated from three depth
 sensors: then no method reads the plant's particles) and the actual pinch point of the gripper (the env's ``grip_matrix()``: the TCP for the Panda, 3 cm
 beyond it between Spot's jaw tips), which is the "TCP" the MPC plans; ``grasp_at`` descends
-onto the rope and closes the gripper (the env attaches the particles near the pinch point);
+onto the rope and closes the gripper (the env attaches the particles near the pinch point; the
+physx chain's capsules are held by the fingers' contacts);
 ``apply`` moves the TCP target by one MPC action over ``env_steps`` control steps. Units: m,
 rad; poses are (4,4) world transforms.
 """
@@ -134,7 +135,9 @@ class ManiSkillRopePlant:
         env: a ``PhysflowStraightenRope-v1`` env in ``pd_ee_delta_pose`` mode, reset.
         env_steps: control steps per MPC step (the MPC's step time = env_steps / control_freq).
         grasp_height: TCP height above the table when closing [m]. end_overhang: how far beyond
-            an end particle the TCP closes when asked to grasp the rope's end [m].
+            an end particle the TCP closes when asked to grasp the rope's end [m] (None: 1.5 cm
+            for the spring-mass plants, whose controller springs need no rope between the jaws;
+            minus half a link for the physx chain, whose end capsule the fingers must close on).
         on_step: callback after every control step.
         perceived: a ``PerceivedRope``: the rope's points and velocities from the sensors'
             estimate (None: the env's true particles, ``oracle.rope_particles``).
@@ -142,12 +145,15 @@ class ManiSkillRopePlant:
     """
 
     def __init__(self, env, *, env_steps: int = 2, grasp_height: float = 0.012, approach: float = 0.08,
-                 end_overhang: float = 0.015, on_step=None, perceived=None, table_height: float | None = None) -> None:
+                 end_overhang: float | None = None, on_step=None, perceived=None, table_height: float | None = None) -> None:
         self.u = env.unwrapped
         if not hasattr(self.u, "rope_positions"):
             raise ValueError(f"ManiSkillRopePlant needs the rope task env, got {type(self.u).__name__}")
         self.driver = TcpDriver(env, on_step=on_step)
         self.env_steps = int(env_steps)
+        if end_overhang is None:
+            chain = getattr(self.u, "chain", None)
+            end_overhang = 0.015 if chain is None else -chain.cfg.link_length / 2
         self.grasp_height, self.approach, self.end_overhang = float(grasp_height), float(approach), float(end_overhang)
         self.rotation = None
         self.target = None
@@ -167,7 +173,7 @@ class ManiSkillRopePlant:
 
         points = self._rope_points()
         if self.perceived is None:
-            vel = self.u.rope.state.velocities()[0].astype(np.float64)
+            vel = self.u.rope_velocities()
         else:
             vel = self.perceived.centreline_velocities()
         return RopeObservation(points, self.grip_point(), vel, 0.0)
@@ -207,7 +213,7 @@ class ManiSkillRopePlant:
         if self.perceived is not None:  # what the twin holds: the planner's belief, not the plant's springs
             self.perceived.update(True)
             return self.perceived.held()
-        return int((self.u.rope.control.attach_particle.numpy() >= 0).sum())
+        return self.u.rope_held()
 
     def apply(self, action) -> None:
         action = np.asarray(action, dtype=np.float64)
