@@ -72,3 +72,17 @@ def test_every_problem_of_a_config_is_listed(tmp_path):
     assert [line.split(": ")[1] for line in lines] == ["deformable.horizon", "rigid.approach_height",
                                                        "rigid.steps_per_waypoint"]
     assert all(line.startswith(str(path)) for line in lines)
+
+
+@pytest.mark.parametrize("extra, ok", [("deformable: {plant: volumetric, twin: identified}\noracle: {rope_particles: false}\n", True),
+                                       ("deformable: {plant: volumetric, twin: identified}\n", False),
+                                       ("deformable: {twin: identified}\noracle: {rope_particles: false}\n", False)])
+def test_an_identified_twin_needs_the_perceived_volumetric_rope(tmp_path, extra, ok):
+    path = tmp_path / "cfg.yaml"
+    path.write_text("task: PhysflowStraightenRope-v1\n" + extra)
+    if ok:
+        assert load_config(path).deformable.twin == "identified"
+        return
+    with pytest.raises(ConfigError, match=r"deformable\.twin: identified: .*plant: volumetric and "
+                                          r"oracle\.rope_particles: false"):
+        load_config(path)

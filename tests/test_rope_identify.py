@@ -65,3 +65,22 @@ def test_identification_recovers_hidden_globals_from_sensed_clouds():
     gap = [1e3 * np.linalg.norm(p - truth, axis=2).mean() for p in (before, after)]
     print("mean distance to the plant [mm], default / identified:", gap)
     assert gap[1] < 0.5 * gap[0]
+
+
+def test_probe_path_is_linear_between_waypoints_and_held_after():
+    path = probe_path(((0.0, (0, 0, 0)), (0.5, (0.1, 0, 0.05)), (1.0, (0.1, 0.2, 0.05))), 31, 20.0)
+    assert path.shape == (31, 3)
+    np.testing.assert_allclose(path[5], [0.05, 0.0, 0.025])  # t = 0.25 s
+    np.testing.assert_allclose(path[15], [0.1, 0.1, 0.05])  # t = 0.75 s
+    np.testing.assert_allclose(path[20:], np.tile([0.1, 0.2, 0.05], (11, 1)))
+
+
+def test_prediction_error_is_orientation_free_and_per_horizon():
+    rng = np.random.default_rng(0)
+    truth = rng.normal(size=(61, 5, 3))
+    weights = np.eye(5)
+    shifted = truth.copy()
+    shifted[1:21] += [0.002, 0.0, 0.0]  # 2 mm off for the first second, 0 after
+    err = ri.prediction_error(shifted, weights, truth[:, ::-1], fps=20.0)
+    np.testing.assert_allclose(err["1s"], (2.0, 2.0))
+    np.testing.assert_allclose(err["3s"], (2.0 / 3.0, 2.0))

@@ -87,6 +87,25 @@ def run_probe(plant, perceived, waypoints, *, end: int | None = None, witness=No
         grip = plant.grip_point()
         end = 0 if np.linalg.norm(points[0] - grip) <= np.linalg.norm(points[-1] - grip) else len(points) - 1
     frame = _end_frame(points, end)
+    driver = plant.driver
+    outer = driver.on_step
+
+    def estimate(env):  # every control step: the estimate follows the release and climb too
+        if outer is not None:
+            outer(env)
+        perceived.update(driver.closed)
+
+    driver.on_step = estimate
+    try:
+        record = _probe(plant, perceived, waypoints, end, frame, witness)
+    finally:
+        driver.on_step = outer
+    perceived.update(False)
+    return record
+
+
+def _probe(plant, perceived, waypoints, end: int, frame: np.ndarray, witness) -> ProbeRecord:
+    points = perceived.centreline()
     if plant.grasp_at(points[end]) == 0:
         raise RuntimeError(f"rope probe: the gripper closed on no particle at the rope's end {end}")
     fps = float(plant.u.control_freq)
@@ -105,9 +124,7 @@ def run_probe(plant, perceived, waypoints, *, end: int | None = None, witness=No
     record()
     for target in path[1:]:
         plant.driver.step_toward(plant._tcp_for_grip(start + target), plant.rotation)
-        perceived.update(True)
         record()
     plant.release()
-    perceived.update(False)
     return ProbeRecord(fps, np.array(grips), clouds, np.array(estimates), int(end),
                        np.array(truth) if witness is not None else None)

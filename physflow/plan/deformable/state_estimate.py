@@ -174,8 +174,9 @@ class CloudStateEstimator:
         target = p - self.depth * normal
         outer = weight[:, None, None] * normal[:, :, None] * normal[:, None, :]
         pull = np.einsum("kab,kb->ka", outer, target)
-        a = np.stack([np.bincount(i, c, minlength=self.count) for c in outer.reshape(-1, 9).T], 1)
-        b = np.stack([np.bincount(i, c, minlength=self.count) for c in pull.T], 1)
+        # (float: bincount of no points at all is an integer array)
+        a = np.stack([np.bincount(i, c, minlength=self.count) for c in outer.reshape(-1, 9).T], 1).astype(np.float64)
+        b = np.stack([np.bincount(i, c, minlength=self.count) for c in pull.T], 1).astype(np.float64)
         return a.reshape(-1, 3, 3), b, r
 
     def register(self, prediction: np.ndarray, clouds, viewpoints) -> tuple[np.ndarray, np.ndarray, float]:
