@@ -47,12 +47,17 @@ class Perception:
         pose = getattr(self.u, "object_pose_np", None)
         self.render_anchor = pose().matrix() if spec.object_kind == "rigid" and pose is not None else None
         self._parsed: tuple | None = None
+        self.first_view = None  # the run's first RobotView (its first look)
+        self._table_top: float | None = None
         self.conditioning: dict | None = None  # what the imagined videos were conditioned on (results.json)
         self.rope_sensing = None  # physflow.run.rope_sensing.PerceivedRope, from the rope's first look
 
     def observe(self):
-        """A new ``RobotView`` of the scene now."""
-        return self.camera.observe()
+        """A new ``RobotView`` of the scene now (the first one is kept as ``first_view``)."""
+        view = self.camera.observe()
+        if self.first_view is None:
+            self.first_view = view
+        return view
 
     def descriptions(self):
         """(object, target) ``ObjectDescription`` of the task (``physflow.run.targets``)."""
@@ -92,6 +97,10 @@ class Perception:
         the object's, that best fits the target's description."""
         from physflow.flow.object_choice import choose_cluster
 
+        if self.descriptions()[1] is None:
+            from physflow.flow.types import FlowFormatError
+
+            raise FlowFormatError(f"{self.u.TASK_ID} states no target object besides the {self.object_name}")
         clusters = self.parse(view).clusters
         skip = self.object_cluster(view)
         others = [c for i, c in enumerate(clusters) if i != skip]
@@ -125,6 +134,13 @@ class Perception:
         if self.truths.use("table_height"):
             return float(self.u.task_spec().table_height)
         return self.parse(view).plane.z
+
+    def table_top(self) -> float:
+        """z [m] of the table top the run plans over: :meth:`table_height` of ``first_view``
+        (looked at now if the run has not looked yet), the same for every later ask."""
+        if self._table_top is None:
+            self._table_top = self.table_height(self.first_view if self.first_view is not None else self.observe())
+        return self._table_top
 
     def obstacles(self, view, margin: float = 0.01, table_thickness: float = 0.04) -> tuple:
         """World AABBs ((3,) centre, (3,) half size) [m] the robot must clear: without the

@@ -77,13 +77,13 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
         perceived = rope_sensing(perception)
     else:
         perception.truths.require("rope_particles", "the rope MPC with the chain plant")
-    perception.truths.require("table_height", "the rope MPC")
+    table = perception.table_top()
     plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step, perceived=perceived,
-                               table_height=u.task_spec().table_height)
+                               table_height=table)
     obs = plant.observe()
     builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()))
     points, visible, _ = flow_arrays(flow)
-    mpc = mpc_config(cfg, u.task_spec().table_height, points[visible], u.rope_config.grasp_radius)
+    mpc = mpc_config(cfg, table, points[visible], u.rope_config.grasp_radius)
     executor = DeformableExecutor(builder, flow, config=mpc, params=params)
     executor.start(obs)
     # hold the rope by the end the flow moves more: every held particle keeps its initial shape

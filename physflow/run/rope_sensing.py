@@ -191,7 +191,6 @@ def rope_sensing(perception) -> PerceivedRope:
     """The run's ``PerceivedRope`` (made at the first call: the first look; ``perception``: the
     run's ``Perception``, which keeps it)."""
     if perception.rope_sensing is None:
-        perception.truths.require("table_height", "the rope's state estimate (its floor)")
-        perception.rope_sensing = PerceivedRope(perception.u, table_height=perception.u.task_spec().table_height,
+        perception.rope_sensing = PerceivedRope(perception.u, table_height=perception.table_top(),
                                                 seed=perception.cfg.seed)
     return perception.rope_sensing
