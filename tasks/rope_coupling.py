@@ -17,6 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 CUBE = 0.01  # half edge of the controller cube [m]
+# the rope's colour bands, RGB in [0, 1] (the task env draws them striped, its ends dark): what a
+# user says of its look
+BAND_COLOURS = ((0.85, 0.2, 0.15), (0.95, 0.85, 0.75), (0.15, 0.35, 0.8), (0.95, 0.75, 0.1))
 
 
 @dataclass(frozen=True)

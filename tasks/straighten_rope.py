@@ -31,7 +31,7 @@ import torch
 
 from mani_skill.utils.registration import register_env
 
-from .rope_coupling import RopeConfig, RopeCoupling, curve_points, straightness
+from .rope_coupling import BAND_COLOURS, RopeConfig, RopeCoupling, curve_points, straightness
 from .scene_base import PhysflowTaskEnv, _to_np
 from .rope_sensors import sensor_clouds
 from .spec import DeformableGoal
@@ -68,9 +68,8 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         super().__init__(*args, **kwargs)
 
     def _build_objects(self):
-        colours = [(0.85, 0.2, 0.15), (0.95, 0.85, 0.75), (0.15, 0.35, 0.8), (0.95, 0.75, 0.1)]
         mats = [textured_material(stripe_texture(c, tuple(0.6 * np.asarray(c)), seed=70 + k, stripes=6))
-                for k, c in enumerate(colours)]
+                for k, c in enumerate(BAND_COLOURS)]
         mats.append(textured_material(speckle_texture((0.1, 0.1, 0.1), seed=79)))  # dark end markers
         self.beads = []
         n = self.rope_config.count

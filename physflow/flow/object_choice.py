@@ -16,16 +16,22 @@ import numpy as np
 from physflow.flow.scene_clusters import Cluster
 
 
+SHAPES = ("box", "strand")
+
+
 @dataclass(frozen=True)
 class ObjectDescription:
-    """name; size (3,) [m] rough extents: footprint long side, short side, height; colour (3,)
-    RGB in [0, 1] of its surface, or None; size_tolerance: relative size error still counted as
-    a match (the object's scale varies, and a camera sees only part of it)."""
+    """name; size (3,) [m] rough extents; colour (3,) RGB in [0, 1] of its surface, or None;
+    size_tolerance: relative size error still counted as a match (the object's scale varies, and
+    a camera sees only part of it); shape: ``box`` (size: footprint long side, short side,
+    height) or ``strand``, a long thin flexible object (a rope, a cable) whose footprint depends
+    on how it lies (size: its length along it, its width across, its height)."""
 
     name: str
     size: tuple[float, float, float]
     colour: tuple[float, float, float] | None = None
     size_tolerance: float = 0.35
+    shape: str = "box"
 
     def __post_init__(self) -> None:
         size = np.asarray(self.size, float)
@@ -34,6 +40,8 @@ class ObjectDescription:
         if self.colour is not None and (np.shape(self.colour) != (3,) or not (0 <= np.min(self.colour)
                                                                              and np.max(self.colour) <= 1)):
             raise ValueError(f"ObjectDescription({self.name!r}).colour: expected RGB in [0, 1], got {self.colour}")
+        if self.shape not in SHAPES:
+            raise ValueError(f"ObjectDescription({self.name!r}).shape: expected one of {SHAPES}, got {self.shape!r}")
 
 
 def chromaticity(rgb: np.ndarray) -> np.ndarray:
@@ -42,12 +50,49 @@ def chromaticity(rgb: np.ndarray) -> np.ndarray:
     return rgb / np.maximum(rgb.sum(axis=-1, keepdims=True), 1e-6)
 
 
+def strand_path(points: np.ndarray, cell: float = 0.004) -> np.ndarray:
+    """(K, 2) [m] the centres of the ``cell`` grid cells along a strand seen from above, end to
+    end: the longest of the shortest paths through the cells ``points`` (N, 3) occupy
+    (neighbours up to 2.5 cells apart: a gap of a dropped-out pixel or two is bridged)."""
+    from scipy.sparse.csgraph import dijkstra
+    from scipy.spatial import cKDTree
+
+    cells = np.unique(np.floor(np.asarray(points, float)[:, :2] / cell).astype(np.int64), axis=0)
+    tree = cKDTree(cells.astype(float))
+    graph = tree.sparse_distance_matrix(tree, 2.5, output_type="coo_matrix").tocsr()
+
+    def farthest(start: int):
+        dist, before = dijkstra(graph, directed=False, indices=start, return_predecessors=True)
+        dist[~np.isfinite(dist)] = -1.0
+        return int(np.argmax(dist)), before
+
+    a, _ = farthest(0)  # two sweeps: from any cell to the farthest, from there to the farthest again
+    b, before = farthest(a)
+    path = [b]
+    while path[-1] != a:
+        path.append(int(before[path[-1]]))
+    return (cells[path[::-1]] + 0.5) * cell
+
+
+def strand_size(cluster: Cluster, cell: float = 0.004) -> np.ndarray:
+    """(3,) [m] ``cluster`` measured as a strand: its length along it (:func:`strand_path`, plus
+    one cell), its width across (the area its cells cover from above over that length), its height."""
+    path = strand_path(cluster.points, cell)
+    length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) + cell
+    covered = len(np.unique(np.floor(cluster.points[:, :2] / cell).astype(np.int64), axis=0)) * cell**2
+    return np.array([length, covered / length, cluster.top - cluster.bottom])
+
+
 def match_cost(cluster: Cluster, description: ObjectDescription) -> float:
     """How badly ``cluster`` fits ``description`` (0 = exactly): the largest relative size error
-    in units of the tolerance, plus the chromaticity distance in units of 0.1."""
+    in units of the tolerance, plus the chromaticity distance in units of 0.1. A ``strand`` is
+    measured along it (:func:`strand_size`), a ``box`` by its footprint."""
     want = np.asarray(description.size, float)
-    want = np.r_[np.sort(want[:2])[::-1], want[2]]
-    size_err = float(np.max(np.abs(np.log(np.maximum(cluster.size, 1e-3) / want)))) / np.log1p(description.size_tolerance)
+    if description.shape == "strand":
+        have = strand_size(cluster)
+    else:
+        want, have = np.r_[np.sort(want[:2])[::-1], want[2]], cluster.size
+    size_err = float(np.max(np.abs(np.log(np.maximum(have, 1e-3) / want)))) / np.log1p(description.size_tolerance)
     colour_err = 0.0
     if description.colour is not None:
         colour_err = float(np.linalg.norm(chromaticity(cluster.colour) - chromaticity(description.colour))) / 0.1

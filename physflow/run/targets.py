@@ -3,13 +3,19 @@
 This is the knowledge a user gives with the instruction ("the blue cup, about 7 cm wide and
 9 cm tall, onto the saucer"): constants of the task's objects (``physflow.tasks.objects``),
 never a pose or anything of an episode. Grounding (``physflow.flow.object_choice``) matches the
-observed clusters against it. Sizes: footprint long side, short side, height [m].
+observed clusters against it. Sizes: footprint long side, short side, height [m]; the rope's,
+a ``strand`` (its footprint depends on how it lies): length along it, width, height [m]. The
+rope has no target: its goal is a shape of its own.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from physflow.flow.object_choice import ObjectDescription
 from physflow.tasks.objects import BLOCK_HALF, BOARD, CUP, MUG, POT, RACK, SAUCER
+from physflow.tasks.rope_coupling import BAND_COLOURS
+from physflow.tasks.volumetric_rope import RopeGeometry
 
 
 def _cup(colour) -> ObjectDescription:
@@ -17,7 +23,14 @@ def _cup(colour) -> ObjectDescription:
     return ObjectDescription("cup", (d, d, CUP["height"]), colour)
 
 
-# task id -> (the object to move, the target it is moved relative to)
+def _rope() -> ObjectDescription:
+    """The rope as a user would state it: 40 cm long, 1.5 cm thick, in bands of its colours (their mean)."""
+    rope = RopeGeometry()
+    return ObjectDescription("rope", (rope.length, 2 * rope.radius, 2 * rope.radius),
+                             tuple(float(c) for c in np.mean(BAND_COLOURS, axis=0)), shape="strand")
+
+
+# task id -> (the object to move, the target it is moved relative to, or None)
 TASK_OBJECTS = {
     "PhysflowPlaceCup-v1": (_cup((0.15, 0.45, 0.85)),
                             ObjectDescription("saucer", (2 * SAUCER["radius"],) * 2 + (SAUCER["height"],),
@@ -32,11 +45,12 @@ TASK_OBJECTS = {
     "PhysflowHangMug-v1": (ObjectDescription("mug", (2 * MUG["r_out"] + MUG["handle_major"], 2 * MUG["r_out"],
                                                      MUG["height"]), (0.85, 0.35, 0.2)),
                            ObjectDescription("rack", (0.2, 0.14, 0.02 + RACK["post_height"]), (0.45, 0.32, 0.2))),
+    "PhysflowStraightenRope-v1": (_rope(), None),
 }
 
 
-def task_objects(task_id: str) -> tuple[ObjectDescription, ObjectDescription]:
-    """(object, target) descriptions of ``task_id``; KeyError for a task that states none."""
+def task_objects(task_id: str) -> tuple[ObjectDescription, ObjectDescription | None]:
+    """(object, target or None) descriptions of ``task_id``; KeyError for a task that states none."""
     if task_id not in TASK_OBJECTS:
         raise KeyError(f"task_objects: {task_id} states no object description (known: {sorted(TASK_OBJECTS)})")
     return TASK_OBJECTS[task_id]
