@@ -6,7 +6,8 @@ a grid of points inside it is tracked with pyramidal Lucas-Kanade (forward-backw
 the points that move with the rest span the next mask together with the object's whole shape
 carried along by their motion, and of that only the pixels whose depth lies within the tracked
 points' depth range stay: the background the span covers, and a nearer occluder (a hand)
-passing over the object, fail that test.
+passing over the object, fail that test. A deforming object (a rope) is carried by its own
+tracked points instead (:func:`propagate_deformable_mask`).
 """
 
 from __future__ import annotations
@@ -132,6 +133,71 @@ def _fit_warp(src: np.ndarray, dst: np.ndarray, outlier_px: float, max_turn_deg:
     return np.array([[1.0, 0.0, shift[0]], [0.0, 1.0, shift[1]], [0.0, 0.0, 1.0]]), inliers
 
 
+def propagate_deformable_mask(rgb: np.ndarray, first_mask: np.ndarray, depth: np.ndarray | None = None, *,
+                              spacing: int = 3, window: int = 15, levels: int = 3, fb_threshold: float = 1.0,
+                              depth_tolerance: float = 0.03, min_points: int = 6) -> np.ndarray:
+    """(T, H, W) bool masks of a deforming object's visible pixels (a rope) through ``rgb``
+    (T, H, W, 3) uint8 from ``first_mask`` (H, W) bool.
+
+    No one motion carries a rope's shape (:func:`propagate_mask` fits one), so the mask is
+    carried by its own points: a lattice of pixels ``spacing`` px apart inside the first mask
+    (off its silhouette by a pixel) is tracked from frame to frame with pyramidal Lucas-Kanade
+    (forward-backward checked); a point lost once stays lost (no re-seeding: a point seeded on
+    the background would hold the mask there), and one whose depth changes unlike the rest's
+    (by more than ``depth_tolerance``, relative: it slipped onto the background or an occluder)
+    is dropped. Each frame's mask is the surviving points grown by ``spacing`` px, with the
+    depth test of :func:`propagate_mask`. A frame where fewer than ``min_points`` survive keeps
+    the previous mask.
+    """
+    import cv2
+
+    rgb = np.asarray(rgb)
+    first = np.asarray(first_mask, bool)
+    t_count, h, w = rgb.shape[:3]
+    if first.shape != (h, w):
+        raise FlowFormatError(f"propagate_deformable_mask: first mask {first.shape} does not match frames {(h, w)}")
+    if not first.any():
+        raise FlowFormatError("propagate_deformable_mask: the first-frame mask is empty")
+    if depth is not None and np.shape(depth) != (t_count, h, w):
+        raise FlowFormatError(f"propagate_deformable_mask: depth {np.shape(depth)} does not match frames "
+                              f"{(t_count, h, w)}")
+    inner = cv2.erode(first.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    inner = inner if inner.any() else first
+    ys, xs = np.nonzero(inner[::spacing, ::spacing])
+    points = np.stack([xs, ys], axis=1).astype(np.float32) * spacing
+    gray = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in rgb]
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * spacing + 1,) * 2)
+    masks = np.zeros((t_count, h, w), bool)
+    masks[0] = first
+    for t in range(1, t_count):
+        src, dst = _track_pairs(gray[t - 1], gray[t], points, window, levels, fb_threshold)
+        inside = (dst[:, 0] >= 0) & (dst[:, 0] <= w - 1) & (dst[:, 1] >= 0) & (dst[:, 1] <= h - 1)
+        src, dst = src[inside], dst[inside]
+        if depth is not None and len(dst):
+            d0, d1 = _sample(depth[t - 1], src), _sample(depth[t], dst)
+            ok = (d0 > 0) & (d1 > 0)
+            if ok.any():
+                ratio = np.where(ok, d1 / np.where(ok, d0, 1.0), np.nan)
+                dst = dst[ok & (np.abs(ratio - np.nanmedian(ratio)) <= depth_tolerance)]
+        if len(dst) < min_points:
+            masks[t] = masks[t - 1]
+            continue
+        points = dst.astype(np.float32)
+        seeds = np.zeros((h, w), np.uint8)
+        px = np.rint(points).astype(int)
+        seeds[px[:, 1], px[:, 0]] = 1
+        mask = cv2.dilate(seeds, disc).astype(bool)
+        if depth is not None:
+            at = _sample(depth[t], points)
+            at = at[at > 0]
+            if len(at) >= min_points:
+                lo, hi = np.percentile(at, [5, 95])
+                now = depth[t]
+                mask &= (now <= 0) | ((now >= lo * (1 - depth_tolerance)) & (now <= hi * (1 + depth_tolerance)))
+        masks[t] = mask
+    return masks
+
+
 class PropagatedMaskGrounder:
     """``ObjectGrounder`` (``physflow.flow.ground``): the observed first-frame mask carried through
     each video by :func:`propagate_mask`.
@@ -140,15 +206,18 @@ class PropagatedMaskGrounder:
         first_mask: (H, W) bool the object on the observed frame (the video's first frame shows
             the same scene from the same camera).
         depth: a ``DepthEstimator`` whose estimate of the video gives the depth test (None: none).
+        deformable: carry the mask by its own tracked points (:func:`propagate_deformable_mask`,
+            a rope) instead of one motion of the object's shape.
     """
 
-    def __init__(self, first_mask: np.ndarray, depth=None, **options) -> None:
+    def __init__(self, first_mask: np.ndarray, depth=None, *, deformable: bool = False, **options) -> None:
         self.first_mask = np.asarray(first_mask, bool)
-        self.depth, self.options = depth, options
+        self.depth, self.deformable, self.options = depth, bool(deformable), options
 
     def masks(self, video: RGBDVideo, object_name: str) -> np.ndarray:
         if self.first_mask.shape != video.image_size:
             raise FlowFormatError(f"PropagatedMaskGrounder: the {object_name!r} mask is {self.first_mask.shape}, "
                                   f"the video's frames {video.image_size}")
         depth = None if self.depth is None else self.depth.estimate(video)
-        return propagate_mask(video.rgb, self.first_mask, depth, **self.options)
+        propagate = propagate_deformable_mask if self.deformable else propagate_mask
+        return propagate(video.rgb, self.first_mask, depth, **self.options)

@@ -113,6 +113,7 @@ def flow_generator(cfg, source, image_dir: Path | None = None, truths=None, obje
     from physflow.flow.track import LucasKanadeTracker
     from physflow.run.flow_sources import flow_selector
     from physflow.run.oracle import Truths
+    from physflow.tasks import TASK_OBJECT_KINDS
 
     truths = Truths.from_config(cfg) if truths is None else truths
     f = cfg.flow
@@ -128,7 +129,8 @@ def flow_generator(cfg, source, image_dir: Path | None = None, truths=None, obje
     elif object_mask is None:
         raise ValueError("flow_generator: grounding without the oracle needs the observed object_mask")
     else:
-        grounder = PropagatedMaskGrounder(object_mask, depth=depth)
+        deformable = TASK_OBJECT_KINDS.get(cfg.task) == "deformable"  # the rope: carried by its own points
+        grounder = PropagatedMaskGrounder(object_mask, depth=depth, deformable=deformable)
     if f.selector == "vlm" or truths.switches["selector_goal"]:
         selector = flow_selector(cfg, image_dir)  # geometric (its target from the request) or the VLM
     else:  # plausibility and the perceived target, never the true goal
