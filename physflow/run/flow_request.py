@@ -4,8 +4,9 @@ Built from the run's first ``RobotView`` and its ``Perception``: the object's po
 its grounded mask, the calibration's reference is the observed depth without the robot's own
 pixels. The target region (where the selector wants the object to end up) is the observed
 object moved to the goal the task states relative to its perceived target
-(``physflow.run.goal_rules``); with the ``selector_goal`` oracle, moved to the true goal (rigid:
-goal pose; drawer: goal opening) or the rope's goal particles.
+(``physflow.run.goal_rules``), for the rope its perceived shape straightened; with the
+``selector_goal`` oracle, moved to the true goal (rigid: goal pose; drawer: goal opening) or
+the rope's goal particles.
 """
 
 from __future__ import annotations
@@ -31,9 +32,23 @@ def perceived_target(view, perception, points: np.ndarray):
     k = perception.object_cluster(view)
     if k is None:
         raise FlowFormatError(f"no cluster above the table to be the {perception.object_name}")
+    if perception.object_kind == "deformable":  # the rope's goal is its own shape straightened
+        return TargetRegion(perceived_rope_goal(parsed.clusters[k], perception.descriptions()[0], parsed.plane.z),
+                            radius=0.02)
     start = perceived_pose(parsed.clusters[k], parsed.plane.z)
     move = perception.goal_plan(view, start).goal @ np.linalg.inv(start)
     return TargetRegion(points @ move[:3, :3].T + move[:3, 3], radius=0.02)
+
+
+def perceived_rope_goal(cluster, description, table_z: float) -> np.ndarray:
+    """(M, 3) [m] the goal the rope task states, from the rope's perceived ``cluster``: its
+    ``description``'s length straight through the cluster's centroid along its end-to-end
+    direction (``physflow.run.goal_rules.rope_goal``), its centre line half its height above
+    the table at ``table_z`` [m]."""
+    from physflow.flow.object_choice import strand_path
+    from physflow.run.goal_rules import rope_goal
+
+    return rope_goal(strand_path(cluster.points), description.size[0], table_z + description.size[2] / 2)
 
 
 def flow_request(view, perception):

@@ -104,6 +104,20 @@ def rigid_goal(task_id: str, start: np.ndarray, target, table_z: float) -> Rigid
     return RULES[task_id](np.asarray(start, float), target, float(table_z))
 
 
+def rope_goal(path: np.ndarray, length: float, z: float, spacing: float = 0.004) -> np.ndarray:
+    """(M, 3) [m] the rope's goal as the task states it, from its perceived ``path`` (K, 2) [m]
+    end to end (``physflow.flow.object_choice.strand_path``): straight, ``length`` [m] long,
+    through the path's centroid (by arc length) along its end-to-end direction, at height ``z``
+    [m], a point every ``spacing`` [m]."""
+    path = np.asarray(path, float)
+    step = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    centre = ((path[1:] + path[:-1]) / 2 * step[:, None]).sum(axis=0) / max(step.sum(), 1e-9)
+    d = path[-1] - path[0]
+    u = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else np.array([1.0, 0.0])
+    s = np.linspace(-length / 2, length / 2, int(np.ceil(length / spacing)) + 1)
+    return np.c_[centre + s[:, None] * u, np.full(len(s), float(z))]
+
+
 def perceived_rigid_motions(cfg, perception, view, keyframes=None) -> list:
     """The embedded imaginer's ``CandidateMotion`` list conditioned on the observed frame and the
     goal relative to the perceived target: ``cfg.flow.candidates`` natural variations and the

@@ -96,12 +96,12 @@ def _perceived_paths() -> dict:
     from physflow.run.targets import TASK_OBJECTS
     from physflow.tasks import ROPE_TASK_ID
 
-    RIGID = set(TASK_OBJECTS) | {"PhysflowCustomRigid-v1"}
+    RIGID = (set(TASK_OBJECTS) - {ROPE_TASK_ID}) | {"PhysflowCustomRigid-v1"}
 
     drawer = "PhysflowOpenDrawer-v1"
     return {
         "grounding": lambda cfg: cfg.task in TASK_OBJECTS,  # the task states its object's size and colour
-        "table_height": lambda cfg: cfg.task != ROPE_TASK_ID,  # the observed plane
+        "table_height": lambda cfg: True,  # the observed plane (of the run's first view)
         "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
         # the volumetric plant's state from three depth sensors (physflow.run.rope_sensing)
         "rope_particles": lambda cfg: cfg.task != ROPE_TASK_ID or cfg.deformable.plant == "volumetric",
@@ -110,8 +110,11 @@ def _perceived_paths() -> dict:
         "video_robot_hidden": lambda cfg: True,  # the video shows the robot standing still (tracks suffer)
         "sensor_depth": lambda cfg: True,  # StereoDepthNoise
         "video_depth": lambda cfg: True,  # MonocularDepthModel (flow.calibration: affine removes its errors)
-        "video_goal": lambda cfg: cfg.task in RULES or (cfg.task in RIGID and cfg.goal.keyframes is not None),
-        "selector_goal": lambda cfg: cfg.task in RULES,  # the goal relative to the perceived target
+        # the rope's one-end pulls start from its particles (rope_particles: true or perceived), to no goal
+        "video_goal": lambda cfg: cfg.task in RULES or (cfg.task in RIGID and cfg.goal.keyframes is not None)
+        or (cfg.task == ROPE_TASK_ID and cfg.flow.rope_motion == "one_end"),
+        # the goal relative to the perceived target; the rope's: its perceived shape straightened
+        "selector_goal": lambda cfg: cfg.task in RULES or cfg.task == ROPE_TASK_ID,
         "obstacles": lambda cfg: cfg.task in TASK_OBJECTS or cfg.task == ROPE_TASK_ID,  # observed clusters
     }
 
