@@ -50,23 +50,26 @@ def chromaticity(rgb: np.ndarray) -> np.ndarray:
     return rgb / np.maximum(rgb.sum(axis=-1, keepdims=True), 1e-6)
 
 
-def strand_path(points: np.ndarray, cell: float = 0.004) -> np.ndarray:
+def strand_path(points: np.ndarray, cell: float = 0.004, reach: float = 0.012) -> np.ndarray:
     """(K, 2) [m] the centres of the ``cell`` grid cells along a strand seen from above, end to
-    end: the longest of the shortest paths through the cells ``points`` (N, 3) occupy
-    (neighbours up to 2.5 cells apart: a gap of a dropped-out pixel or two is bridged)."""
-    from scipy.sparse.csgraph import dijkstra
+    end: the longest of the shortest paths through the cells ``points`` (N, 3) occupy, cells up
+    to ``reach`` [m] apart joined (``object_clusters``' DBSCAN radius: the gaps a sparse, far
+    view leaves are bridged), in the largest part so joined."""
+    from scipy.sparse.csgraph import connected_components, dijkstra
     from scipy.spatial import cKDTree
 
     cells = np.unique(np.floor(np.asarray(points, float)[:, :2] / cell).astype(np.int64), axis=0)
     tree = cKDTree(cells.astype(float))
-    graph = tree.sparse_distance_matrix(tree, 2.5, output_type="coo_matrix").tocsr()
+    graph = tree.sparse_distance_matrix(tree, max(reach / cell, 1.5), output_type="coo_matrix").tocsr()
+    _, part = connected_components(graph, directed=False)
 
     def farthest(start: int):
         dist, before = dijkstra(graph, directed=False, indices=start, return_predecessors=True)
         dist[~np.isfinite(dist)] = -1.0
         return int(np.argmax(dist)), before
 
-    a, _ = farthest(0)  # two sweeps: from any cell to the farthest, from there to the farthest again
+    # two sweeps: from a cell of the largest part to the farthest, from there to the farthest again
+    a, _ = farthest(int(np.flatnonzero(part == np.bincount(part).argmax())[0]))
     b, before = farthest(a)
     path = [b]
     while path[-1] != a:
