@@ -60,7 +60,7 @@ class Perception:
         return view
 
     def descriptions(self):
-        """(object, target) ``ObjectDescription`` of the task (``physflow.run.targets``)."""
+        """(object, target or None) ``ObjectDescription`` of the task (``physflow.run.targets``)."""
         from physflow.run.targets import task_objects
 
         return task_objects(self.u.TASK_ID)
