@@ -40,7 +40,7 @@ import torch
 
 from mani_skill.utils.registration import register_env
 
-from .rope_coupling import RopeConfig, RopeCoupling, curve_points, straightness
+from .rope_coupling import BAND_COLOURS, RopeConfig, RopeCoupling, curve_points, straightness
 from .scene_base import PhysflowTaskEnv, _to_np
 from .rope_sensors import sensor_clouds
 from .spec import DeformableGoal
@@ -83,9 +83,8 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         super().__init__(*args, **kwargs)
 
     def _build_objects(self):
-        colours = [(0.85, 0.2, 0.15), (0.95, 0.85, 0.75), (0.15, 0.35, 0.8), (0.95, 0.75, 0.1)]
         mats = [textured_material(stripe_texture(c, tuple(0.6 * np.asarray(c)), seed=70 + k, stripes=6))
-                for k, c in enumerate(colours)]
+                for k, c in enumerate(BAND_COLOURS)]
         self.beads = []
         if self.rope_plant == "physx_chain":  # the capsules draw themselves
             self.chain = PhysxChain(self.scene, self.chain_config, materials=mats)
