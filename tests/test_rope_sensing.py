@@ -39,7 +39,7 @@ def _blind(monkeypatch, u):
 
 
 def test_first_look_finds_the_resting_rope(env):
-    """Measured (seeds 0-2): point-wise mean 3.3-5.3 mm, max 7-10 mm; off the true curve 1.5-1.9 mm."""
+    """Measured (seeds 0-2): point-wise mean 3.1-4.9 mm, max 7.7-10.7 mm; off the true curve 1.4-1.8 mm."""
     u = env.unwrapped
     for seed in (0, 1, 2):
         env.reset(seed=seed)
@@ -54,9 +54,7 @@ def test_first_look_finds_the_resting_rope(env):
 def test_estimate_follows_a_grasp_and_lift_without_reading_the_plant(env, monkeypatch):
     """Grasp an end, three MPC steps lifting it 1 cm and dragging it 2.2 cm each, every step
     estimated from the clouds through a twin with PhysTwin's defaults. Measured (seed 1):
-    point-wise mean 3.0-5.8 mm, max <= 11.6 mm; off the true curve <= 3.5 mm mean.
-    (Seed 0 at the same steps: 4.2-6.6 mm; beyond four lifting steps it loses the held end,
-    1-3 cm off: the default twin mispredicts the lifted part by more than the capture distance.)"""
+    point-wise mean 2.9-3.6 mm, max <= 8.2 mm; off the true curve <= 2.0 mm mean."""
     u = env.unwrapped
     env.reset(seed=1)
     rope = PerceivedRope(u, table_height=0.0, seed=1)
@@ -92,3 +90,25 @@ def test_oracle_rope_particles_is_replaced_only_for_the_volumetric_plant():
     assert unreplaced(volumetric) == []
     chain = volumetric.model_copy(update={"deformable": volumetric.deformable.model_copy(update={"plant": "chain"})})
     assert unreplaced(chain) == ["rope_particles"]
+
+
+@pytest.mark.slow
+def test_estimate_follows_a_pull_with_an_adopted_high_friction_twin(env, monkeypatch):
+    """A twin told the table grips three times harder (friction 0.9, ``adopt``) tracks the end
+    drawn 6 cm out along the rope and lifted 3 cm: registration strain relaxed every step
+    (without it: 100+ mm off within 0.4 s). Measured (seed 2): mean 2.7-5.3 mm, max <= 17 mm."""
+    from physflow.run.rope_probe import run_probe
+
+    u = env.unwrapped
+    env.reset(seed=2)
+    rope = PerceivedRope(u, table_height=0.0, seed=2)
+    rope.adopt({"spring_Y": 3e4, "ground_friction": 0.9})
+    assert rope.sim.model.params.ground_friction == pytest.approx(0.9)
+    plant = ManiSkillRopePlant(env, perceived=rope, table_height=0.0)
+    pull = ((0.0, (0.0, 0.0, 0.0)), (0.8, (0.06, 0.0, 0.03)), (1.2, (0.06, 0.0, 0.03)))
+    truth = u.rope_positions  # the test's own reference, taken before the planner side goes blind
+    _blind(monkeypatch, u)
+    record = run_probe(plant, rope, pull, end=0, witness=truth)
+    for est, true in zip(record.estimates, record.truth):
+        point, _ = _errors(rope.weights @ est, true)
+        assert point.mean() < 8e-3 and point.max() < 25e-3, (point.mean(), point.max())

@@ -14,7 +14,9 @@ plant's draws) on a regular lattice.
 2. ``update``: from the last estimate, the twin is simulated through the gripper's motion since
    (its controller cube grasping and releasing as the robot's gripper is commanded): the
    prediction; ``CloudStateEstimator.register`` corrects it toward the clouds, with the table
-   (plus a particle radius) as the floor. Velocities: the estimate's change over the elapsed time.
+   (plus a particle radius) as the floor, and the twin relaxes from the corrected positions for
+   ``RELAX`` s (the correction's spring strain let out). Velocities: the estimate's change over
+   the elapsed time.
 3. The MPC's particles: the twin's centreline at the planning chain's count (``centreline``:
    slice means of the estimated twin particles, ``volumetric_rope.centreline_weights``); its
    velocities the same weights applied to the twin's.
@@ -37,6 +39,7 @@ CELL = 0.01  # m: the table-plane cells of the first look's centreline
 # simulate 4.5x faster than 456 and 7k, which the probes' identification (tens of candidate
 # rollouts) needs on a CPU.
 TWIN_SPACING = 0.005
+RELAX = 0.005  # s of the twin at rest after each registration (``PerceivedRope._relaxed``)
 PLACEMENT_MARGIN = 5e-4  # m above the table the twin's lattice is laid (as the plant's)
 
 
@@ -208,10 +211,22 @@ class PerceivedRope:
         prediction = self.sim.positions().astype(np.float64)
         self.last_clouds = self._clouds(grip)
         x, _, self.residual = self.estimator.register(prediction, self.last_clouds, self.eyes)
+        x = self._relaxed(x, grip)
         self.velocities, self.positions, self._step = (x - self.positions) / elapsed, x, now
         self.sim.state.set_positions(x)
         self.sim.state.set_velocities(self.velocities)
         self._hold(closed)
+
+    def _relaxed(self, x: np.ndarray, grip: np.ndarray) -> np.ndarray:
+        """``x`` after ``RELAX`` s of the twin from it at rest, the gripper still at ``grip``: the
+        registration's corrections strain the twin's springs, and where friction holds the
+        particles on the table that strain cannot slide out; fed on, it kicks them off the
+        table (measured on a 6 cm pull of seed 2 at friction 0.9: 100+ mm off within 0.4 s;
+        relaxed, 2.7-5.3 mm)."""
+        self.sim.state.set_positions(x)
+        self.sim.state.set_velocities(np.zeros_like(x))
+        self.sim.advance(grip, RELAX)
+        return self.sim.positions().astype(np.float64)
 
     def _hold(self, closed: bool) -> None:
         if closed and not self.sim.grasped:
