@@ -49,7 +49,9 @@ def _estimate_error(plant, rope, end: int) -> dict:
 
     u = plant.u
     record = run_probe(plant, rope, CHECK_PROBE, end=end, witness=u.rope_positions)
-    est = np.einsum("cn,tnk->tck", rope.weights, record.estimates)
+    from physflow.run.rope_sensing import even_weights
+
+    est = np.stack([even_weights(rope.weights, x) @ x for x in record.estimates])
     truth = record.truth
     if np.linalg.norm(est[0] - truth[0, ::-1], axis=1).mean() < np.linalg.norm(est[0] - truth[0], axis=1).mean():
         truth = truth[:, ::-1]

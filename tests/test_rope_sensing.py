@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from physflow.run.config import validate_config
 from physflow.run.oracle import unreplaced
 from physflow.run.plants import ManiSkillRopePlant
-from physflow.run.rope_sensing import PerceivedRope
+from physflow.run.rope_sensing import PerceivedRope, even_weights
 
 
 @pytest.fixture(scope="module")
@@ -110,5 +110,5 @@ def test_estimate_follows_a_pull_with_an_adopted_high_friction_twin(env, monkeyp
     _blind(monkeypatch, u)
     record = run_probe(plant, rope, pull, end=0, witness=truth)
     for est, true in zip(record.estimates, record.truth):
-        point, _ = _errors(rope.weights @ est, true)
+        point, _ = _errors(even_weights(rope.weights, est) @ est, true)
         assert point.mean() < 8e-3 and point.max() < 25e-3, (point.mean(), point.max())

@@ -126,10 +126,13 @@ def predict(twin, record, values: dict, *, grasp_radius: float, dt: float = 5e-5
 def prediction_error(predicted: np.ndarray, weights: np.ndarray, truth: np.ndarray, fps: float,
                      horizons=(1.0, 3.0)) -> dict:
     """{"1s": (mean, max), ...} [mm]: the distance between a twin's prediction (T, N, 3), reduced
-    to centreline points by ``weights`` (C, N), and the plant's true centreline (T, C, 3) (run
+    to evenly spaced centreline points by ``weights`` (C, N; ``rope_sensing.even_weights``),
+    and the plant's true centreline (T, C, 3) (run
     reversed where frame 0 says the two run opposite ways), over the frames within each horizon
     [s] (frame 0 excluded)."""
-    a = np.einsum("cn,tnk->tck", weights, predicted)
+    from physflow.run.rope_sensing import even_weights
+
+    a = np.stack([even_weights(weights, x) @ x for x in predicted])
     b = np.asarray(truth, dtype=np.float64)
     if np.linalg.norm(a[0] - b[0, ::-1], axis=1).mean() < np.linalg.norm(a[0] - b[0], axis=1).mean():
         b = b[:, ::-1]

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "PerceivedRope", "rope_sensing"]
+__all__ = ["TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "even_weights", "PerceivedRope", "rope_sensing"]
 
 # PhysTwin's configs/real.yaml defaults (spring Y, dashpot, drag, ground friction and
 # elasticity, object radius and neighbours) and its unit particle mass: the twin before identification
@@ -100,6 +100,22 @@ def cloud_centreline(cloud: np.ndarray, length: float, height: float, radius: fl
         past = np.where(s < 0, -s, s - cum[-1])  # continue the path straight beyond its ends
         out[end] = pts[outer] + past[end, None] * direction
     return _exact_length(np.c_[out, np.full(int(count), float(height))], float(length))
+
+
+def even_weights(weights: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """(C, N) ``weights`` (C, N) remade so that ``result @ positions`` is the same centreline
+    resampled at even arc lengths, ends kept: a volumetric twin's slice means come unevenly
+    spaced (1.4-8 mm at a 5 mm lattice pitch for 4 mm points), and a chain through them has
+    springs too short for its time step."""
+    raw = weights @ positions
+    cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(raw, axis=0), axis=1))]
+    s = np.linspace(0.0, cum[-1], len(raw))
+    i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(raw) - 2)
+    t = np.clip((s - cum[i]) / np.maximum(cum[i + 1] - cum[i], 1e-12), 0.0, 1.0)
+    even = np.zeros((len(raw), len(raw)))
+    even[np.arange(len(raw)), i] = 1.0 - t
+    even[np.arange(len(raw)), i + 1] += t
+    return even @ weights
 
 
 class PerceivedRope:
@@ -238,13 +254,16 @@ class PerceivedRope:
         """Twin particles the gripper holds (what the planner believes it grasped)."""
         return int((self.sim.control.attach_particle.numpy() >= 0).sum())
 
+    def _even(self) -> np.ndarray:
+        return even_weights(self.weights, self.positions)
+
     def centreline(self) -> np.ndarray:
-        """(count,3) the estimated centreline [m]: the planning chain's particles."""
-        return self.weights @ self.positions
+        """(count,3) the estimated centreline [m], evenly spaced: the planning chain's particles."""
+        return self._even() @ self.positions
 
     def centreline_velocities(self) -> np.ndarray:
         """(count,3) [m/s] the estimated velocities under the same weights."""
-        return self.weights @ self.velocities
+        return self._even() @ self.velocities
 
 
 def rope_sensing(perception) -> PerceivedRope:
