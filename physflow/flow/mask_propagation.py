@@ -38,6 +38,21 @@ def _sample(depth: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return depth[y, x].astype(np.float64)
 
 
+def _checked_inputs(name: str, rgb, first_mask, depth):
+    """(rgb array, first mask as bool, (T, H, W)); a ``FlowFormatError`` naming ``name`` and the
+    mismatch when the mask or depth does not fit the frames or the mask is empty."""
+    rgb = np.asarray(rgb)
+    first = np.asarray(first_mask, bool)
+    t_count, h, w = rgb.shape[:3]
+    if first.shape != (h, w):
+        raise FlowFormatError(f"{name}: first mask {first.shape} does not match frames {(h, w)}")
+    if not first.any():
+        raise FlowFormatError(f"{name}: the first-frame mask is empty")
+    if depth is not None and np.shape(depth) != (t_count, h, w):
+        raise FlowFormatError(f"{name}: depth {np.shape(depth)} does not match frames {(t_count, h, w)}")
+    return rgb, first, (t_count, h, w)
+
+
 def propagate_mask(rgb: np.ndarray, first_mask: np.ndarray, depth: np.ndarray | None = None, *, grid: int = 20,
                    window: int = 15, levels: int = 3, fb_threshold: float = 1.0, outlier_px: float = 3.0,
                    depth_tolerance: float = 0.03, min_points: int = 6) -> np.ndarray:
@@ -57,15 +72,7 @@ def propagate_mask(rgb: np.ndarray, first_mask: np.ndarray, depth: np.ndarray | 
     """
     import cv2
 
-    rgb = np.asarray(rgb)
-    first = np.asarray(first_mask, bool)
-    t_count, h, w = rgb.shape[:3]
-    if first.shape != (h, w):
-        raise FlowFormatError(f"propagate_mask: first mask {first.shape} does not match frames {(h, w)}")
-    if not first.any():
-        raise FlowFormatError("propagate_mask: the first-frame mask is empty")
-    if depth is not None and np.shape(depth) != (t_count, h, w):
-        raise FlowFormatError(f"propagate_mask: depth {np.shape(depth)} does not match frames {(t_count, h, w)}")
+    rgb, first, (t_count, h, w) = _checked_inputs("propagate_mask", rgb, first_mask, depth)
     gray = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in rgb]
     masks = np.zeros((t_count, h, w), bool)
     masks[0] = first
@@ -103,15 +110,21 @@ def propagate_mask(rgb: np.ndarray, first_mask: np.ndarray, depth: np.ndarray | 
         mask = cv2.dilate(hull, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1,) * 2)).astype(bool)
         mask |= shape >= 0.5
         if depth is not None:
-            at = _sample(depth[t], dst[inliers])
-            at = at[at > 0]
-            if len(at) >= min_points:
-                lo, hi = np.percentile(at, [5, 95])
-                now = depth[t]
-                mask &= (now <= 0) | ((now >= lo * (1 - depth_tolerance)) & (now <= hi * (1 + depth_tolerance)))
+            mask &= _depth_band(depth[t], dst[inliers], depth_tolerance, min_points)
         masks[t] = mask
         shape = np.maximum(shape, mask.astype(np.float32))
     return masks
+
+
+def _depth_band(depth: np.ndarray, points: np.ndarray, tolerance: float, min_points: int) -> np.ndarray:
+    """(H, W) bool: pixels of no depth or whose depth lies within ``tolerance`` (relative) of the
+    5-95 % range at the tracked ``points``; everywhere when fewer than ``min_points`` have depth."""
+    at = _sample(depth, points)
+    at = at[at > 0]
+    if len(at) < min_points:
+        return np.ones(depth.shape, bool)
+    lo, hi = np.percentile(at, [5, 95])
+    return (depth <= 0) | ((depth >= lo * (1 - tolerance)) & (depth <= hi * (1 + tolerance)))
 
 
 def _fit_warp(src: np.ndarray, dst: np.ndarray, outlier_px: float, max_turn_deg: float = 5.0,
@@ -151,16 +164,7 @@ def propagate_deformable_mask(rgb: np.ndarray, first_mask: np.ndarray, depth: np
     """
     import cv2
 
-    rgb = np.asarray(rgb)
-    first = np.asarray(first_mask, bool)
-    t_count, h, w = rgb.shape[:3]
-    if first.shape != (h, w):
-        raise FlowFormatError(f"propagate_deformable_mask: first mask {first.shape} does not match frames {(h, w)}")
-    if not first.any():
-        raise FlowFormatError("propagate_deformable_mask: the first-frame mask is empty")
-    if depth is not None and np.shape(depth) != (t_count, h, w):
-        raise FlowFormatError(f"propagate_deformable_mask: depth {np.shape(depth)} does not match frames "
-                              f"{(t_count, h, w)}")
+    rgb, first, (t_count, h, w) = _checked_inputs("propagate_deformable_mask", rgb, first_mask, depth)
     inner = cv2.erode(first.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     inner = inner if inner.any() else first
     ys, xs = np.nonzero(inner[::spacing, ::spacing])
@@ -188,12 +192,7 @@ def propagate_deformable_mask(rgb: np.ndarray, first_mask: np.ndarray, depth: np
         seeds[px[:, 1], px[:, 0]] = 1
         mask = cv2.dilate(seeds, disc).astype(bool)
         if depth is not None:
-            at = _sample(depth[t], points)
-            at = at[at > 0]
-            if len(at) >= min_points:
-                lo, hi = np.percentile(at, [5, 95])
-                now = depth[t]
-                mask &= (now <= 0) | ((now >= lo * (1 - depth_tolerance)) & (now <= hi * (1 + depth_tolerance)))
+            mask &= _depth_band(depth[t], points, depth_tolerance, min_points)
         masks[t] = mask
     return masks
 
