@@ -48,7 +48,10 @@ def _estimate_error(plant, rope, end: int) -> dict:
     from physflow.run.rope_probe import run_probe
 
     u = plant.u
-    record = run_probe(plant, rope, CHECK_PROBE, end=end, witness=u.rope_positions)
+    try:
+        record = run_probe(plant, rope, CHECK_PROBE, end=end, witness=u.rope_positions)
+    except RuntimeError as err:  # the twin holds nothing where the gripper closed: the estimate is off
+        return {"failed": str(err)}
     from physflow.run.rope_sensing import even_weights
 
     est = np.stack([even_weights(rope.weights, x) @ x for x in record.estimates])
@@ -104,8 +107,10 @@ def main() -> None:
     summary = {f"heldout_{h}_{name}_mean_max_mm": [stat(f"heldout_error_mm_{name}", h, 0), stat(f"heldout_error_mm_{name}", h, 1)]
                for name in ("default", "identified") for h in ("1s", "3s")}
     for name in ("default", "identified"):
-        summary[f"estimate_{name}_mean_mm"] = float(np.mean([r[f"estimate_{name}"]["mean_mm"] for r in rows]))
-        summary[f"estimate_{name}_max_mm"] = float(np.max([r[f"estimate_{name}"]["max_mm"] for r in rows]))
+        done = [r[f"estimate_{name}"] for r in rows if "failed" not in r[f"estimate_{name}"]]
+        summary[f"estimate_{name}_failed"] = len(rows) - len(done)
+        summary[f"estimate_{name}_mean_mm"] = float(np.mean([e["mean_mm"] for e in done])) if done else None
+        summary[f"estimate_{name}_max_mm"] = float(np.max([e["max_mm"] for e in done])) if done else None
     summary["median_abs_relative_error"] = {k: float(np.median([abs(r["relative_error"][k]) for r in rows]))
                                             for k in rows[0]["relative_error"]}
     out = {"machine": cpu_name(), "load_average": os.getloadavg(), "robot": args.robot, "seeds": args.seeds,

@@ -31,3 +31,25 @@ def test_run_rope_task_on_the_hidden_plant_from_depth_sensors(tmp_path):
     length, deviation = _straightness(q[-1])
     assert np.isclose(results["metrics"]["end_to_end"], length, atol=2e-3)
     assert np.isclose(results["metrics"]["max_deviation"], deviation, atol=2e-3)
+
+
+@pytest.mark.slow
+def test_run_identifies_the_twin_on_probes_and_records_it(tmp_path, monkeypatch):
+    """``deformable.twin: identified``: two probes, stage 1 (cut to two generations of two here),
+    the fit adopted and recorded with both twins' held-out prediction error."""
+    import physflow.run.rope_identify as ri
+
+    fit = ri.identify_twin
+    monkeypatch.setattr(ri, "identify_twin", lambda *a, **k: fit(*a, **{**k, "generations": 2, "population": 2}))
+    results, _ = _run(tmp_path, TWIN_ROPE.replace("plant: volumetric}", "plant: volumetric, twin: identified}"))
+    twin = results["twin"]
+    print({k: twin[k] for k in twin if k.startswith("heldout")}, twin["identified"])
+    assert "rope_particles" not in results["privileged"]
+    assert set(twin["identified"]["values"]) == set(ri.IDENTIFIED) == set(twin["default"])
+    assert twin["identified"]["generations"] == 2
+    assert twin["identified"]["chamfer_end_mm"] <= twin["identified"]["chamfer_start_mm"]
+    for name in ("default", "identified"):
+        errors = twin[f"heldout_error_mm_{name}"]
+        assert set(errors) == {"1s", "3s"} and all(0 < mean <= peak < 100 for mean, peak in errors.values())
+        assert 0 < twin[f"heldout_chamfer_mm_{name}"] < 50
+    assert results["config"]["deformable"]["twin"] == "identified"

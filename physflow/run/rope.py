@@ -55,16 +55,34 @@ def pulled_end(targets, positions: np.ndarray, span: int | None = None) -> int:
     return 0 if ends[0] @ shift >= ends[1] @ shift else count - 1
 
 
-def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None, witness=None):
+def identify_before_task(env, cfg, perception, *, witness=None) -> None:
+    """``deformable.twin: identified``: probe the rope and identify its twin
+    (``physflow.run.rope_identify.identify_on_probes``) before the flow is generated, so the
+    flow starts from the rope as the probes left it; the record goes to ``perception.twin``.
+    The TCP goes back to where it was, out of the camera's view of the rope. witness: an
+    evaluation's callable returning the plant's true centreline, for that record only."""
+    from physflow.run.plants import ManiSkillRopePlant
+    from physflow.run.rope_identify import identify_on_probes
+    from physflow.run.rope_sensing import rope_sensing
+
+    perceived = rope_sensing(perception)
+    plant = ManiSkillRopePlant(env, env_steps=cfg.deformable.env_steps_per_mpc_step, perceived=perceived,
+                               table_height=perception.table_top())
+    home = plant.driver.tcp()
+    perception.twin = identify_on_probes(plant, perceived, seed=cfg.seed, witness=witness)
+    plant.driver.move(home[:3, 3], home[:3, :3], steps=80, tol=0.01)
+    perceived.update(False)
+
+
+def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     """Closed-loop MPC of the env's rope toward ``flow``; returns (ExecutionLog, plant).
 
     perception: the run's ``physflow.run.perception.Perception``: the MPC observes the rope's
     true particles (``rope_particles``) over the task's table (``table_height``), or, with the
     volumetric plant and that oracle off, its centreline estimated from three depth sensors
-    (``physflow.run.rope_sensing``); with ``deformable.twin: identified`` the estimate's twin is
-    first identified on two probes (``physflow.run.rope_identify.identify_on_probes``; its
-    record goes to ``perception.twin``, its friction to the planning chain). witness: an
-    evaluation's callable returning the plant's true centreline, for that record only.
+    (``physflow.run.rope_sensing``); with ``deformable.twin: identified`` the estimate's twin
+    was identified before the flow (``identify_before_task``) and the planning chain takes its
+    ground friction.
 
     The rope is held by the end the flow moves more (``pulled_end``); ``log.particles_held`` is 0
     when the gripper closed on none. progress: an optional callable ``(done_steps, total_steps)``.
@@ -85,12 +103,7 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None, wit
     table = perception.table_top()
     plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step, perceived=perceived,
                                table_height=table)
-    friction = None
-    if perceived is not None and d.twin == "identified":
-        from physflow.run.rope_identify import identify_on_probes
-
-        perception.twin = identify_on_probes(plant, perceived, seed=cfg.seed, witness=witness)
-        friction = perception.twin["identified"]["values"]["ground_friction"]
+    friction = perception.twin["identified"]["values"]["ground_friction"] if perception.twin else None
     obs = plant.observe()
     builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()), friction=friction)
     points, visible, _ = flow_arrays(flow)

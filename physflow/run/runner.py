@@ -235,8 +235,7 @@ def _execute(env, flow, cfg, perception, recorder, timer, show):
 
         bar = _bar(show, cfg.deformable.max_steps, "MPC steps")
         with timer("execute"):
-            # the witness: the plant's centreline for the twin's held-out score, evaluation only
-            log, plant = execute_rope(env, flow, cfg, perception, on_step=recorder, witness=env.unwrapped.rope_positions,
+            log, plant = execute_rope(env, flow, cfg, perception, on_step=recorder,
                                       progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
         bar.close()
         held = log.particles_held
@@ -308,6 +307,12 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
         with timer("observe"):
             perception = Perception(env, cfg, truths)
             frame = perception.observe()
+        if perception.object_kind == "deformable" and cfg.deformable.twin == "identified":
+            from physflow.run.rope import identify_before_task
+
+            with timer("identify"):  # the witness: the plant's centreline, for the record's held-out score only
+                identify_before_task(env, cfg, perception, witness=u.rope_positions)
+                frame = perception.observe()  # the rope as the probes left it
         recorder = StepRecorder(cfg.execution.video, cfg.execution.video_every)
         flow_result, flow, failure, message = _generate_flow(env, cfg, frame, perception, tmp / "images", timer,
                                                                show_progress, keyframes)
