@@ -76,8 +76,8 @@ def test_probe_path_is_linear_between_waypoints_and_held_after():
 
 
 def test_prediction_error_is_orientation_free_and_per_horizon():
-    rng = np.random.default_rng(0)
-    truth = rng.normal(size=(61, 5, 3))
+    line = np.c_[np.linspace(0.0, 0.04, 5), np.zeros(5), np.zeros(5)]  # evenly spaced: resampling keeps it
+    truth = line[None] + np.linspace(0.0, 0.1, 61)[:, None, None] * [0.0, 1.0, 0.5]
     weights = np.eye(5)
     shifted = truth.copy()
     shifted[1:21] += [0.002, 0.0, 0.0]  # 2 mm off for the first second, 0 after
