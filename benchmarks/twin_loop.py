@@ -74,6 +74,7 @@ def one_seed(robot: str, seed: int) -> dict:
     fitted = record["identified"]["values"]
     record["hidden_per_unit_mass"] = hidden
     record["relative_error"] = {k: fitted[k] / hidden[k] - 1.0 for k in fitted}
+    rope.adopt(fitted)  # the identified twin tracked, whichever the held-out check adopted
     record["estimate_identified"] = _estimate_error(plant, rope, record["probe_end"])
     env.close()
     env, rope, plant = _episode(robot, seed)  # the same episode, the default twin
@@ -111,6 +112,7 @@ def main() -> None:
         summary[f"estimate_{name}_failed"] = len(rows) - len(done)
         summary[f"estimate_{name}_mean_mm"] = float(np.mean([e["mean_mm"] for e in done])) if done else None
         summary[f"estimate_{name}_max_mm"] = float(np.max([e["max_mm"] for e in done])) if done else None
+    summary["identified_adopted"] = sum(r["adopted"] == "identified" for r in rows)
     summary["median_abs_relative_error"] = {k: float(np.median([abs(r["relative_error"][k]) for r in rows]))
                                             for k in rows[0]["relative_error"]}
     out = {"machine": cpu_name(), "load_average": os.getloadavg(), "robot": args.robot, "seeds": args.seeds,

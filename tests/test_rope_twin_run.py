@@ -36,7 +36,8 @@ def test_run_rope_task_on_the_hidden_plant_from_depth_sensors(tmp_path):
 @pytest.mark.slow
 def test_run_identifies_the_twin_on_probes_and_records_it(tmp_path, monkeypatch):
     """``deformable.twin: identified``: two probes, stage 1 (cut to two generations of two here),
-    the fit adopted and recorded with both twins' held-out prediction error."""
+    the fit adopted where it predicts the held-out probe's clouds no worse, and recorded with both
+    twins' held-out prediction error."""
     import physflow.run.rope_identify as ri
 
     fit = ri.identify_twin
@@ -52,4 +53,8 @@ def test_run_identifies_the_twin_on_probes_and_records_it(tmp_path, monkeypatch)
         errors = twin[f"heldout_error_mm_{name}"]
         assert set(errors) == {"1s", "3s"} and all(0 < mean <= peak < 100 for mean, peak in errors.values())
         assert 0 < twin[f"heldout_chamfer_mm_{name}"] < 50
+    # the held-out clouds decide which twin is adopted
+    better = twin["heldout_chamfer_mm_identified"] <= twin["heldout_chamfer_mm_default"]
+    assert twin["adopted"] == ("identified" if better else "default")
+    assert twin["adopted_values"] == (twin["identified"]["values"] if better else twin["default"])
     assert results["config"]["deformable"]["twin"] == "identified"

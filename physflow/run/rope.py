@@ -103,7 +103,7 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     table = perception.table_top()
     plant = ManiSkillRopePlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step, perceived=perceived,
                                table_height=table)
-    friction = perception.twin["identified"]["values"]["ground_friction"] if perception.twin else None
+    friction = perception.twin["adopted_values"]["ground_friction"] if perception.twin else None
     obs = plant.observe()
     builder, params = planning_model(obs.positions, d, float(obs.positions[:, 2].min()), friction=friction)
     points, visible, _ = flow_arrays(flow)

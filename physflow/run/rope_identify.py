@@ -148,7 +148,8 @@ def prediction_error(predicted: np.ndarray, weights: np.ndarray, truth: np.ndarr
 def identify_on_probes(plant, perceived, *, seed: int = 0, witness=None) -> dict:
     """Before the task: probe the rope (``TRAIN_PROBE``), look again, probe it differently
     (``HELDOUT_PROBE``, the same end), look again; identify the twin on the first probe and
-    ``perceived.adopt`` it. Returns ``results.json``'s ``twin`` record: the fit, the default
+    ``perceived.adopt`` it unless it predicts the held-out probe's clouds worse than the default
+    twin does (then the default stays: ``adopted``). Returns ``results.json``'s ``twin`` record: the fit, the default
     values, and both twins' open-loop prediction of the held-out probe — its Chamfer distance to
     the sensors' clouds [mm] and, with an evaluation's ``witness`` (the plant's true centreline
     (C, 3) each frame), its error against the truth (``prediction_error``).
@@ -172,5 +173,10 @@ def identify_on_probes(plant, perceived, *, seed: int = 0, witness=None) -> dict
         record[f"heldout_chamfer_mm_{name}"] = 1e3 * chamfer_to_clouds(predicted, held.fused_clouds())
         if held.truth is not None:
             record[f"heldout_error_mm_{name}"] = prediction_error(predicted, weights, held.truth, held.fps)
-    perceived.adopt(fit.values)
+    # the held-out probe's clouds validate the fit: a fit that predicts them worse than the
+    # default twin (a probe that misled it) is not adopted
+    better = record["heldout_chamfer_mm_identified"] <= record["heldout_chamfer_mm_default"]
+    record["adopted"] = "identified" if better else "default"
+    record["adopted_values"] = dict(fit.values if better else record["default"])
+    perceived.adopt(record["adopted_values"])
     return record
