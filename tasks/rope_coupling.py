@@ -3,7 +3,8 @@
 The default rope is a chain of ``count`` particles (mass 1, PhysTwin's convention) joined by
 springs between neighbours only, so it has no shape memory: any curve with the rest spacing is
 at rest. Given a ``HiddenRope`` (``physflow.tasks.volumetric_rope``) the coupling simulates that
-volumetric rope instead, with its own springs, masses, damping and friction. The gripper is PhysTwin-MPC's: 8 controller points on a +-1 cm cube around the TCP,
+volumetric rope instead, with its own springs (and their plastic yield), masses, damping and
+friction. The gripper is PhysTwin-MPC's: 8 controller points on a +-1 cm cube around the TCP,
 following the TCP pose. ``grasp()`` attaches each point to the particles within
 ``grasp_radius`` (controller springs), ``release()`` removes them. The ground plane (the table
 top) is at ``ground_height``; the rope does not push back on the robot or collide with objects.
@@ -15,6 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .volumetric_rope import spring_slices, yielded_rest_lengths
 
 CUBE = 0.01  # half edge of the controller cube [m]
 # the rope's colour bands, RGB in [0, 1] (the task env draws them striped, its ends dark): what a
@@ -111,6 +114,11 @@ class RopeCoupling:
         else:
             b = hidden.builder()
             params = hidden.params.replace(**coupling)
+        # a hidden rope drawn with a yield flows plastically between control steps
+        self._plastic = None
+        if hidden is not None and "yield_strain" in hidden.values:
+            self._plastic = (np.asarray(hidden.springs), *spring_slices(hidden), hidden.values["yield_strain"],
+                             hidden.values["plastic_time"])
         self.offsets = cube_offsets()
         for off in self.offsets:
             b.add_controller(off + [0, 0, 0.5])
@@ -160,13 +168,22 @@ class RopeCoupling:
         self.control.set_controller_velocity((target - start) / (n * self.cfg.dt))
         self.solver.simulate(self.state, self.control, frames=1, substeps=n)
         self.state.set_controller_positions(target)  # remove the float drift of the integration
+        if self._plastic is not None:
+            springs, slices, cos2, yield_strain, plastic_time = self._plastic
+            x = self.positions()
+            lengths = np.linalg.norm(x[springs[:, 1]] - x[springs[:, 0]], axis=1)
+            rest = yielded_rest_lengths(self.model.spring_rest_length.numpy(), lengths, yield_strain, plastic_time,
+                                        n * self.cfg.dt, slices, cos2)
+            self.model.spring_rest_length.assign(rest.astype(np.float32))
 
     def get_state(self) -> dict:
-        """Copyable arrays: positions (N,3), velocities (N,3), controllers (8,3), attachments (8,cap) int, rest (8,cap)."""
+        """Copyable arrays: positions (N,3), velocities (N,3), controllers (8,3), attachments (8,cap) int,
+        rest (8,cap), spring_rest (S,) the springs' rest lengths (which a yield changes)."""
         return dict(positions=self.positions().copy(), velocities=self.state.velocities()[0].copy(),
                     controllers=self.state.controller_positions()[0].copy(),
                     attach_particle=self.control.attach_particle.numpy().copy(),
-                    attach_rest=self.control.attach_rest.numpy().copy())
+                    attach_rest=self.control.attach_rest.numpy().copy(),
+                    spring_rest=self.model.spring_rest_length.numpy().copy())
 
     def set_state(self, st: dict) -> None:
         for key in ("positions", "velocities", "controllers", "attach_particle", "attach_rest"):
@@ -180,4 +197,10 @@ class RopeCoupling:
             raise ValueError(f"RopeCoupling.set_state: attach_particle has {ap.shape}, want {self.control.attach_particle.shape}")
         self.control.attach_particle.assign(ap)
         self.control.attach_rest.assign(np.asarray(st["attach_rest"], dtype=np.float32).reshape(-1))
+        if "spring_rest" in st:  # optional: states saved before the yield kept none
+            rest = np.asarray(st["spring_rest"], dtype=np.float32).reshape(-1)
+            if rest.shape != self.model.spring_rest_length.shape:
+                raise ValueError(f"RopeCoupling.set_state: spring_rest has {rest.shape}, "
+                                 f"want {self.model.spring_rest_length.shape}")
+            self.model.spring_rest_length.assign(rest)
         self.grasped = bool((ap >= 0).any())

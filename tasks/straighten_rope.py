@@ -56,7 +56,7 @@ END_RATIO, MAX_DEVIATION = 0.9, 0.02
 # between the jaw tips, 3 cm beyond the TCP.
 GRIP_OFFSET = {"panda": (0.0, 0.0, 0.0), "spot_arm": (0.03, 0.0, 0.0)}
 BAND = 6  # beads per colour band
-_ROPE_KEYS = ("positions", "velocities", "controllers", "attach_particle", "attach_rest")
+_ROPE_KEYS = ("positions", "velocities", "controllers", "attach_particle", "attach_rest", "spring_rest")
 ROPE_PLANTS = ("chain", "volumetric", "physx_chain")
 PLACEMENT_MARGIN = 5e-4  # m the volumetric rope is laid above the table: its jittered lowest particles clear it
 
@@ -294,7 +294,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         self.rope.set_state(dict(positions=flat["positions"].reshape(n, 3), velocities=flat["velocities"].reshape(n, 3),
                                  controllers=flat["controllers"].reshape(c, 3),
                                  attach_particle=np.round(flat["attach_particle"]).astype(np.int32),
-                                 attach_rest=flat["attach_rest"]))
+                                 attach_rest=flat["attach_rest"], spring_rest=flat["spring_rest"]))
         self._was_closed = self._gripper_closed()
         self._update_beads()
 

@@ -15,7 +15,10 @@ dashpot 0–200, default 100; drag 0–20 1/s, default 3; ground friction 0–2,
 elasticity 0–1, default 0.5; object radius 0.01–0.05 m, default 0.02; neighbours 10–50,
 default 30). PhysTwin fixes every particle's mass at 1 kg and so identifies Y/m; here the mass
 is drawn too. Spring Y spans 3e3–5e4 N (16.7x), Y/m 1.5e3–7.1e4 (48x). Per-spring Y scatters
-log-normally about the drawn global (PhysTwin's stage 2 fits Y per spring).
+log-normally about the drawn global (PhysTwin's stage 2 fits Y per spring). The springs yield
+in bending (``PLASTIC_RANGES``, ``yielded_rest_lengths``; PhysTwin's springs do not): strained
+0.1–0.3 % beyond their slice's mean, their rest lengths creep within 30–100 ms, so the rope stays
+in the shape it is laid in and a pull does not lengthen it.
 
 This module lives in ``physflow.tasks``, which ``physflow.plan`` may not import
 (docs/ARCHITECTURE.md): no planning component can read the drawn values.
@@ -28,8 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["RANGES", "RopeGeometry", "HiddenRope", "draw_hidden_values", "build_hidden_rope",
-           "draw_hidden_rope", "capsule_particles", "straight_centreline", "centreline_weights"]
+__all__ = ["RANGES", "PLASTIC_RANGES", "yielded_rest_lengths", "spring_slices", "RopeGeometry", "HiddenRope", "draw_hidden_values",
+           "build_hidden_rope", "draw_hidden_rope", "capsule_particles", "straight_centreline", "centreline_weights"]
 
 # name -> (low, high, log-uniform); see the module docstring for PhysTwin's intervals
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -42,6 +45,11 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "particle_mass": (0.7, 2.0, True),  # below ~0.6 kg the stiffest draws diverge at dt 5e-5
     "spring_radius": (0.012, 0.022, False),
     "max_neighbours": (16, 32, False),
+}
+# drawn after RANGES (so their draws stay): the springs' plastic yield (``yielded_rest_lengths``)
+PLASTIC_RANGES: dict[str, tuple[float, float, bool]] = {
+    "yield_strain": (1e-3, 3e-3, True),
+    "plastic_time": (0.03, 0.1, True),  # s
 }
 SPRING_Y_MAX = 1e5  # PhysTwin's spring_Y_max: a scattered per-spring Y is clipped to it
 
@@ -133,10 +141,11 @@ def centreline_weights(axial: np.ndarray, length: float, count: int, pitch: floa
 
 
 def draw_hidden_values(seed: int, ranges: dict | None = None) -> dict:
-    """The hidden parameters of seed ``seed``: one value per ``RANGES`` entry (deterministic)."""
+    """The hidden parameters of seed ``seed``: one value per ``RANGES`` and ``PLASTIC_RANGES``
+    entry, or per ``ranges`` entry (deterministic)."""
     rng = np.random.default_rng([int(seed), 21])
     out = {}
-    for name, (lo, hi, log) in (ranges or RANGES).items():
+    for name, (lo, hi, log) in (ranges or {**RANGES, **PLASTIC_RANGES}).items():
         u = rng.uniform()
         out[name] = float(np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo)))) if log else float(lo + u * (hi - lo))
     out["max_neighbours"] = int(round(out["max_neighbours"]))
@@ -220,6 +229,52 @@ def build_hidden_rope(values: dict, *, seed: int = 0, centreline: np.ndarray | N
                        ground_friction=values["ground_friction"], ground_elasticity=values["ground_elasticity"],
                        ground_height=ground_height, spring_Y_max=SPRING_Y_MAX)
     return HiddenRope(int(seed), g, dict(values), points, axial, cross, springs, stiffness, params, centreline)
+
+
+def yielded_rest_lengths(rest: np.ndarray, lengths: np.ndarray, yield_strain: float, plastic_time: float,
+                         dt: float, slices: np.ndarray | None = None, axial_cos2: np.ndarray | None = None) -> np.ndarray:
+    """The springs' rest lengths [m] after ``dt`` [s] of plastic flow at current ``lengths`` [m].
+
+    Each spring's strain e splits into its slice's stretch, m·c² (m: the slice's mean of e/c²
+    over springs running mostly along the rope, c² ≥ 1/4; c: the cosine between the spring and
+    the rope's axis at rest, ``axial_cos2`` = c²), and the rest, d = e − m·c² (bending, twist,
+    shear). A spring with |d| > ``yield_strain`` lets its rest length creep, with time constant
+    ``plastic_time`` [s], toward the length at which |d| is the yield strain. So the rope bends
+    plastically (it stays in the shape it is laid in, as a rope's sliding fibres let it) but a
+    pull does not lengthen it; below the yield it is elastic (its shape memory). A purely
+    elastic lattice is a rod bowed to the curve it was built in: a pull slides it rather than
+    straightens it.
+
+    slices: (S,) int, each spring's slice along the rope (None: one slice); axial_cos2: (S,)
+    (None: ones). Held at a fixed length l, a rest length L0 past the yield goes to
+    L* = l/(1 + m·c² ± e_y) as L* + (L0 − L*)·exp(−t/plastic_time).
+    """
+    rest = np.asarray(rest, dtype=np.float64)
+    lengths = np.asarray(lengths, dtype=np.float64)
+    strain = lengths / rest - 1.0
+    slices = np.zeros(len(rest), np.int64) if slices is None else np.asarray(slices, np.int64)
+    c2 = np.ones(len(rest)) if axial_cos2 is None else np.asarray(axial_cos2, dtype=np.float64)
+    along = c2 >= 0.25
+    count = np.bincount(slices[along], minlength=slices.max() + 1)
+    total = np.bincount(slices[along], strain[along] / c2[along], minlength=slices.max() + 1)
+    stretch = c2 * (total / np.maximum(count, 1))[slices]
+    departure = strain - stretch
+    edge = lengths / (1.0 + stretch + np.sign(departure) * yield_strain)  # the rest length at the yield
+    flow = 1.0 - np.exp(-float(dt) / float(plastic_time))
+    return np.where(np.abs(departure) > yield_strain, rest + flow * (edge - rest), rest)
+
+
+def spring_slices(hidden: "HiddenRope", width: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(slices (S,) int, axial_cos2 (S,)) of ``hidden``'s springs for ``yielded_rest_lengths``: the
+    slice of each spring's midpoint arc length in bins of ``width`` [m] (default two lattice
+    pitches), and its squared cosine to the rope's axis at rest (its arc-length extent over its
+    rest length)."""
+    width = 2.0 * hidden.geometry.spacing if width is None else float(width)
+    i, j = hidden.springs[:, 0], hidden.springs[:, 1]
+    mid = 0.5 * (hidden.axial[i] + hidden.axial[j])
+    rest = np.linalg.norm(hidden.points[j] - hidden.points[i], axis=1)
+    c2 = np.clip((hidden.axial[j] - hidden.axial[i]) / np.maximum(rest, 1e-12), -1.0, 1.0) ** 2
+    return np.floor((mid - mid.min()) / width).astype(np.int64), c2
 
 
 def draw_hidden_rope(seed: int, *, centreline: np.ndarray | None = None, geometry: RopeGeometry = RopeGeometry(),

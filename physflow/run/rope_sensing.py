@@ -30,9 +30,12 @@ import numpy as np
 __all__ = ["TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "even_weights", "PerceivedRope", "rope_sensing"]
 
 # PhysTwin's configs/real.yaml defaults (spring Y, dashpot, drag, ground friction and
-# elasticity, object radius and neighbours) and its unit particle mass: the twin before identification
+# elasticity, object radius and neighbours) and its unit particle mass: the twin before
+# identification; it yields in bending as a rope does (``volumetric_rope.yielded_rest_lengths``:
+# PhysTwin's elastic springs would hold every estimate to the first look's curve) at a middle yield
 TWIN_VALUES = dict(spring_Y=3e4, spring_spread=0.0, dashpot_damping=100.0, drag_damping=3.0, ground_friction=0.3,
-                   ground_elasticity=0.5, particle_mass=1.0, spring_radius=0.02, max_neighbours=30)
+                   ground_elasticity=0.5, particle_mass=1.0, spring_radius=0.02, max_neighbours=30,
+                   yield_strain=0.0017, plastic_time=0.055)
 GRIPPER_RADIUS = 0.03  # m: the occluder the sensors' view loses around the pinch point
 CELL = 0.01  # m: the table-plane cells of the first look's centreline
 # m: the twin's lattice pitch. Coarser than the plant's 4 mm: 205 particles and 1.7k springs
