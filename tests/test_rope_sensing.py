@@ -39,7 +39,7 @@ def _blind(monkeypatch, u):
 
 
 def test_first_look_finds_the_resting_rope(env):
-    """Measured (seeds 0-2): point-wise mean 3.1-4.9 mm, max 7.7-10.7 mm; off the true curve 1.4-1.8 mm."""
+    """Measured (seeds 0-2): point-wise mean 2.7-4.5 mm, max 5.7-9.6 mm; off the true curve 1.4-1.7 mm."""
     u = env.unwrapped
     for seed in (0, 1, 2):
         env.reset(seed=seed)
@@ -54,7 +54,7 @@ def test_first_look_finds_the_resting_rope(env):
 def test_estimate_follows_a_grasp_and_lift_without_reading_the_plant(env, monkeypatch):
     """Grasp an end, three MPC steps lifting it 1 cm and dragging it 2.2 cm each, every step
     estimated from the clouds through a twin with PhysTwin's defaults. Measured (seed 1):
-    point-wise mean 2.9-3.6 mm, max <= 8.2 mm; off the true curve <= 2.0 mm mean."""
+    point-wise mean 2.6-3.5 mm, max <= 6.9 mm; off the true curve <= 1.9 mm mean."""
     u = env.unwrapped
     env.reset(seed=1)
     rope = PerceivedRope(u, table_height=0.0, seed=1)
