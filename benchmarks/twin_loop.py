@@ -70,6 +70,9 @@ def one_seed(robot: str, seed: int) -> dict:
     env, rope, plant = _episode(robot, seed)
     u = env.unwrapped
     record = identify_on_probes(plant, rope, seed=seed, witness=u.rope_positions)
+    if "failed" in record:  # the probes missed the rope: nothing identified
+        env.close()
+        return {**record, "seconds": time.perf_counter() - t0}
     hidden = per_unit_mass(u.hidden_plant())
     fitted = record["identified"]["values"]
     record["hidden_per_unit_mass"] = hidden
@@ -95,12 +98,18 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102])
     p.add_argument("--robot", default="panda", choices=["panda", "spot_arm"])
     args = p.parse_args()
-    rows = []
+    rows, all_rows = [], []
     for seed in args.seeds:
-        rows.append({"seed": seed, **one_seed(args.robot, seed)})
+        all_rows.append({"seed": seed, **one_seed(args.robot, seed)})
+        if "failed" in all_rows[-1]:
+            print(json.dumps({k: all_rows[-1][k] for k in ("seed", "failed")}), flush=True)
+            continue
+        rows.append(all_rows[-1])
         print(json.dumps({k: rows[-1][k] for k in ("seed", "relative_error", "heldout_error_mm_default",
                                                    "heldout_error_mm_identified", "estimate_default",
                                                    "estimate_identified")}), flush=True)
+    if not rows:
+        raise SystemExit("twin_loop: no seed's probes held the rope")
 
     def stat(key, horizon, k):
         return float(np.mean([r[key][horizon][k] for r in rows]))
@@ -113,10 +122,11 @@ def main() -> None:
         summary[f"estimate_{name}_mean_mm"] = float(np.mean([e["mean_mm"] for e in done])) if done else None
         summary[f"estimate_{name}_max_mm"] = float(np.max([e["max_mm"] for e in done])) if done else None
     summary["identified_adopted"] = sum(r["adopted"] == "identified" for r in rows)
+    summary["probes_missed"] = len(all_rows) - len(rows)
     summary["median_abs_relative_error"] = {k: float(np.median([abs(r["relative_error"][k]) for r in rows]))
                                             for k in rows[0]["relative_error"]}
     out = {"machine": cpu_name(), "load_average": os.getloadavg(), "robot": args.robot, "seeds": args.seeds,
-           "summary": summary, "rows": rows}
+           "summary": summary, "rows": all_rows}
     with open(args.json, "w") as f:
         json.dump(out, f, indent=1)
     print(json.dumps(summary, indent=1))

@@ -20,6 +20,7 @@ import numpy as np
 from .volumetric_rope import spring_slices, yielded_rest_lengths
 
 CUBE = 0.01  # half edge of the controller cube [m]
+YIELD_BOUNDS = (0.6, 1.4)  # a yielding spring's rest length within these factors of its built one
 # the rope's colour bands, RGB in [0, 1] (the task env draws them striped, its ends dark): what a
 # user says of its look
 BAND_COLOURS = ((0.85, 0.2, 0.15), (0.95, 0.85, 0.75), (0.15, 0.35, 0.8), (0.95, 0.75, 0.1))
@@ -124,6 +125,11 @@ class RopeCoupling:
             b.add_controller(off + [0, 0, 0.5])
         self.particle_count = b.particle_count
         self.model = b.finalize(device=device, params=params)
+        if self._plastic is not None:  # a yield within 40 % of the built rest lengths: a fibre
+            # squeezed to a fraction of its length (a registration pushing particles together) would
+            # make its spring too stiff for the time step
+            built = self.model.spring_rest_length.numpy().astype(np.float64)
+            self._rest_bounds = (YIELD_BOUNDS[0] * built, YIELD_BOUNDS[1] * built)
         self.state = self.model.state()
         self.control = self.model.control()
         self.solver = Solver(self.model, backend="warp")
@@ -174,6 +180,7 @@ class RopeCoupling:
             lengths = np.linalg.norm(x[springs[:, 1]] - x[springs[:, 0]], axis=1)
             rest = yielded_rest_lengths(self.model.spring_rest_length.numpy(), lengths, yield_strain, plastic_time,
                                         n * self.cfg.dt, slices, cos2)
+            rest = np.clip(rest, *self._rest_bounds)
             self.model.spring_rest_length.assign(rest.astype(np.float32))
 
     def get_state(self) -> dict:

@@ -145,26 +145,47 @@ def prediction_error(predicted: np.ndarray, weights: np.ndarray, truth: np.ndarr
     return out
 
 
+def _probe_twice(plant, perceived, waypoints, end, witness):
+    """``run_probe``, once more after a fresh look if its grasp missed; the rope looked at again after."""
+    from physflow.run.rope_probe import ProbeMissed, run_probe
+
+    try:
+        record = run_probe(plant, perceived, waypoints, end=end, witness=witness)
+    except ProbeMissed:
+        plant.release()
+        perceived.look_again()
+        record = run_probe(plant, perceived, waypoints, end=end, witness=witness)
+    perceived.look_again()
+    return record
+
+
 def identify_on_probes(plant, perceived, *, seed: int = 0, witness=None) -> dict:
     """Before the task: probe the rope (``TRAIN_PROBE``), look again, probe it differently
     (``HELDOUT_PROBE``, the same end), look again; identify the twin on the first probe and
     ``perceived.adopt`` it unless it predicts the held-out probe's clouds worse than the default
-    twin does (then the default stays: ``adopted``). Returns ``results.json``'s ``twin`` record: the fit, the default
+    twin does (then the default stays: ``adopted``). A probe whose grasp misses is tried once
+    more after a fresh look; a second miss (or a twin that diverges) leaves the default twin,
+    the record saying why (``failed``). Returns ``results.json``'s ``twin`` record: the fit, the default
     values, and both twins' open-loop prediction of the held-out probe — its Chamfer distance to
     the sensors' clouds [mm] and, with an evaluation's ``witness`` (the plant's true centreline
     (C, 3) each frame), its error against the truth (``prediction_error``).
     """
-    from physflow.run.rope_probe import HELDOUT_PROBE, TRAIN_PROBE, run_probe
+    from physflow.run.rope_probe import HELDOUT_PROBE, TRAIN_PROBE, ProbeMissed
+    from physflow.sim.errors import SimulationDivergedError
     from physflow.sim.identify.loss import chamfer_to_clouds
 
     t0 = time.perf_counter()
-    train = run_probe(plant, perceived, TRAIN_PROBE, witness=witness)
-    perceived.look_again()
-    held = run_probe(plant, perceived, HELDOUT_PROBE, end=train.end, witness=witness)
-    perceived.look_again()
+    default = {k: float(perceived.twin.values[k]) for k in IDENTIFIED}
+    try:
+        train = _probe_twice(plant, perceived, TRAIN_PROBE, None, witness)
+        held = _probe_twice(plant, perceived, HELDOUT_PROBE, train.end, witness)
+    except (ProbeMissed, SimulationDivergedError) as err:  # no probe, no fit: the default twin stays
+        plant.release()
+        perceived.look_again()
+        return {"failed": str(err), "default": default, "adopted": "default", "adopted_values": dict(default),
+                "probe_seconds": time.perf_counter() - t0}
     radius = plant.u.rope_config.grasp_radius
-    record = {"probe_seconds": time.perf_counter() - t0, "probe_end": train.end,
-              "default": {k: float(perceived.twin.values[k]) for k in IDENTIFIED}}
+    record = {"probe_seconds": time.perf_counter() - t0, "probe_end": train.end, "default": default}
     fit = identify_twin(perceived.twin, train, grasp_radius=radius, seed=seed)
     record["identified"] = fit.record()
     weights = perceived.twin.centreline_weights(perceived.count)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["TRAIN_PROBE", "HELDOUT_PROBE", "ProbeRecord", "probe_path", "run_probe"]
+__all__ = ["TRAIN_PROBE", "HELDOUT_PROBE", "ProbeMissed", "ProbeRecord", "probe_path", "run_probe"]
 
 # (time [s], (out along the rope's axis, across it, up) [m]) from the grasp; held after the last
 TRAIN_PROBE = ((0.0, (0.0, 0.0, 0.0)), (0.4, (0.0, 0.0, 0.04)), (0.9, (0.0, 0.05, 0.04)), (1.2, (0.0, 0.05, 0.04)),
@@ -24,6 +24,10 @@ TRAIN_PROBE = ((0.0, (0.0, 0.0, 0.0)), (0.4, (0.0, 0.0, 0.04)), (0.9, (0.0, 0.05
 HELDOUT_PROBE = ((0.0, (0.0, 0.0, 0.0)), (0.5, (0.03, 0.0, 0.05)), (1.0, (0.03, -0.05, 0.05)),
                  (1.5, (0.03, -0.05, 0.05)), (2.2, (0.0, 0.0, 0.05)), (2.7, (0.0, 0.0, 0.004)),
                  (3.0, (0.0, 0.0, 0.004)))
+
+
+class ProbeMissed(RuntimeError):
+    """The probe's grasp closed on no particle of the perceived rope (its end estimated off)."""
 
 
 @dataclass
@@ -107,7 +111,7 @@ def run_probe(plant, perceived, waypoints, *, end: int | None = None, witness=No
 def _probe(plant, perceived, waypoints, end: int, frame: np.ndarray, witness) -> ProbeRecord:
     points = perceived.centreline()
     if plant.grasp_at(points[end]) == 0:
-        raise RuntimeError(f"rope probe: the gripper closed on no particle at the rope's end {end}")
+        raise ProbeMissed(f"rope probe: the gripper closed on no particle at the rope's end {end}")
     fps = float(plant.u.control_freq)
     duration = max(w[0] for w in waypoints)
     path = probe_path(waypoints, int(round(duration * fps)) + 1, fps) @ frame
