@@ -20,6 +20,10 @@ CUBE = 0.01  # half edge of the controller cube [m]
 # the rope's colour bands, RGB in [0, 1] (the task env draws them striped, its ends dark): what a
 # user says of its look
 BAND_COLOURS = ((0.85, 0.2, 0.15), (0.95, 0.85, 0.75), (0.15, 0.35, 0.8), (0.95, 0.75, 0.1))
+# xy box [m] a rope task's pulled end must stay in: seen by the sensor camera (beyond x ~0.15 or
+# y ~0.3 the rope leaves its image and the tracks are lost) and within both arms' reach over the
+# table (nearer than ~0.3 m to the Panda's base, x < -0.32, its TCP lags 3-4 cm)
+REACH_REGION = ((-0.32, -0.40), (0.15, 0.28))
 
 
 @dataclass(frozen=True)

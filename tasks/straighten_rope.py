@@ -67,6 +67,10 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     INSTRUCTION = "straighten the rope"
     OBJECT_NAME = "rope"
     OBJECT_KIND = "deformable"
+    TAUT_PULL = 0.05  # m the held end is drawn on along the rope after the flow (the dragged rope's bow)
+    # the target shape the task states (RopeToShape's ``rope_shapes.PlacedShape``); None: the goal
+    # is the rope's own shape straightened
+    placed_shape = None
 
     def __init__(self, *args, rope_config: RopeConfig = RopeConfig(), rope_plant: str = "chain",
                  chain_config: PhysxChainConfig | None = None, **kwargs):
@@ -119,16 +123,30 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         value = q[len(desc.qpos_joint_names) - len(desc.gripper_joint_names):].mean()
         return abs(value - desc.gripper_closed) < 0.5 * abs(desc.gripper_open - desc.gripper_closed)
 
-    def _place_objects(self, rng, options):
+    def _start_points(self, rng) -> np.ndarray:
+        """(count, 3) [m] the episode's start curve for the episode ``rng`` (its z is replaced
+        by ``_rest_height``)."""
         centre = np.asarray(ROPE_REGION[0]) + rng.uniform(-1, 1, 2) * np.asarray(ROPE_REGION[1])
-        pts = curve_points(np.random.default_rng(rng.randint(2**31)), self.rope_config, centre)
+        return curve_points(np.random.default_rng(rng.randint(2**31)), self.rope_config, centre)
+
+    def _rest_height(self) -> float:
+        """z [m] of the rope's axis lying on the table top (z = 0, ``TaskSpec.table_height``) as
+        each plant is laid there: the chain's particle radius, the capsules' or the volumetric
+        rope's radius plus its placement margin."""
         if self.chain is not None:
-            pts[:, 2] = self.chain_config.radius + self.chain_config.placement_margin  # on the table top (z = 0)
+            return self.chain_config.radius + self.chain_config.placement_margin
+        if self.rope_plant == "volumetric":
+            return self.geometry.radius + PLACEMENT_MARGIN
+        return self.rope_config.ground_height
+
+    def _place_objects(self, rng, options):
+        pts = self._start_points(rng)
+        pts[:, 2] = self._rest_height()
+        if self.chain is not None:
             self.chain.place(pts)
             return
         if self.rope_plant == "volumetric":
             table = 0.0  # the table top (TaskSpec.table_height)
-            pts[:, 2] = table + self.geometry.radius + PLACEMENT_MARGIN
             # at rest on the curve (its rest shape); particle centres stay a sphere radius above the table
             self.hidden = draw_hidden_rope(int(self._episode_seed[0]), centreline=pts, geometry=self.geometry,
                                            ground_height=table + self.geometry.particle_radius)
@@ -256,8 +274,11 @@ class StraightenRopeEnv(PhysflowTaskEnv):
     def _evaluate(self):
         e2e, dev = self._metrics()
         success = (e2e >= END_RATIO * self.rope_config.length) & (dev <= MAX_DEVIATION)
-        return dict(success=success, end_to_end=e2e, max_deviation=dev,
-                    grasped=torch.tensor([self.rope_held() > 0 if self.chain is not None else self.rope.grasped]))
+        return dict(success=success, end_to_end=e2e, max_deviation=dev, grasped=self._grasped())
+
+    def _grasped(self) -> torch.Tensor:
+        """(1,) bool: the gripper holds the rope (capsules between the jaws for physx)."""
+        return torch.tensor([self.rope_held() > 0 if self.chain is not None else self.rope.grasped])
 
     def _reach_point(self) -> torch.Tensor:
         pts = self._rope_points()

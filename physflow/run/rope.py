@@ -14,7 +14,6 @@ from physflow.robots import CONTROL_DT
 
 MAX_STEP_Z = 0.02  # m per MPC step: the imagined pulls rise at most 5 cm in 2.5 s
 LIFT_MARGIN = 0.02  # m the TCP may rise above the flow's highest point
-TAUT_PULL = 0.05  # m the held end is drawn on along the rope after the flow (the dragged rope's bow)
 GRIP_FLOOR = 0.017  # m: the pinch point stays 5 mm above its grasp height, the held particles off the table
 
 
@@ -116,8 +115,8 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     log = executor.run(plant, steps=min(executor.total_steps, d.max_steps), grasp_particle=end, progress=progress)
     if log.particles_held == 0:
         return log, plant
-    if TAUT_PULL > 0:
-        plant.pull_taut(TAUT_PULL, low=np.asarray(mpc.workspace_low), high=np.asarray(mpc.workspace_high))
+    if u.TAUT_PULL > 0:  # the task's (StraightenRope: the dragged rope's bow pulled out)
+        plant.pull_taut(u.TAUT_PULL, low=np.asarray(mpc.workspace_low), high=np.asarray(mpc.workspace_high))
     if d.release_at_end:
         plant.set_down()  # a held end dropped from the air lands off the line
         plant.release()

@@ -12,11 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from physflow.run.rope import planning_model
+from physflow.tasks.rope_coupling import REACH_REGION
 
-# xy box [m] the pulled end must end in: seen by the sensor camera (beyond x ~0.15 or y ~0.3 the
-# rope leaves its image and the tracks are lost) and within both arms' reach over the table
-# (nearer than ~0.3 m to the Panda's base, x < -0.32, its TCP lags 3-4 cm)
-PULL_REGION = ((-0.32, -0.40), (0.15, 0.28))
+PULL_REGION = REACH_REGION  # xy box [m] the pulled end must end in: in the camera's view and reach
 REACH = np.array([1.25, 1.4])  # rope lengths from the far end the pulled end ends at (uniform)
 FLOW_OVERHANG = 0.02  # m the imagined gripper closes beyond the end: straightened, the rope then
 # has no hook (held particles keep their curve; centred on the end: 2 cm hook, measured)
@@ -60,7 +58,7 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int, start: np.ndarray | None
     Implausible kinds are made from the first natural motion: ``through_table`` sinks it by 3 cm,
     ``jump`` skips ahead mid-way, ``wrong_way`` plays it backwards (rope curling up).
     """
-    from physflow.flow.candidates import CandidateMotion, skip_ahead
+    from physflow.flow.candidates import CandidateMotion
     from physflow.plan.deformable.rope_model import straightening_flow
 
     start = np.asarray(spec.goal.start_particles if start is None else start, float)
@@ -79,21 +77,30 @@ def rope_motions(spec, cfg_flow, cfg_deform, seed: int, start: np.ndarray | None
                                           overhang=FLOW_OVERHANG)
         idx = np.round(np.linspace(0, len(positions) - 1, cfg_flow.frame_count)).astype(int)
         motions.append(CandidateMotion(f"natural-{i}", True, particles=positions[idx].astype(np.float64)))
-    base = motions[0].particles
-    for kind in cfg_flow.implausible:
+    return motions + implausible_motions(motions[0].particles, cfg_flow.implausible, rng)
+
+
+def implausible_motions(base: np.ndarray, kinds, rng: np.random.Generator) -> list:
+    """``CandidateMotion`` list of the implausible ``kinds`` made from the natural rope motion
+    ``base`` (T, N, 3) [m]: ``through_table`` sinks it by 3 cm, ``jump`` skips ahead mid-way,
+    ``wrong_way`` plays it backwards."""
+    from physflow.flow.candidates import CandidateMotion, skip_ahead
+
+    out = []
+    for kind in kinds:
         if kind == "through_table":
             sink = np.linspace(0, 0.03, len(base))[:, None, None] * np.array([0, 0, 1.0])
-            motions.append(CandidateMotion(kind, False, particles=base - sink))
+            out.append(CandidateMotion(kind, False, particles=base - sink))
         elif kind == "jump":
-            motions.append(CandidateMotion(kind, False, particles=skip_ahead(base, rng)))
+            out.append(CandidateMotion(kind, False, particles=skip_ahead(base, rng)))
         else:
-            motions.append(CandidateMotion(kind, False, particles=base[::-1].copy()))
-    return motions
+            out.append(CandidateMotion(kind, False, particles=base[::-1].copy()))
+    return out
 
 
 def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=None):
     """The embedded video source of ``physflow.flow.task_video`` for this config; for the rope
-    with ``flow.rope_motion: one_end`` its motions are :func:`rope_motions`; without the
+    with ``flow.rope_motion: one_end`` its motions are :func:`one_end_motions`; without the
     ``video_goal`` oracle, a rigid task's motions go to the goal stated relative to the target
     ``perception`` (the run's ``Perception``) finds in ``view`` (its first ``RobotView``;
     ``physflow.run.goal_rules.perceived_rigid_motions``). ``truths``: the run's
@@ -121,18 +128,17 @@ def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=No
 
         if perception is None:
             raise ValueError("video_source: the perceived rope (oracle.rope_particles off) needs the perception")
-        note = {"frame": "observed", "goal": "one end pulled until the rope lies straight, from its centreline "
-                                             "estimated from three depth sensors"}
+        note = {"frame": "observed", "goal": f"{pull_goal(env)}, from its centreline estimated from three depth "
+                                             "sensors"}
 
         def motions():
-            return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed, start=rope_sensing(perception).centreline())
+            return one_end_motions(env, spec, cfg, start=rope_sensing(perception).centreline())
     else:
         truths.require("rope_particles", "the imagined rope pull")
-        note = {"frame": "observed", "goal": "one end pulled until the rope lies straight, from its true particles "
-                                             "(oracle.rope_particles)"}
+        note = {"frame": "observed", "goal": f"{pull_goal(env)}, from its true particles (oracle.rope_particles)"}
 
         def motions():
-            return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed)
+            return one_end_motions(env, spec, cfg, start=spec.goal.start_particles)
     if perception is not None and note is not None:  # (the perceived goal records its own)
         perception.conditioning = note
     labels = truths.switches["grounding"]  # only the oracle's grounding reads the renderer's labels
@@ -148,6 +154,26 @@ def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=No
         return source(motions)
     flawed = flawed_motions(source(motions).motions(), fl, cfg.seed)
     return source(lambda: flawed, hand_overlay(cfg.seed) if fl.hand else None)
+
+
+def pull_goal(env) -> str:
+    """What the rope task's one-end motions end in, for ``results.json`` ``conditioning``."""
+    shape = env.unwrapped.placed_shape
+    if shape is None:
+        return "one end pulled until the rope lies straight"
+    return f"one end laid along the stated letter {shape.name}"
+
+
+def one_end_motions(env, spec, cfg, *, start: np.ndarray) -> list:
+    """The rope task's one-hand motions from ``start`` (N, 3) [m] (``spec``: the episode's
+    ``TaskSpec``): pulled straight (:func:`rope_motions`), or laid into the shape the task
+    states (``physflow.run.rope_shape_video.shape_motions``)."""
+    shape = env.unwrapped.placed_shape
+    if shape is None:
+        return rope_motions(spec, cfg.flow, cfg.deformable, cfg.seed, start=start)
+    from physflow.run.rope_shape_video import shape_motions
+
+    return shape_motions(shape, cfg.flow, cfg.deformable, cfg.seed, start)
 
 
 def flawed_motions(motions, flaws, seed: int) -> list:

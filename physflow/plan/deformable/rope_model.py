@@ -16,7 +16,7 @@ import numpy as np
 from physflow.plan.deformable.gripper import GripperSpec
 from physflow.plan.deformable.rope_rollout import GrippedRope
 
-__all__ = ["curved_centreline", "chain_on_curve", "straightening_flow", "end_to_end_ratio", "RopeScenario", "make_scenario"]
+__all__ = ["curved_centreline", "chain_on_curve", "straightening_flow", "pulled_along", "end_to_end_ratio", "RopeScenario", "make_scenario"]
 
 
 def curved_centreline(rng: np.random.Generator, count: int, length: float, *, max_bend: float = 5.0,
@@ -91,12 +91,19 @@ def straightening_flow(builder, params, *, grasp_particle: int = 0, duration: fl
     tau = np.arange(frames + 1) / frames
     tcp = start + (0.5 - 0.5 * np.cos(np.pi * tau))[:, None] * (goal - start)
     tcp[:, 2] += lift * np.sin(np.pi * tau)
-    plant.grasp_at(start)
+    return pulled_along(plant, tcp), tcp
+
+
+def pulled_along(plant, tcp: np.ndarray) -> np.ndarray:
+    """(T, N, 3) [m] the rope of ``plant`` (a ``GrippedRope`` of one frame per step) grasped
+    at ``tcp[0]`` and drawn through the TCP positions ``tcp`` (T, 3) [m], one per frame; the
+    first entry is the rope at t = 0."""
+    plant.grasp_at(np.asarray(tcp[0], float))
     positions = [plant.observe().positions]
     for delta in np.diff(tcp, axis=0):
         plant.apply(delta)
         positions.append(plant.observe().positions)
-    return np.asarray(positions), tcp
+    return np.asarray(positions)
 
 
 @dataclass
