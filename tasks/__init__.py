@@ -1,4 +1,4 @@
-"""physflow's ManiSkill3 task envs: NovaFlow's six tasks and a scene for your own rigid object.
+"""physflow's ManiSkill3 task envs: NovaFlow's six tasks, RopeToShape and a scene for your own rigid object.
 
 Importing this package is cheap (no ManiSkill); ``import physflow.tasks.envs`` registers every
 env with ManiSkill::
@@ -7,7 +7,7 @@ env with ManiSkill::
     >>> env = gym.make("PhysflowOpenDrawer-v1", robot_uids="panda", obs_mode="rgb+depth+segmentation")
     >>> obs, _ = env.reset(seed=0); spec = env.unwrapped.task_spec()
 
-``TASK_IDS`` lists NovaFlow's six tasks, ``CUSTOM_TASK_ID`` the custom-object scene (it needs a
+``TASK_IDS`` lists NovaFlow's six tasks and RopeToShape, ``CUSTOM_TASK_ID`` the custom-object scene (it needs a
 ``custom_object``, so it runs from Python: ``physflow.run.custom.run_custom_rigid``). Each env
 accepts ``robot_uids="panda"`` or ``"spot_arm"``; see ``physflow.tasks.spec`` for the
 ``TaskSpec`` every env exposes and ``physflow.tasks.camera.read_camera`` for RGB / depth /
@@ -26,11 +26,15 @@ TASK_MODULES = {
     "PhysflowWaterPlant-v1": "water_plant",
     "PhysflowOpenDrawer-v1": "open_drawer",
     "PhysflowStraightenRope-v1": "straighten_rope",
+    "PhysflowRopeToShape-v1": "rope_to_shape",
     "PhysflowCustomRigid-v1": "custom_rigid",
 }
 CUSTOM_TASK_ID = "PhysflowCustomRigid-v1"
 TASK_IDS = tuple(t for t in TASK_MODULES if t != CUSTOM_TASK_ID)
 ROPE_TASK_ID = "PhysflowStraightenRope-v1"
+SHAPE_TASK_ID = "PhysflowRopeToShape-v1"  # the one task whose goal is a stated shape (goal.shape)
+# the tasks of StraightenRope's rope (its plants, its runner path): RopeToShape subclasses it
+ROPE_TASK_IDS = (ROPE_TASK_ID, SHAPE_TASK_ID)
 # registered id -> TaskSpec.object_kind of its env (each env class's OBJECT_KIND), known without
 # importing ManiSkill: a config is checked against it before any env is built
 TASK_OBJECT_KINDS = {
@@ -40,5 +44,6 @@ TASK_OBJECT_KINDS = {
     "PhysflowWaterPlant-v1": "rigid",
     "PhysflowOpenDrawer-v1": "articulated",
     "PhysflowStraightenRope-v1": "deformable",
+    "PhysflowRopeToShape-v1": "deformable",
     "PhysflowCustomRigid-v1": "rigid",
 }

@@ -22,7 +22,7 @@ def test_every_task_and_robot_has_a_valid_config():
     files = sorted(CONFIG_DIR.glob("*.yaml"))
     pairs = {(load_config(f).task, load_config(f).robot) for f in files}
     wanted = {(t, r) for t in TASK_IDS for r in ROBOT_UIDS}
-    assert pairs == wanted and len(files) == 12
+    assert pairs == wanted and len(files) == 2 * len(TASK_IDS)
 
 
 def test_defaults_fill_missing_sections(tmp_path):

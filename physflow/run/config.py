@@ -45,9 +45,12 @@ class GoalConfig(StrictSection):
 
     keyframes: optional ``.npy`` file of (M, 4, 4) object-to-world poses the rigid motion must
     pass through (replacing the task's own via poses); None: the task's goal and via poses.
+    shape: the letter ``PhysflowRopeToShape-v1`` lays the rope into (``U`` or ``S``,
+    ``physflow.tasks.rope_shapes.SHAPES``); refused for any other task.
     """
 
     keyframes: Optional[Path] = Field(None, strict=False)
+    shape: Literal["U", "S"] = "U"
 
 
 class FlowConfig(StrictSection):

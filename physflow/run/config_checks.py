@@ -3,8 +3,8 @@
 
 * keys the run would ignore: a ``rigid`` key of the other executor (``approach_height`` with
   ``trajopt``, ``follow_steps`` with ``ee``, ...), a ``rigid`` section for the rope, a
-  ``deformable`` one for a rigid task, ``goal.keyframes`` for the rope, ``flow.file`` without
-  ``flow.source: file``;
+  ``deformable`` one for a rigid task, ``goal.keyframes`` for the rope, ``goal.shape`` for a
+  task other than RopeToShape, ``flow.file`` without ``flow.source: file``;
 * the files a config names, read now rather than after the env's 30-45 s setup: ``flow.file``
   must be a readable ``ObjectFlow`` of the task's kind, ``goal.keyframes`` a ``.npy`` of rigid
   transforms.
@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from physflow.tasks import TASK_OBJECT_KINDS
+from physflow.tasks import SHAPE_TASK_ID, TASK_OBJECT_KINDS
 
 __all__ = ["rigid_key_condition", "inapplicable_keys", "flow_file_problems", "keyframes_problems"]
 
@@ -65,6 +65,8 @@ def inapplicable_keys(cfg) -> list[str]:
             if need is not None:
                 found.append(f"rigid.{k}: applies only with rigid.{need} (this config: executor {r.executor}, "
                              f"release_at_end {str(r.release_at_end).lower()}); remove it")
+    if "shape" in cfg.goal.model_fields_set and cfg.task != SHAPE_TASK_ID:
+        found.append(f"goal.shape: read only by {SHAPE_TASK_ID} (this config: {cfg.task}); remove it")
     if "file" in cfg.flow.model_fields_set and cfg.flow.source != "file":
         found.append(f"flow.file: read only with flow.source: file (this config: {cfg.flow.source})")
     return found

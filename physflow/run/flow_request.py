@@ -4,7 +4,8 @@ Built from the run's first ``RobotView`` and its ``Perception``: the object's po
 its grounded mask, the calibration's reference is the observed depth without the robot's own
 pixels. The target region (where the selector wants the object to end up) is the observed
 object moved to the goal the task states relative to its perceived target
-(``physflow.run.goal_rules``), for the rope its perceived shape straightened; with the
+(``physflow.run.goal_rules``), for the rope its perceived shape straightened (RopeToShape: the
+shape the task states, ``RopeToShapeEnv.placed_shape``); with the
 ``selector_goal`` oracle, moved to the true goal (rigid: goal pose; drawer: goal opening) or
 the rope's goal particles.
 """
@@ -32,9 +33,11 @@ def perceived_target(view, perception, points: np.ndarray):
     k = perception.object_cluster(view)
     if k is None:
         raise FlowFormatError(f"no cluster above the table to be the {perception.object_name}")
-    if perception.object_kind == "deformable":  # the rope's goal is its own shape straightened
-        return TargetRegion(perceived_rope_goal(parsed.clusters[k], perception.descriptions()[0], parsed.plane.z),
-                            radius=0.02)
+    if perception.object_kind == "deformable":  # the shape the task states, or the rope's own straightened
+        shape = perception.u.placed_shape
+        goal = (perceived_rope_goal(parsed.clusters[k], perception.descriptions()[0], parsed.plane.z)
+                if shape is None else shape.curve(perception.u.rope_config.count))
+        return TargetRegion(goal, radius=0.02)
     start = perceived_pose(parsed.clusters[k], parsed.plane.z)
     move = perception.goal_plan(view, start).goal @ np.linalg.inv(start)
     return TargetRegion(points @ move[:3, :3].T + move[:3, 3], radius=0.02)

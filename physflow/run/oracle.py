@@ -94,9 +94,9 @@ def _perceived_paths() -> dict:
     replacement for it (or never reads it)."""
     from physflow.run.goal_rules import RULES
     from physflow.run.targets import TASK_OBJECTS
-    from physflow.tasks import ROPE_TASK_ID
+    from physflow.tasks import ROPE_TASK_IDS
 
-    RIGID = (set(TASK_OBJECTS) - {ROPE_TASK_ID}) | {"PhysflowCustomRigid-v1"}
+    RIGID = (set(TASK_OBJECTS) - set(ROPE_TASK_IDS)) | {"PhysflowCustomRigid-v1"}
 
     drawer = "PhysflowOpenDrawer-v1"
     return {
@@ -104,7 +104,7 @@ def _perceived_paths() -> dict:
         "table_height": lambda cfg: True,  # the observed plane (of the run's first view)
         "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
         # the volumetric plant's state from three depth sensors (physflow.run.rope_sensing)
-        "rope_particles": lambda cfg: cfg.task != ROPE_TASK_ID or cfg.deformable.plant == "volumetric",
+        "rope_particles": lambda cfg: cfg.task not in ROPE_TASK_IDS or cfg.deformable.plant == "volumetric",
         "object_at_rest": lambda cfg: True,  # the released object is given the whole settle time
         "robot_hidden": lambda cfg: True,  # the robot in view, its pixels from its kinematics
         "video_robot_hidden": lambda cfg: True,  # the video shows the robot standing still (tracks suffer)
@@ -112,10 +112,10 @@ def _perceived_paths() -> dict:
         "video_depth": lambda cfg: True,  # MonocularDepthModel (flow.calibration: affine removes its errors)
         # the rope's one-end pulls start from its particles (rope_particles: true or perceived), to no goal
         "video_goal": lambda cfg: cfg.task in RULES or (cfg.task in RIGID and cfg.goal.keyframes is not None)
-        or (cfg.task == ROPE_TASK_ID and cfg.flow.rope_motion == "one_end"),
+        or (cfg.task in ROPE_TASK_IDS and cfg.flow.rope_motion == "one_end"),
         # the goal relative to the perceived target; the rope's: its perceived shape straightened
-        "selector_goal": lambda cfg: cfg.task in RULES or cfg.task == ROPE_TASK_ID,
-        "obstacles": lambda cfg: cfg.task in TASK_OBJECTS or cfg.task == ROPE_TASK_ID,  # observed clusters
+        "selector_goal": lambda cfg: cfg.task in RULES or cfg.task in ROPE_TASK_IDS,
+        "obstacles": lambda cfg: cfg.task in TASK_OBJECTS or cfg.task in ROPE_TASK_IDS,  # observed clusters
     }
 
 

@@ -50,14 +50,17 @@ def make_env(cfg, **env_kwargs):
 
     import physflow.tasks.envs  # noqa: F401  (registers the envs)
     from physflow.run.rigid import control_mode_for
-    from physflow.tasks import ROPE_TASK_ID
+    from physflow.tasks import ROPE_TASK_IDS, SHAPE_TASK_ID
 
     w, h = cfg.camera.width, cfg.camera.height
     if cfg.scene_variation:
         env_kwargs = dict(env_kwargs, scene_variation=True)
-    mode = "pd_ee_delta_pose" if cfg.task == ROPE_TASK_ID else control_mode_for(cfg)
-    if cfg.task == ROPE_TASK_ID:
+    rope = cfg.task in ROPE_TASK_IDS
+    mode = "pd_ee_delta_pose" if rope else control_mode_for(cfg)
+    if rope:
         env_kwargs = dict(env_kwargs, rope_plant=cfg.deformable.plant)
+    if cfg.task == SHAPE_TASK_ID:
+        env_kwargs = dict(env_kwargs, shape=cfg.goal.shape)
     return gym.make(cfg.task, **env_kwargs, robot_uids=cfg.robot, obs_mode="rgb+depth+segmentation",
                     reward_mode="none", control_mode=mode, render_mode="rgb_array",
                     sensor_configs=dict(width=w, height=h),

@@ -46,6 +46,7 @@ TASK_OBJECTS = {
                                                      MUG["height"]), (0.85, 0.35, 0.2)),
                            ObjectDescription("rack", (0.2, 0.14, 0.02 + RACK["post_height"]), (0.45, 0.32, 0.2))),
     "PhysflowStraightenRope-v1": (_rope(), None),
+    "PhysflowRopeToShape-v1": (_rope(), None),
 }
 
 
