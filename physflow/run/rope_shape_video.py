@@ -5,8 +5,8 @@ rope's start, its far end drawn along the stated shape's laying path
 (``physflow.tasks.rope_shapes.PlacedShape.leader``: a swing round to each next leg's line and
 a pull back along it, the fold rolling while friction holds the rest) by one gripper
 (``physflow.plan.deformable.rope_model.pulled_along``): a motion one gripper can reproduce,
-which ends near the stated shape (on the planning chain, mean distance to the curve 11 mm for
-the U, 21 mm for the S). Natural variations: how high the end is carried. The goal is the
+which ends near the stated shape (on the planning chain over 6 placements, mean distance to
+the curve 12-15 mm for the U, 19-27 mm for the S: its folds are tighter than the letter's). Natural variations: how high the end is carried. The goal is the
 shape the task states (``RopeToShapeEnv.placed_shape``), not simulator state; the start is
 the rope's particles or its perceived centreline, as StraightenRope's pulls.
 """
