@@ -220,17 +220,20 @@ seed: 1
 goal: {shape: U}
 camera: {width: 160, height: 120}
 flow: {candidates: 1, frame_count: 13, fps: 6.0, track_grid: 12}
-deformable: {num_samples: 6, iterations: 1, horizon: 2, max_steps: 5, extra_steps: 0}
+deformable: {num_samples: 6, iterations: 1, horizon: 2, max_steps: 5, extra_steps: 0PLANT}
 execution: {video: false}
 """
+# the volumetric plant seen by three depth sensors: the laying starts from the estimated centreline
+PERCEIVED = (", plant: volumetric}\noracle: {rope_particles: false", "from its centreline estimated from three depth")
 
 
 @pytest.mark.slow
-def test_a_short_run_records_the_curve_distance(tmp_path):
+@pytest.mark.parametrize("plant, start", [("", "from its true particles"), PERCEIVED], ids=["chain", "perceived"])
+def test_a_short_run_records_the_curve_distance(tmp_path, plant, start):
     from physflow.cli import main
 
     cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(TINY_SHAPE)
+    cfg.write_text(TINY_SHAPE.replace("PLANT", plant))
     out = tmp_path / "run"
     assert main(["run", str(cfg), "--out", str(out), "--no-progress"]) == 0
     results = json.loads((out / "results.json").read_text())
@@ -238,6 +241,7 @@ def test_a_short_run_records_the_curve_distance(tmp_path):
     m = results["metrics"]
     assert 0 <= m["mean_curve_distance"] <= m["max_curve_distance"]
     assert results["success"] == (m["mean_curve_distance"] <= 0.02)
-    assert results["conditioning"]["goal"].startswith("one end laid along the stated letter U")
-    assert "video_goal" not in results["privileged"] and "rope_particles" in results["privileged"]
+    assert results["conditioning"]["goal"].startswith(f"one end laid along the stated letter U, {start}")
+    assert "video_goal" not in results["privileged"]
+    assert ("rope_particles" in results["privileged"]) == (plant == "")
     assert results["execution"]["mpc_steps"] >= 1
