@@ -177,13 +177,15 @@ class HiddenRope:
     def particle_mass(self) -> float:
         return self.values["particle_mass"]
 
-    def builder(self, positions: np.ndarray | None = None):
-        """A ``SpringMassBuilder`` of the rope (rest lengths from ``points``), particles at ``positions``."""
+    def builder(self, positions: np.ndarray | None = None, rest: np.ndarray | None = None):
+        """A ``SpringMassBuilder`` of the rope, particles at ``positions`` (default ``points``),
+        the springs' rest lengths from the particle positions ``rest`` (N,3) (default ``points``)."""
         from physflow.sim import SpringMassBuilder
 
         b = SpringMassBuilder()
         b.add_particles(self.points if positions is None else positions, mass=self.particle_mass)
-        rest = np.linalg.norm(self.points[self.springs[:, 1]] - self.points[self.springs[:, 0]], axis=1)
+        at_rest = self.points if rest is None else np.asarray(rest, dtype=np.float64)
+        rest = np.linalg.norm(at_rest[self.springs[:, 1]] - at_rest[self.springs[:, 0]], axis=1)
         for (i, j), y, r in zip(self.springs, self.stiffness, rest):
             b.add_spring(int(i), int(j), stiffness=float(y), rest_length=float(r))
         return b

@@ -54,7 +54,7 @@ def test_first_look_finds_the_resting_rope(env):
 def test_estimate_follows_a_grasp_and_lift_without_reading_the_plant(env, monkeypatch):
     """Grasp an end, three MPC steps lifting it 1 cm and dragging it 2.2 cm each, every step
     estimated from the clouds through a twin with PhysTwin's defaults. Measured (seed 1):
-    point-wise mean 2.6-3.5 mm, max <= 6.9 mm; off the true curve <= 1.9 mm mean."""
+    point-wise mean 2.9-3.6 mm, max <= 6.9 mm; off the true curve <= 2.1 mm mean."""
     u = env.unwrapped
     env.reset(seed=1)
     rope = PerceivedRope(u, table_height=0.0, seed=1)
@@ -96,8 +96,8 @@ def test_oracle_rope_particles_is_replaced_only_for_the_volumetric_plant():
 def test_estimate_follows_a_pull_with_an_adopted_high_friction_twin(env, monkeypatch):
     """A twin told the table grips three times harder (friction 0.9, ``adopt``) tracks the end
     drawn 6 cm out along the rope and lifted 3 cm: registration strain relaxed every step
-    (without it: 100+ mm off within 0.4 s). Measured (seed 2, plant and twin yielding in
-    bending): mean 2.6-11.2 mm a frame, max 34 mm (an elastic twin: 2.2-15.3, 34 mm)."""
+    (without it: 100+ mm off within 0.4 s). Measured (seed 2, the plant yielding in bending, the
+    twin elastic): mean 2.2-15.3 mm a frame, max 34 mm."""
     from physflow.run.rope_probe import run_probe
 
     u = env.unwrapped

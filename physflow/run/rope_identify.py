@@ -62,11 +62,11 @@ def _space():
 
 
 def _builder(twin, start: np.ndarray, grip: np.ndarray, grasp_radius: float):
-    """The twin at ``start`` (N,3) [m] with the gripper's 8 controller points at ``grip`` (4,4),
+    """The twin at rest at ``start`` (N,3) [m] with the gripper's 8 controller points at ``grip`` (4,4),
     attached to the particles within ``grasp_radius`` (as ``RopeCoupling.grasp``)."""
     from physflow.tasks.rope_coupling import cube_offsets
 
-    b = twin.builder(positions=start)
+    b = twin.builder(positions=start, rest=start)  # at rest where the probe began (the rope yields)
     for point in cube_offsets() @ grip[:3, :3].T + grip[:3, 3]:
         c = b.add_controller(point)
         if (np.linalg.norm(start - point, axis=1) <= grasp_radius).any():  # a point the grasp reached

@@ -31,11 +31,9 @@ __all__ = ["TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "even_weights", 
 
 # PhysTwin's configs/real.yaml defaults (spring Y, dashpot, drag, ground friction and
 # elasticity, object radius and neighbours) and its unit particle mass: the twin before
-# identification; it yields in bending as a rope does (``volumetric_rope.yielded_rest_lengths``:
-# PhysTwin's elastic springs would hold every estimate to the first look's curve) at a middle yield
+# identification (elastic, as PhysTwin's; rebuilt at rest at each look, where the rope has yielded)
 TWIN_VALUES = dict(spring_Y=3e4, spring_spread=0.0, dashpot_damping=100.0, drag_damping=3.0, ground_friction=0.3,
-                   ground_elasticity=0.5, particle_mass=1.0, spring_radius=0.02, max_neighbours=30,
-                   yield_strain=0.0017, plastic_time=0.055)
+                   ground_elasticity=0.5, particle_mass=1.0, spring_radius=0.02, max_neighbours=30)
 GRIPPER_RADIUS = 0.03  # m: the occluder the sensors' view loses around the pinch point
 CELL = 0.01  # m: the table-plane cells of the first look's centreline
 # m: the twin's lattice pitch. Coarser than the plant's 4 mm: 205 particles and 1.7k springs
@@ -178,8 +176,13 @@ class PerceivedRope:
         return _exact_length(seen, self.geometry.length)
 
     def look_again(self) -> None:
-        """Re-estimate the rope at rest, gripper open and away (after a probe): the twin's
-        particles laid on a first look's centreline (its rest shape kept), registered to the clouds."""
+        """Re-estimate the rope at rest, gripper open and away (after a probe): the twin rebuilt
+        at rest on a first look's centreline (the rope keeps the shape a probe left: it yields),
+        its values and ends kept, registered to the clouds."""
+        from physflow.plan.deformable.state_estimate import CloudStateEstimator
+        from physflow.tasks.rope_coupling import RopeCoupling
+        from physflow.tasks.volumetric_rope import build_hidden_rope
+
         if self.sim.grasped:
             raise RuntimeError("PerceivedRope.look_again: the twin still holds the rope; release it first")
         self.update(False)
@@ -187,7 +190,12 @@ class PerceivedRope:
         line, before = self._look(clouds), self.centreline()
         if np.linalg.norm(line[::-1] - before, axis=1).mean() < np.linalg.norm(line - before, axis=1).mean():
             line = line[::-1]  # keep each end the twin's end
-        x, _, self.residual = self.estimator.register(self.twin.placed_on(line), clouds, self.eyes)
+        self.twin = build_hidden_rope(self.twin.values, centreline=line, geometry=self.geometry,
+                                      ground_height=self.twin.params.ground_height)
+        self.sim = RopeCoupling(self.env.rope_config, hidden=self.twin)
+        self.sim.reset(self.twin.points, self.env.grip_matrix())
+        self.estimator = CloudStateEstimator(self.twin.points, self.twin.springs, frame_dt=1.0, settings=self.settings)
+        x, _, self.residual = self.estimator.register(self.twin.points, clouds, self.eyes)
         self.positions, self.velocities, self.last_clouds = x, np.zeros_like(x), clouds
         self.sim.state.set_positions(x)
         self.sim.state.set_velocities(self.velocities)
