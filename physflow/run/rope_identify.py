@@ -153,7 +153,7 @@ def _probe_twice(plant, perceived, waypoints, end, witness):
         record = run_probe(plant, perceived, waypoints, end=end, witness=witness)
     except ProbeMissed:
         plant.release()
-        perceived.look_again()
+        perceived.look_again(fresh=True)
         record = run_probe(plant, perceived, waypoints, end=end, witness=witness)
     perceived.look_again()
     return record
@@ -181,7 +181,7 @@ def identify_on_probes(plant, perceived, *, seed: int = 0, witness=None) -> dict
         held = _probe_twice(plant, perceived, HELDOUT_PROBE, train.end, witness)
     except (ProbeMissed, SimulationDivergedError) as err:  # no probe, no fit: the default twin stays
         plant.release()
-        perceived.look_again()
+        perceived.look_again(fresh=True)
         return {"failed": str(err), "default": default, "adopted": "default", "adopted_values": dict(default),
                 "probe_seconds": time.perf_counter() - t0}
     radius = plant.u.rope_config.grasp_radius

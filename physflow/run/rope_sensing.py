@@ -175,17 +175,20 @@ class PerceivedRope:
         seen[:, 2] = self.height
         return _exact_length(seen, self.geometry.length)
 
-    def look_again(self) -> None:
+    def look_again(self, *, fresh: bool = False) -> None:
         """Re-estimate the rope at rest, gripper open and away (after a probe): the twin rebuilt
         at rest on a first look's centreline (the rope keeps the shape a probe left: it yields),
-        its values and ends kept, registered to the clouds."""
+        its values and ends kept, registered to the clouds. fresh: the twin's last state is not
+        to be stepped on (it diverged, or still holds what the robot let go): only the clouds count."""
         from physflow.plan.deformable.state_estimate import CloudStateEstimator
         from physflow.tasks.rope_coupling import RopeCoupling
         from physflow.tasks.volumetric_rope import build_hidden_rope
 
-        if self.sim.grasped:
-            raise RuntimeError("PerceivedRope.look_again: the twin still holds the rope; release it first")
-        self.update(False)
+        if not fresh:
+            if self.sim.grasped:
+                raise RuntimeError("PerceivedRope.look_again: the twin still holds the rope; release it first")
+            self.update(False)
+        self._step = self._clock()
         clouds = self._clouds(self.env.grip_matrix())
         line, before = self._look(clouds), self.centreline()
         if np.linalg.norm(line[::-1] - before, axis=1).mean() < np.linalg.norm(line - before, axis=1).mean():
