@@ -3,8 +3,6 @@
 runs, and a rerun finishes the evaluation with no trial lost or counted twice."""
 
 import json
-import os
-import signal
 import time
 
 import pytest
@@ -76,8 +74,9 @@ def test_interrupted_ray_evaluation_resumes_without_loss_or_duplicates(local_ray
 
     def ctrl_c_after_two(self, entry, describe):
         real_finished(self, entry, describe)
-        if self.done == 2:  # Ctrl-C while the driver collects results, two trials still running
-            os.kill(os.getpid(), signal.SIGINT)
+        if self.done == 2:  # Ctrl-C while the driver collects results, two trials still running:
+            raise KeyboardInterrupt  # what SIGINT raises in the main thread (a sent SIGINT once raised
+            # nothing here on a loaded machine)
 
     monkeypatch.setattr(progress_module.EvalProgress, "finished", ctrl_c_after_two)
     started = time.perf_counter()
