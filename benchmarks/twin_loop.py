@@ -52,13 +52,9 @@ def _estimate_error(plant, rope, end: int) -> dict:
         record = run_probe(plant, rope, CHECK_PROBE, end=end, witness=u.rope_positions)
     except RuntimeError as err:  # the twin holds nothing where the gripper closed: the estimate is off
         return {"failed": str(err)}
-    from physflow.run.rope_sensing import even_weights
+    from physflow.run.rope_identify import centreline_distances
 
-    est = np.stack([even_weights(rope.weights, x) @ x for x in record.estimates])
-    truth = record.truth
-    if np.linalg.norm(est[0] - truth[0, ::-1], axis=1).mean() < np.linalg.norm(est[0] - truth[0], axis=1).mean():
-        truth = truth[:, ::-1]
-    d = np.linalg.norm(est - truth, axis=2)
+    d = centreline_distances(record.estimates, rope.weights, record.truth)
     return {"mean_mm": float(1e3 * d.mean()), "max_mm": float(1e3 * d.max()),
             "final_mean_mm": float(1e3 * d[-1].mean())}
 

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["SEARCH", "IDENTIFIED", "TwinFit", "identify_twin", "predict", "per_unit_mass", "prediction_error",
-           "identify_on_probes"]
+__all__ = ["SEARCH", "IDENTIFIED", "TwinFit", "identify_twin", "predict", "per_unit_mass", "centreline_distances",
+           "prediction_error", "identify_on_probes"]
 
 # what stage 1 searches: (name, low, high, log) inside PhysTwin's CMA-ES bounds, wide enough for
 # RANGES' draws per unit mass (tasks.volumetric_rope: Y/m 1.5e3-7.1e4, friction 0.2-1.2)
@@ -64,10 +64,8 @@ def _space():
 def _builder(twin, start: np.ndarray, grip: np.ndarray, grasp_radius: float):
     """The twin at rest at ``start`` (N,3) [m] with the gripper's 8 controller points at ``grip`` (4,4),
     attached to the particles within ``grasp_radius`` (as ``RopeCoupling.grasp``)."""
-    from physflow.tasks.rope_coupling import cube_offsets
-
     b = twin.builder(positions=start, rest=start)  # at rest where the probe began (the rope yields)
-    for point in cube_offsets() @ grip[:3, :3].T + grip[:3, 3]:
+    for point in _controller_path(grip[None])[0]:
         c = b.add_controller(point)
         if (np.linalg.norm(start - point, axis=1) <= grasp_radius).any():  # a point the grasp reached
             b.attach_controller(c, radius=grasp_radius, max_neighbours=16)
@@ -123,20 +121,24 @@ def predict(twin, record, values: dict, *, grasp_radius: float, dt: float = 5e-5
     return simulate_path(model, _controller_path(record.grips))
 
 
-def prediction_error(predicted: np.ndarray, weights: np.ndarray, truth: np.ndarray, fps: float,
-                     horizons=(1.0, 3.0)) -> dict:
-    """{"1s": (mean, max), ...} [mm]: the distance between a twin's prediction (T, N, 3), reduced
-    to evenly spaced centreline points by ``weights`` (C, N; ``rope_sensing.even_weights``),
-    and the plant's true centreline (T, C, 3) (run
-    reversed where frame 0 says the two run opposite ways), over the frames within each horizon
-    [s] (frame 0 excluded)."""
+def centreline_distances(particles: np.ndarray, weights: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(T, C) [m]: each frame's twin particles (T, N, 3) reduced to evenly spaced centreline
+    points by ``weights`` (C, N; ``rope_sensing.even_weights``), against the plant's true
+    centreline (T, C, 3), run reversed where frame 0 says the two run opposite ways."""
     from physflow.run.rope_sensing import even_weights
 
-    a = np.stack([even_weights(weights, x) @ x for x in predicted])
+    a = np.stack([even_weights(weights, x) @ x for x in particles])
     b = np.asarray(truth, dtype=np.float64)
     if np.linalg.norm(a[0] - b[0, ::-1], axis=1).mean() < np.linalg.norm(a[0] - b[0], axis=1).mean():
         b = b[:, ::-1]
-    d = np.linalg.norm(a - b, axis=2)
+    return np.linalg.norm(a - b, axis=2)
+
+
+def prediction_error(predicted: np.ndarray, weights: np.ndarray, truth: np.ndarray, fps: float,
+                     horizons=(1.0, 3.0)) -> dict:
+    """{"1s": (mean, max), ...} [mm]: ``centreline_distances`` of a twin's prediction (T, N, 3)
+    over the frames within each horizon [s] (frame 0 excluded)."""
+    d = centreline_distances(predicted, weights, truth)
     out = {}
     for h in horizons:
         last = min(len(d) - 1, int(round(h * fps)))
