@@ -100,3 +100,46 @@ def test_plant_key_is_validated_and_refused_where_it_does_not_apply():
         validate_config({**rope, "deformable": {"plant": "cloth"}})
     with pytest.raises(ConfigError, match="deformable.plant: the PhysflowPlaceCup-v1 task runs the rigid executor"):
         validate_config({"task": "PhysflowPlaceCup-v1", "deformable": {"plant": "volumetric"}})
+
+
+def test_held_end_angle_is_the_turn_that_points_the_held_segment_at_the_far_end():
+    from physflow.run.plants import held_end_angle
+
+    # a hook: the first 3 cm run along +y, then the rope runs along +x to x = 0.3 m
+    hook = np.c_[np.zeros(4), np.linspace(0.03, 0.0, 4), np.zeros(4)]
+    body = np.c_[np.linspace(0.01, 0.3, 30), np.zeros(30), np.zeros(30)]
+    points = np.vstack([hook, body])
+    far = points[-1, :2] - points[0, :2]
+    expected = np.arctan2(far[1], far[0]) - (-np.pi / 2)  # the held segment points along -y
+    assert held_end_angle(points, 0.03) == pytest.approx(expected, abs=1e-9)
+    assert held_end_angle(points[:, [1, 0, 2]], 0.03) == pytest.approx(-expected, abs=1e-9)  # mirrored: turns back
+    straight = np.c_[np.linspace(0, 0.3, 31), np.zeros(31), np.zeros(31)]
+    assert held_end_angle(straight, 0.03) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_far_end_pull_needs_the_release():
+    rope = {"task": "PhysflowStraightenRope-v1"}
+    assert validate_config({**rope, "deformable": {"taut_pull_ends": 2}}).deformable.taut_pull_ends == 2
+    with pytest.raises(ConfigError, match="deformable.taut_pull_ends: 2 .* deformable.release_at_end: true"):
+        validate_config({**rope, "deformable": {"taut_pull_ends": 2, "release_at_end": False}})
+    with pytest.raises(ConfigError, match="deformable.taut_pull_ends"):
+        validate_config({**rope, "deformable": {"taut_pull_ends": 3}})
+
+
+@pytest.mark.slow
+def test_the_taut_pull_turns_the_held_end_toward_the_far_end(env):
+    """The held particles keep the shape they were grasped in: a pull alone leaves the held end
+    pointing off the line to the far end, the gripper's turn (``align``) points it along."""
+    from physflow.run.plants import ManiSkillRopePlant, held_end_angle
+
+    u = env.unwrapped
+    after = {}
+    for align in (0.0, 1.2):
+        env.reset(seed=6)  # a curled end: 106 deg between the held end and the line to the far end
+        plant = ManiSkillRopePlant(env)
+        plant.grasp_at(u.rope_positions()[0])
+        for _ in range(6):
+            plant.apply(np.array([0.0, 0.0, 0.006]))
+        plant.pull_taut(0.05, align=align)
+        after[align] = abs(np.degrees(held_end_angle(u.rope_positions(), 0.03)))
+    assert after[0.0] > 75 and after[1.2] < after[0.0] - 20  # measured: 87 and 59 deg

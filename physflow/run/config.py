@@ -182,6 +182,10 @@ class DeformableConfig(StrictSection):
     control step. model_stiffness [N], model_dt [s]: the planning model's springs and substep
     (coarser than the env's rope: the MPC only needs its shape response). extra_steps: MPC
     steps after the flow ends. lift_clearance [m]: TCP height above the rope when grasping.
+    align_held_end [rad]: the largest turn of the gripper about the vertical in the task's final
+    taut pull, pointing the held end (held in the shape it was grasped in) along the rope (0: no turn).
+    taut_pull_ends: 2: after the release, the other end is grasped and drawn out too (with
+    ``release_at_end``; the end the pull never held keeps its start curl).
     twin: the perceived rope's twin (the volumetric plant without ``oracle.rope_particles``):
     ``default`` (PhysTwin's default parameters) or ``identified`` (two probes before the task,
     stiffness and ground friction fitted to the sensors' clouds of the first,
@@ -209,6 +213,8 @@ class DeformableConfig(StrictSection):
     extra_steps: int = Field(_MPC.extra_steps, ge=0, le=100)
     max_steps: int = Field(40, ge=1, le=1000)
     release_at_end: bool = True
+    align_held_end: float = Field(0.0, ge=0, le=1.5)
+    taut_pull_ends: int = Field(1, ge=1, le=2)
     plant: Literal["chain", "volumetric", "physx_chain"] = "chain"
 
 

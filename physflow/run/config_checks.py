@@ -56,6 +56,9 @@ def inapplicable_keys(cfg) -> list[str]:
             found.append(f"deformable.twin: identified: the twin of the perceived rope exists only with "
                          f"deformable.plant: volumetric and oracle.rope_particles: false (this config: plant "
                          f"{d.plant}, rope_particles {str(truth).lower()})")
+        if d.taut_pull_ends == 2 and not d.release_at_end:
+            found.append("deformable.taut_pull_ends: 2 re-grasps the other end after the release; it needs "
+                         "deformable.release_at_end: true (this config: false)")
     else:
         found += [f"deformable.{k}: the {cfg.task} task runs the rigid executor; remove the deformable section"
                   for k in sorted(cfg.deformable.model_fields_set)]

@@ -225,24 +225,37 @@ class ManiSkillRopePlant:
             self.driver.step_toward(start + (k / self.env_steps) * action[:3], self.rotation)
         self.tcp_error.append(float(np.linalg.norm(self.grip_point() - self.target)))
 
-    def pull_taut(self, distance: float, *, speed: float = 0.01, low=None, high=None) -> float:
+    def pull_taut(self, distance: float, *, speed: float = 0.01, low=None, high=None,
+                  align: float = 0.0, held_span: float = 0.03) -> float:
         """Draw the held end ``distance`` m further away from the far end (horizontally, at
         ``speed`` m per control step), clipped to the box ``low``/``high`` (3,) [m]; returns
         the distance commanded. A taut rope sliding along itself straightens: kinetic friction
         opposes the (tangential) motion, leaving the tension's sideways pull on a bow unopposed.
+
+        align: the largest turn [rad] about the vertical the gripper may make meanwhile to point
+        the held end's first ``held_span`` m at the far end (0: no turn). The held particles keep
+        the shape they were grasped in, so the held end stays hooked off the line the pull draws
+        the rest onto; no pull can reach it (``held_end_angle``).
         """
         pts = self._rope_points()
         grip = self.grip_point()
-        far = pts[-1] if np.linalg.norm(pts[0] - grip) < np.linalg.norm(pts[-1] - grip) else pts[0]
+        near0 = np.linalg.norm(pts[0] - grip) < np.linalg.norm(pts[-1] - grip)
+        far = pts[-1] if near0 else pts[0]
         away = np.r_[grip[:2] - far[:2], 0.0]
         if np.linalg.norm(away) < 1e-6 or distance <= 0:
             return 0.0
         goal = grip + distance * away / np.linalg.norm(away)
         if low is not None:
             goal = np.clip(goal, low, high)
+        rotation = self.rotation
+        if align > 0:
+            turn = float(np.clip(held_end_angle(pts if near0 else pts[::-1], held_span), -align, align))
+            rotation = Rotation.from_rotvec([0.0, 0.0, turn]).as_matrix() @ self.rotation
         fast, self.driver.max_step = self.driver.max_step, float(speed)
         try:
-            steps = int(np.ceil(np.linalg.norm(goal - grip) / speed)) + 5
+            steps = int(np.ceil(max(np.linalg.norm(goal - grip) / speed, abs(np.arccos(
+                np.clip((np.trace(rotation @ self.rotation.T) - 1) / 2, -1, 1))) / 0.05))) + 5
+            self.rotation = rotation
             self.driver.move(self._tcp_for_grip(goal), self.rotation, steps=steps, tol=0.004)
         finally:
             self.driver.max_step = fast
@@ -264,3 +277,14 @@ class ManiSkillRopePlant:
         self.driver.set_gripper(False, steps=6)
         up = self.driver.tcp()[:3, 3] + [0, 0, 0.08]
         self.driver.move(up, self.rotation, steps=15)
+
+
+def held_end_angle(points: np.ndarray, span: float) -> float:
+    """The signed turn [rad] about +z that points the first ``span`` m of the centreline
+    ``points`` (N,3) [m] (point 0 the held end) along the line from point 0 to the far end:
+    the held segment's direction is from point 0 to the point ``span`` along the rope."""
+    p = np.asarray(points, float)[:, :2]
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+    k = int(np.clip(np.searchsorted(arc, span), 1, len(p) - 1))
+    held, line = p[k] - p[0], p[-1] - p[0]
+    return float(np.arctan2(held[0] * line[1] - held[1] * line[0], held @ line))

@@ -14,6 +14,7 @@ from physflow.robots import CONTROL_DT
 
 MAX_STEP_Z = 0.02  # m per MPC step: the imagined pulls rise at most 5 cm in 2.5 s
 LIFT_MARGIN = 0.02  # m the TCP may rise above the flow's highest point
+FAR_END_PULL = 0.02  # m the far end is drawn out after the re-grasp (the rope is already taut)
 GRIP_FLOOR = 0.017  # m: the pinch point stays 5 mm above its grasp height, the held particles off the table
 
 
@@ -115,11 +116,20 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     log = executor.run(plant, steps=min(executor.total_steps, d.max_steps), grasp_particle=end, progress=progress)
     if log.particles_held == 0:
         return log, plant
+    box = dict(low=np.asarray(mpc.workspace_low), high=np.asarray(mpc.workspace_high), align=d.align_held_end)
     if u.TAUT_PULL > 0:  # the task's (StraightenRope: the dragged rope's bow pulled out)
-        plant.pull_taut(u.TAUT_PULL, low=np.asarray(mpc.workspace_low), high=np.asarray(mpc.workspace_high))
+        plant.pull_taut(u.TAUT_PULL, **box)
     if d.release_at_end:
         plant.set_down()  # a held end dropped from the air lands off the line
         plant.release()
+        if u.TAUT_PULL > 0 and d.taut_pull_ends == 2:
+            # the free end keeps the curl it started with (no tension reaches it): hold it and pull
+            points, grip = plant.observe().positions, plant.grip_point()
+            far = points[0] if np.linalg.norm(points[0] - grip) > np.linalg.norm(points[-1] - grip) else points[-1]
+            if plant.grasp_at(far) > 0:
+                plant.pull_taut(FAR_END_PULL, **box)
+            plant.set_down()
+            plant.release()
     return log, plant
 
 
