@@ -4,10 +4,8 @@ The default rope is a chain of ``count`` particles (mass 1, PhysTwin's conventio
 springs between neighbours only, so it has no shape memory: any curve with the rest spacing is
 at rest. Given a ``HiddenRope`` (``physflow.tasks.volumetric_rope``) the coupling simulates that
 volumetric rope instead, with its own springs (and their plastic yield), masses, damping and
-friction. The gripper is PhysTwin-MPC's: 8 controller points on a +-1 cm cube around the TCP,
-following the TCP pose. ``grasp()`` attaches each point to the particles within
-``grasp_radius`` (controller springs), ``release()`` removes them. The ground plane (the table
-top) is at ``ground_height``; the rope does not push back on the robot or collide with objects.
+friction. The gripper, grasp and release are ``gripper_coupling.GripperCoupling``'s; the ground
+plane (the table top) is at ``ground_height``.
 Units: m, s; poses are 4x4 world transforms.
 """
 
@@ -17,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .gripper_coupling import GripperCoupling
 from .volumetric_rope import spring_slices, yielded_rest_lengths
 
-CUBE = 0.01  # half edge of the controller cube [m]
 YIELD_BOUNDS = (0.6, 1.4)  # a yielding spring's rest length within these factors of its built one
 # the rope's colour bands, RGB in [0, 1] (the task env draws them striped, its ends dark): what a
 # user says of its look
@@ -62,12 +60,6 @@ class RopeConfig:
         return self.length / (self.count - 1)
 
 
-def cube_offsets() -> np.ndarray:
-    """(8,3) controller offsets in the TCP frame [m]."""
-    s = np.array([-CUBE, CUBE])
-    return np.stack(np.meshgrid(s, s, s, indexing="ij"), -1).reshape(-1, 3)
-
-
 def curve_points(rng: np.random.Generator, cfg: RopeConfig, centre, max_end_ratio: float = 0.75) -> np.ndarray:
     """A random planar curve of ``cfg.count`` points with arc spacing ``cfg.spacing`` (C or S shape).
 
@@ -97,17 +89,15 @@ def straightness(points: np.ndarray) -> tuple[float, float]:
     return float(d), float(dev.max())
 
 
-class RopeCoupling:
+class RopeCoupling(GripperCoupling):
     """The rope model, its state and the gripper controllers (one world, CPU)."""
 
     def __init__(self, cfg: RopeConfig = RopeConfig(), device: str = "cpu", hidden=None):
         """hidden: a ``HiddenRope`` to simulate (its particles, springs and ``params``; the
         substep, grasp radius and speed limit are this coupling's), else the chain of ``cfg``."""
-        from physflow.sim import SimParams, Solver, SpringMassBuilder
+        from physflow.sim import SimParams, SpringMassBuilder
 
         self.cfg = cfg
-        coupling = dict(dt=cfg.dt, substeps=1000, controller_radius=cfg.grasp_radius, controller_max_neighbours=16,
-                        max_speed=20.0)
         if hidden is None:
             b = SpringMassBuilder()
             h = cfg.ground_height
@@ -115,103 +105,30 @@ class RopeCoupling:
                         bending=False)
             params = SimParams(ground_height=h, ground_friction=cfg.ground_friction,
                                ground_elasticity=cfg.ground_elasticity, drag_damping=cfg.drag_damping,
-                               dashpot_damping=cfg.dashpot_damping, **coupling)
+                               dashpot_damping=cfg.dashpot_damping)
         else:
             b = hidden.builder()
-            params = hidden.params.replace(**coupling)
+            params = hidden.params
         # a hidden rope drawn with a yield flows plastically between control steps
         self._plastic = None
         if hidden is not None and "yield_strain" in hidden.values:
             self._plastic = (np.asarray(hidden.springs), *spring_slices(hidden), hidden.values["yield_strain"],
                              hidden.values["plastic_time"])
-        self.offsets = cube_offsets()
-        for off in self.offsets:
-            b.add_controller(off + [0, 0, 0.5])
-        self.particle_count = b.particle_count
-        self.model = b.finalize(device=device, params=params)
+        super().__init__(b, params, dt=cfg.dt, grasp_radius=cfg.grasp_radius, device=device)
         if self._plastic is not None:  # a yield within 40 % of the built rest lengths: a fibre
             # squeezed to a fraction of its length (a registration pushing particles together) would
             # make its spring too stiff for the time step
             built = self.model.spring_rest_length.numpy().astype(np.float64)
             self._rest_bounds = (YIELD_BOUNDS[0] * built, YIELD_BOUNDS[1] * built)
-        self.state = self.model.state()
-        self.control = self.model.control()
-        self.solver = Solver(self.model, backend="warp")
-        self.grasped = False
 
-    # -- state ----------------------------------------------------------------------------
-    def positions(self) -> np.ndarray:
-        """(N,3) particle positions [m]."""
-        return self.state.positions()[0]
-
-    def controller_points(self, tcp: np.ndarray) -> np.ndarray:
-        """(8,3) world controller positions for a TCP pose ``tcp`` (4,4)."""
-        return self.offsets @ tcp[:3, :3].T + tcp[:3, 3]
-
-    def reset(self, points: np.ndarray, tcp: np.ndarray) -> None:
-        """Place the rope at ``points`` (N,3) at rest, gripper open at ``tcp`` (4,4)."""
-        pts = np.asarray(points, float)
-        if pts.shape != (self.particle_count, 3):
-            raise ValueError(f"RopeCoupling.reset: points must be ({self.particle_count}, 3), got {pts.shape}")
-        self.state.set_positions(pts)
-        self.state.set_velocities(np.zeros_like(pts))
-        self.state.set_controller_positions(self.controller_points(tcp))
-        self.release()
-
-    def grasp(self) -> int:
-        """Attach every controller point to the particles within grasp_radius; returns how many springs."""
-        total = sum(self.control.attach(self.state, controller=c, radius=self.cfg.grasp_radius)
-                    for c in range(len(self.offsets)))
-        self.grasped = total > 0
-        return total
-
-    def release(self) -> None:
-        for c in range(len(self.offsets)):
-            self.control.detach(controller=c)
-        self.grasped = False
-
-    def advance(self, tcp: np.ndarray, duration: float) -> None:
-        """Simulate ``duration`` s while the controllers move linearly to the TCP pose ``tcp`` (4,4)."""
-        n = max(int(round(duration / self.cfg.dt)), 1)
-        start = self.state.controller_positions()[0]
-        target = self.controller_points(tcp)
-        self.control.set_controller_velocity((target - start) / (n * self.cfg.dt))
-        self.solver.simulate(self.state, self.control, frames=1, substeps=n)
-        self.state.set_controller_positions(target)  # remove the float drift of the integration
-        if self._plastic is not None:
-            springs, slices, cos2, yield_strain, plastic_time = self._plastic
-            x = self.positions()
-            lengths = np.linalg.norm(x[springs[:, 1]] - x[springs[:, 0]], axis=1)
-            rest = yielded_rest_lengths(self.model.spring_rest_length.numpy(), lengths, yield_strain, plastic_time,
-                                        n * self.cfg.dt, slices, cos2)
-            rest = np.clip(rest, *self._rest_bounds)
-            self.model.spring_rest_length.assign(rest.astype(np.float32))
-
-    def get_state(self) -> dict:
-        """Copyable arrays: positions (N,3), velocities (N,3), controllers (8,3), attachments (8,cap) int,
-        rest (8,cap), spring_rest (S,) the springs' rest lengths (which a yield changes)."""
-        return dict(positions=self.positions().copy(), velocities=self.state.velocities()[0].copy(),
-                    controllers=self.state.controller_positions()[0].copy(),
-                    attach_particle=self.control.attach_particle.numpy().copy(),
-                    attach_rest=self.control.attach_rest.numpy().copy(),
-                    spring_rest=self.model.spring_rest_length.numpy().copy())
-
-    def set_state(self, st: dict) -> None:
-        for key in ("positions", "velocities", "controllers", "attach_particle", "attach_rest"):
-            if key not in st:
-                raise KeyError(f"RopeCoupling.set_state: missing {key!r}")
-        self.state.set_positions(np.asarray(st["positions"]))
-        self.state.set_velocities(np.asarray(st["velocities"]))
-        self.state.set_controller_positions(np.asarray(st["controllers"]))
-        ap = np.asarray(st["attach_particle"], dtype=np.int32).reshape(-1)
-        if ap.shape != self.control.attach_particle.shape:
-            raise ValueError(f"RopeCoupling.set_state: attach_particle has {ap.shape}, want {self.control.attach_particle.shape}")
-        self.control.attach_particle.assign(ap)
-        self.control.attach_rest.assign(np.asarray(st["attach_rest"], dtype=np.float32).reshape(-1))
-        if "spring_rest" in st:  # optional: states saved before the yield kept none
-            rest = np.asarray(st["spring_rest"], dtype=np.float32).reshape(-1)
-            if rest.shape != self.model.spring_rest_length.shape:
-                raise ValueError(f"RopeCoupling.set_state: spring_rest has {rest.shape}, "
-                                 f"want {self.model.spring_rest_length.shape}")
-            self.model.spring_rest_length.assign(rest)
-        self.grasped = bool((ap >= 0).any())
+    def _after_advance(self, duration: float) -> None:
+        """The hidden rope's plastic yield over the step's ``duration`` [s]."""
+        if self._plastic is None:
+            return
+        springs, slices, cos2, yield_strain, plastic_time = self._plastic
+        x = self.positions()
+        lengths = np.linalg.norm(x[springs[:, 1]] - x[springs[:, 0]], axis=1)
+        rest = yielded_rest_lengths(self.model.spring_rest_length.numpy(), lengths, yield_strain, plastic_time,
+                                    duration, slices, cos2)
+        rest = np.clip(rest, *self._rest_bounds)
+        self.model.spring_rest_length.assign(rest.astype(np.float32))

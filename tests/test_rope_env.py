@@ -4,7 +4,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from physflow.tasks.rope_coupling import RopeConfig, RopeCoupling, cube_offsets, curve_points, straightness
+from physflow.tasks.gripper_coupling import cube_offsets
+from physflow.tasks.rope_coupling import RopeConfig, RopeCoupling, curve_points, straightness
 
 
 @pytest.fixture(scope="module")

@@ -79,7 +79,7 @@ def _params(twin, fps: float, dt: float, grasp_radius: float):
 
 
 def _controller_path(grips: np.ndarray) -> np.ndarray:
-    from physflow.tasks.rope_coupling import cube_offsets
+    from physflow.tasks.gripper_coupling import cube_offsets
 
     off = cube_offsets()
     return np.einsum("kj,tij->tki", off, grips[:, :3, :3]) + grips[:, None, :3, 3]
