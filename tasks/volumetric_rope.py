@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["RANGES", "PLASTIC_RANGES", "yielded_rest_lengths", "spring_slices", "RopeGeometry", "HiddenRope", "draw_hidden_values",
-           "build_hidden_rope", "draw_hidden_rope", "capsule_particles", "straight_centreline", "centreline_weights"]
+           "spring_builder", "build_hidden_rope", "draw_hidden_rope", "capsule_particles", "straight_centreline", "centreline_weights"]
 
 # name -> (low, high, log-uniform); see the module docstring for PhysTwin's intervals
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -148,8 +148,25 @@ def draw_hidden_values(seed: int, ranges: dict | None = None) -> dict:
     for name, (lo, hi, log) in (ranges or {**RANGES, **PLASTIC_RANGES}).items():
         u = rng.uniform()
         out[name] = float(np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo)))) if log else float(lo + u * (hi - lo))
-    out["max_neighbours"] = int(round(out["max_neighbours"]))
+    if "max_neighbours" in out:  # a count
+        out["max_neighbours"] = int(round(out["max_neighbours"]))
     return out
+
+
+def spring_builder(points: np.ndarray, springs: np.ndarray, stiffness: np.ndarray, mass: float,
+                   positions: np.ndarray | None = None, rest: np.ndarray | None = None):
+    """A ``SpringMassBuilder`` of a drawn plant: particles (mass [kg] each) at ``positions``
+    (default ``points``, (N,3) [m]), springs (S,2) of Y ``stiffness`` (S,) [N] whose rest
+    lengths are the distances between the particle positions ``rest`` (default ``points``)."""
+    from physflow.sim import SpringMassBuilder
+
+    b = SpringMassBuilder()
+    b.add_particles(points if positions is None else positions, mass=mass)
+    at_rest = points if rest is None else np.asarray(rest, dtype=np.float64)
+    lengths = np.linalg.norm(at_rest[springs[:, 1]] - at_rest[springs[:, 0]], axis=1)
+    for (i, j), y, r in zip(springs, stiffness, lengths):
+        b.add_spring(int(i), int(j), stiffness=float(y), rest_length=float(r))
+    return b
 
 
 @dataclass(frozen=True)
@@ -180,15 +197,7 @@ class HiddenRope:
     def builder(self, positions: np.ndarray | None = None, rest: np.ndarray | None = None):
         """A ``SpringMassBuilder`` of the rope, particles at ``positions`` (default ``points``),
         the springs' rest lengths from the particle positions ``rest`` (N,3) (default ``points``)."""
-        from physflow.sim import SpringMassBuilder
-
-        b = SpringMassBuilder()
-        b.add_particles(self.points if positions is None else positions, mass=self.particle_mass)
-        at_rest = self.points if rest is None else np.asarray(rest, dtype=np.float64)
-        rest = np.linalg.norm(at_rest[self.springs[:, 1]] - at_rest[self.springs[:, 0]], axis=1)
-        for (i, j), y, r in zip(self.springs, self.stiffness, rest):
-            b.add_spring(int(i), int(j), stiffness=float(y), rest_length=float(r))
-        return b
+        return spring_builder(self.points, self.springs, self.stiffness, self.particle_mass, positions, rest)
 
     def centreline_weights(self, count: int) -> np.ndarray:
         """(count, N) weights: ``weights @ positions`` is the centreline at ``count`` points (``centreline_weights``)."""
