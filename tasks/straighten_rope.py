@@ -1,12 +1,11 @@
 """Straighten a rope: a physflow spring-mass rope living inside the ManiSkill env.
 
-Each ``env.step`` first runs PhysX (robot), then advances the rope by the control period
-(``1 / control_freq`` s = 1000 substeps of 5e-5 s at 20 Hz) with the gripper's 8 controller
-points moving to the robot's actual pinch point (``grip_matrix()``: the TCP pose moved by the
-robot's ``GRIP_OFFSET``). Closing the gripper (finger opening below half)
-attaches the rope particles within 2 cm of the controller points; opening releases them. The
-table top is the rope's ground. The rope is drawn by one kinematic visual sphere per particle
-(each its own segmentation id, listed in ``TaskSpec.segmentation_ids``), in coloured bands.
+The rope is coupled to the gripper as ``coupled_env.CoupledObjectEnv`` couples its object:
+each ``env.step`` advances it by the control period with the gripper's 8 controller points at
+the robot's pinch point; closing the gripper attaches the rope particles within 2 cm of them,
+opening releases them. The table top is the rope's ground. The rope is drawn by one kinematic
+visual sphere per particle (each its own segmentation id, listed in
+``TaskSpec.segmentation_ids``), in coloured bands.
 
 Randomisation (per seed): a C/S-shaped planar curve (see ``rope_coupling.curve_points``),
 random yaw, end-to-end <= 0.75 x length, centroid in (0.0, 0.0) +- (0.04, 0.06) m.
@@ -40,8 +39,8 @@ import torch
 
 from mani_skill.utils.registration import register_env
 
+from .coupled_env import CoupledObjectEnv
 from .rope_coupling import BAND_COLOURS, RopeConfig, RopeCoupling, curve_points, straightness
-from .scene_base import PhysflowTaskEnv, _to_np
 from .rope_sensors import sensor_clouds
 from .spec import DeformableGoal
 from .physx_rope import PhysxChain, PhysxChainConfig
@@ -50,23 +49,18 @@ from .textures import speckle_texture, stripe_texture, textured_material
 
 ROPE_REGION = ((0.0, 0.0), (0.04, 0.06))
 END_RATIO, MAX_DEVIATION = 0.9, 0.02
-# Where the closed jaws pinch a rope, in the TCP frame [m]. The Panda's TCP is at its fingertips.
-# Spot's TCP is mid-length between 9 cm jaws whose tips reach 4 cm beyond it along the approach
-# (x): held top-down over the table the TCP stays >= 4.3 cm up, so a rope on the table lies
-# between the jaw tips, 3 cm beyond the TCP.
-GRIP_OFFSET = {"panda": (0.0, 0.0, 0.0), "spot_arm": (0.03, 0.0, 0.0)}
 BAND = 6  # beads per colour band
-_ROPE_KEYS = ("positions", "velocities", "controllers", "attach_particle", "attach_rest", "spring_rest")
 ROPE_PLANTS = ("chain", "volumetric", "physx_chain")
 PLACEMENT_MARGIN = 5e-4  # m the volumetric rope is laid above the table: its jittered lowest particles clear it
 
 
 @register_env("PhysflowStraightenRope-v1", max_episode_steps=400)
-class StraightenRopeEnv(PhysflowTaskEnv):
+class StraightenRopeEnv(CoupledObjectEnv):
     TASK_ID = "PhysflowStraightenRope-v1"
     INSTRUCTION = "straighten the rope"
     OBJECT_NAME = "rope"
     OBJECT_KIND = "deformable"
+    STATE_GROUP = "rope"
     TAUT_PULL = 0.05  # m the held end is drawn on along the rope after the flow (the dragged rope's bow)
     # the target shape the task states (RopeToShape's ``rope_shapes.PlacedShape``); None: the goal
     # is the rope's own shape straightened
@@ -103,25 +97,11 @@ class StraightenRopeEnv(PhysflowTaskEnv):
             b.initial_pose = sapien.Pose([0, 0, 0.5 + 0.01 * i])
             self.beads.append(b.build_kinematic(name=f"rope_bead_{i}"))
 
-    def _tcp_matrix(self) -> np.ndarray:
-        return _to_np(self.agent.tcp.pose.to_transformation_matrix())[0].astype(np.float64)
+    def _coupling(self):
+        return self.rope
 
-    @property
-    def grip_offset(self) -> np.ndarray:
-        """(3,) the pinch point in the TCP frame [m] (``GRIP_OFFSET`` of the robot)."""
-        return np.asarray(GRIP_OFFSET[self.robot_uids], dtype=np.float64)
-
-    def grip_matrix(self) -> np.ndarray:
-        """(4,4) the TCP pose moved to the pinch point: the gripper's controller cube follows it."""
-        pose = self._tcp_matrix()
-        pose[:3, 3] += pose[:3, :3] @ self.grip_offset
-        return pose
-
-    def _gripper_closed(self) -> bool:
-        q = _to_np(self.agent.robot.get_qpos())[0]
-        desc = self.robot_description()
-        value = q[len(desc.qpos_joint_names) - len(desc.gripper_joint_names):].mean()
-        return abs(value - desc.gripper_closed) < 0.5 * abs(desc.gripper_open - desc.gripper_closed)
+    def _bead_poses(self):
+        return (sapien.Pose(p) for p in self._rope_points())
 
     def _start_points(self, rng) -> np.ndarray:
         """(count, 3) [m] the episode's start curve for the episode ``rng`` (its z is replaced
@@ -153,26 +133,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
             self.rope = RopeCoupling(self.rope_config, hidden=self.hidden)
             self._centreline = self.hidden.centreline_weights(self.rope_config.count)
             pts = self.hidden.points
-        self.rope.reset(pts, self.grip_matrix())
-        self._was_closed = self._gripper_closed()
-        self._update_beads()
-
-    def _after_control_step(self):
-        super()._after_control_step()
-        if self.chain is not None:  # PhysX has stepped the chain with the robot
-            return
-        closed = self._gripper_closed()
-        if closed and not self._was_closed:
-            self.rope.grasp()
-        elif not closed and self._was_closed:
-            self.rope.release()
-        self._was_closed = closed
-        self.rope.advance(self.grip_matrix(), 1.0 / self.control_freq)
-        self._update_beads()
-
-    def _update_beads(self):
-        for bead, p in zip(self.beads, self._rope_points()):
-            bead._objs[0].set_pose(sapien.Pose(p))  # raw entity pose: ~us per bead, no tensor round-trip
+        self._reset_coupling(pts)
 
     # ---- interfaces -----------------------------------------------------------------------
     def rope_positions(self) -> np.ndarray:
@@ -207,7 +168,7 @@ class StraightenRopeEnv(PhysflowTaskEnv):
         capsules touched by two gripper links (physx)."""
         if self.chain is not None:
             return len(self.chain.held_links(self.scene.get_contacts(), self._gripper_entities()))
-        return int((self.rope.control.attach_particle.numpy() >= 0).sum())
+        return self.rope.held()
 
     def _gripper_entities(self) -> set:
         """The entities of the gripper's jaws: the links its joints move, and the link they hang
@@ -292,56 +253,3 @@ class StraightenRopeEnv(PhysflowTaskEnv):
 
     def _privileged_obs(self) -> dict:
         return dict(rope_positions=torch.tensor(self._rope_points(), dtype=torch.float32).reshape(1, -1))
-
-    # ---- state ----------------------------------------------------------------------------
-    def get_state_dict(self):
-        """ManiSkill's state (the physx chain's articulation included) and the spring-mass rope's arrays."""
-        state = super().get_state_dict()
-        if self.rope is None:
-            return state
-        rope = self.rope.get_state()
-        state["rope"] = {k: torch.tensor(rope[k], dtype=torch.float32).reshape(1, -1) for k in _ROPE_KEYS}
-        return state
-
-    def set_state_dict(self, state: dict, env_idx=None):
-        state = dict(state)
-        rope = state.pop("rope", None)
-        super().set_state_dict(state, env_idx)
-        if rope is not None:
-            self._set_rope_state({k: _to_np(v)[0] for k, v in rope.items()})
-
-    def _set_rope_state(self, flat: dict):
-        n, c = self.rope.particle_count, len(self.rope.offsets)
-        self.rope.set_state(dict(positions=flat["positions"].reshape(n, 3), velocities=flat["velocities"].reshape(n, 3),
-                                 controllers=flat["controllers"].reshape(c, 3),
-                                 attach_particle=np.round(flat["attach_particle"]).astype(np.int32),
-                                 attach_rest=flat["attach_rest"], spring_rest=flat["spring_rest"]))
-        self._was_closed = self._gripper_closed()
-        self._update_beads()
-
-    def _rope_sizes(self) -> list[int]:
-        if self.rope is None:
-            return []
-        rope = self.rope.get_state()
-        return [rope[k].size for k in _ROPE_KEYS]
-
-    def _set_flat_sim_state(self, state: torch.Tensor, env_idx=None) -> None:
-        """Set ManiSkill's sim state from its flat form, split as ``get_state_dict()`` lays it out."""
-        nested, start = {}, 0
-        for group, items in self.get_state_dict().items():
-            nested[group] = {}
-            for key, value in items.items():
-                nested[group][key] = state[:, start:start + value.shape[-1]]
-                start += value.shape[-1]
-        self.set_state_dict(nested, env_idx)
-
-    def set_state(self, state, env_idx=None):
-        """Flat state (``get_state()``): the rope's arrays are the last entries, in _ROPE_KEYS order."""
-        state = torch.as_tensor(state)
-        sizes = self._rope_sizes()
-        if not sizes:  # the physx chain: ManiSkill's own unflattening needs a dynamic actor in the scene
-            return self._set_flat_sim_state(state, env_idx)
-        tail = state[:, -sum(sizes):]
-        super().set_state(state[:, :-sum(sizes)], env_idx)
-        parts = torch.split(tail, sizes, dim=1)
-        self._set_rope_state({k: _to_np(v)[0] for k, v in zip(_ROPE_KEYS, parts)})
