@@ -1,4 +1,4 @@
-"""physflow's ManiSkill3 task envs: NovaFlow's six tasks, RopeToShape and a scene for your own rigid object.
+"""physflow's ManiSkill3 task envs: NovaFlow's six tasks, RopeToShape, FoldCloth and a scene for your own rigid object.
 
 Importing this package is cheap (no ManiSkill); ``import physflow.tasks.envs`` registers every
 env with ManiSkill::
@@ -8,13 +8,15 @@ env with ManiSkill::
     >>> obs, _ = env.reset(seed=0); spec = env.unwrapped.task_spec()
 
 ``TASK_IDS`` lists NovaFlow's six tasks and RopeToShape, ``CUSTOM_TASK_ID`` the custom-object scene (it needs a
-``custom_object``, so it runs from Python: ``physflow.run.custom.run_custom_rigid``). Each env
+``custom_object``, so it runs from Python: ``physflow.run.custom.run_custom_rigid``).
+``ENV_ONLY_TASK_IDS``: envs ``gym.make`` builds that ``physflow run`` cannot run yet (FoldCloth:
+no flow or executor for a cloth), so no config may name them. Each env
 accepts ``robot_uids="panda"`` or ``"spot_arm"``; see ``physflow.tasks.spec`` for the
 ``TaskSpec`` every env exposes and ``physflow.tasks.camera.read_camera`` for RGB / depth /
 segmentation / K / pose.
 
-``physflow.tasks.volumetric_rope`` draws the hidden rope plant of a seed (its parameters stay
-out of ``physflow.plan``'s reach); ``physflow.tasks.rope_sensors`` makes the depth sensors'
+``physflow.tasks.volumetric_rope`` and ``physflow.tasks.cloth`` draw the hidden rope and towel
+plants of a seed (their parameters stay out of ``physflow.plan``'s reach); ``physflow.tasks.rope_sensors`` makes the depth sensors'
 segmented, noisy, partial clouds of a particle object.
 """
 
@@ -27,10 +29,13 @@ TASK_MODULES = {
     "PhysflowOpenDrawer-v1": "open_drawer",
     "PhysflowStraightenRope-v1": "straighten_rope",
     "PhysflowRopeToShape-v1": "rope_to_shape",
+    "PhysflowFoldCloth-v1": "fold_cloth",
     "PhysflowCustomRigid-v1": "custom_rigid",
 }
 CUSTOM_TASK_ID = "PhysflowCustomRigid-v1"
-TASK_IDS = tuple(t for t in TASK_MODULES if t != CUSTOM_TASK_ID)
+# envs without a ``physflow run`` path yet (no executor, flow or config): gym.make only
+ENV_ONLY_TASK_IDS = ("PhysflowFoldCloth-v1",)
+TASK_IDS = tuple(t for t in TASK_MODULES if t != CUSTOM_TASK_ID and t not in ENV_ONLY_TASK_IDS)
 ROPE_TASK_ID = "PhysflowStraightenRope-v1"
 SHAPE_TASK_ID = "PhysflowRopeToShape-v1"  # the one task whose goal is a stated shape (goal.shape)
 # the tasks of StraightenRope's rope (its plants, its runner path): RopeToShape subclasses it
@@ -45,5 +50,6 @@ TASK_OBJECT_KINDS = {
     "PhysflowOpenDrawer-v1": "articulated",
     "PhysflowStraightenRope-v1": "deformable",
     "PhysflowRopeToShape-v1": "deformable",
+    "PhysflowFoldCloth-v1": "deformable",
     "PhysflowCustomRigid-v1": "rigid",
 }

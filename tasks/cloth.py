@@ -32,7 +32,7 @@ import numpy as np
 from .volumetric_rope import draw_hidden_values, spring_builder
 
 __all__ = ["RANGES", "ClothGeometry", "HiddenCloth", "cloth_springs", "build_hidden_cloth", "draw_hidden_cloth", "yaw_pose",
-           "footprint_area", "fold_metrics", "fold_success", "CORNER_DISTANCE", "AREA_TOLERANCE"]
+           "tile_frames", "footprint_area", "fold_metrics", "fold_success", "CORNER_DISTANCE", "AREA_TOLERANCE"]
 
 # name -> (low, high, log-uniform)
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -191,27 +191,46 @@ def draw_hidden_cloth(seed: int, *, centre=(0.0, 0.0), yaw: float = 0.0, geometr
                               geometry=geometry, ground_height=ground_height)
 
 
+def tile_frames(points: np.ndarray, geometry: ClothGeometry) -> np.ndarray:
+    """(N,3,3) rotations of the sheet's surface at each particle of ``points`` (N,3): columns the
+    grid's x direction (central differences, one-sided at the edges), the normal's cross with it,
+    and the normal (x direction cross y direction). Where the two directions are parallel (a
+    crease seen edge-on) the frame is the identity."""
+    ny, nx = geometry.shape
+    x = np.asarray(points, dtype=np.float64).reshape(ny, nx, 3)
+    along_x = np.gradient(x, axis=1).reshape(-1, 3)
+    normal = np.cross(along_x, np.gradient(x, axis=0).reshape(-1, 3))  # perpendicular to along_x
+    n_len = np.linalg.norm(normal, axis=1, keepdims=True)
+    ok = n_len > 1e-12
+    normal = np.where(ok, normal / np.maximum(n_len, 1e-12), [0.0, 0.0, 1.0])
+    e1 = np.where(ok, along_x / np.maximum(np.linalg.norm(along_x, axis=1, keepdims=True), 1e-12), [1.0, 0.0, 0.0])
+    return np.stack([e1, np.cross(normal, e1), normal], axis=2)
+
+
 def footprint_area(points: np.ndarray, triangles: np.ndarray, pixel: float = PIXEL) -> float:
     """The table area [m^2] the sheet covers: the union of its ``triangles`` (T,3) with corners
     ``points`` (N,3) projected on the xy plane, counted as the ``pixel``-sized [m] cells whose
     centres lie in some triangle. Layers over each other count once, so a sheet folded in half
     covers half its flat area; a triangle seen edge-on covers nothing."""
     xy = np.asarray(points, dtype=np.float64)[:, :2]
+    tri = xy[np.asarray(triangles)]  # (T, 3, 2)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    flat = np.abs(det) < 1e-12
+    det = np.where(flat, 1.0, det)
     lo = xy.min(0) - pixel
-    cells = np.ceil((xy.max(0) + pixel - lo) / pixel).astype(int)
-    covered = np.zeros(cells[::-1], dtype=bool)  # (rows along y, columns along x)
-    for tri in np.asarray(triangles):
-        a, b, c = xy[tri]
-        det = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-        if abs(det) < 1e-12:
-            continue
-        i0, j0 = np.floor((np.minimum(np.minimum(a, b), c) - lo) / pixel).astype(int)
-        i1, j1 = np.ceil((np.maximum(np.maximum(a, b), c) - lo) / pixel).astype(int)
-        px, py = np.meshgrid(lo[0] + (np.arange(i0, i1) + 0.5) * pixel, lo[1] + (np.arange(j0, j1) + 0.5) * pixel)
-        # barycentric coordinates of the cell centres
-        u = ((b[1] - c[1]) * (px - c[0]) + (c[0] - b[0]) * (py - c[1])) / det
-        v = ((c[1] - a[1]) * (px - c[0]) + (a[0] - c[0]) * (py - c[1])) / det
-        covered[j0:j1, i0:i1] |= (u >= 0) & (v >= 0) & (u + v <= 1)
+    start = np.floor((tri.min(1) - lo) / pixel).astype(int)  # (T, 2) each triangle's first cell
+    window = int((np.ceil((tri.max(1) - lo) / pixel).astype(int) - start).max()) + 1  # cells per side
+    cols = start[:, :1] + np.arange(window)  # (T, W)
+    rows = start[:, 1:] + np.arange(window)
+    px = (lo[0] + (cols + 0.5) * pixel)[:, None, :] - c[:, 0, None, None]  # (T, 1, W) from corner c
+    py = (lo[1] + (rows + 0.5) * pixel)[:, :, None] - c[:, 1, None, None]  # (T, W, 1)
+    # barycentric coordinates of the cell centres
+    u = ((b[:, 1] - c[:, 1])[:, None, None] * px + (c[:, 0] - b[:, 0])[:, None, None] * py) / det[:, None, None]
+    v = ((c[:, 1] - a[:, 1])[:, None, None] * px + (a[:, 0] - c[:, 0])[:, None, None] * py) / det[:, None, None]
+    t, r, q = np.nonzero((u >= 0) & (v >= 0) & (u + v <= 1) & ~flat[:, None, None])
+    covered = np.zeros((rows.max() + 1, cols.max() + 1), dtype=bool)  # (along y, along x)
+    covered[rows[t, r], cols[t, q]] = True
     return float(covered.sum() * pixel**2)
 
 

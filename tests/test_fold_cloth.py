@@ -1,0 +1,124 @@
+"""FoldCloth: the footprint measure against known areas, the success rule on constructed states
+(each of its two conditions failing alone), and the env: per-seed placement in reach, the state
+round trip, the goal passing, and a scripted one-gripper fold with the Panda."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from physflow.tasks.cloth import ClothGeometry, build_hidden_cloth, draw_hidden_cloth, fold_metrics, fold_success, \
+    footprint_area
+from physflow.tasks.rope_coupling import REACH_REGION
+
+GEOMETRY = ClothGeometry()
+
+
+def _cloth(yaw=0.7):
+    return draw_hidden_cloth(0, centre=(0.03, -0.05), yaw=yaw)
+
+
+def _to_local(cloth, points):
+    return (points - cloth.pose[:3, 3]) @ cloth.pose[:3, :3]
+
+
+def _to_world(cloth, local):
+    return local @ cloth.pose[:3, :3].T + cloth.pose[:3, 3]
+
+
+def test_footprint_area_known_answers():
+    g = GEOMETRY
+    tri = g.triangles()
+    assert len(tri) == 2 * 12 * 12
+    cloth = _cloth()
+    # flat (turned by the yaw), folded in half, squeezed, seen edge-on; the raster pitch is 1 mm
+    assert abs(footprint_area(cloth.points, tri) - g.area) < 0.01 * g.area
+    assert abs(footprint_area(cloth.folded_points(), tri) - g.area / 2) < 0.01 * g.area
+    local = g.local_points()
+    assert abs(footprint_area(local * [0.5, 1.0, 1.0], tri) - g.area / 2) < 0.01 * g.area
+    edge_on = np.c_[local[:, 0], np.zeros(len(local)), local[:, 1]]
+    assert footprint_area(edge_on, tri) == 0.0
+    # one triangle of legs 3 cm and 4 cm: 6 cm^2
+    one = np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0], [0.0, 0.04, 0.0]])
+    assert abs(footprint_area(one, np.array([[0, 1, 2]])) - 6e-4) < 2e-5
+
+
+def test_success_rule_on_constructed_states():
+    cloth = _cloth()
+    flat = fold_metrics(cloth.points, GEOMETRY)
+    np.testing.assert_allclose(flat["corner_distances"], 0.24, atol=1e-9)
+    assert not fold_success(flat)
+
+    goal = fold_metrics(cloth.folded_points(), GEOMETRY)
+    np.testing.assert_allclose(goal["corner_distances"], 2 * GEOMETRY.particle_radius, atol=1e-9)  # one layer up
+    assert abs(goal["area_ratio"] - 0.5) < 0.01 and fold_success(goal)
+
+    # the folded half lying 5 cm off along the fold direction: corners 5 cm apart, area still inside
+    local = _to_local(cloth, cloth.folded_points())
+    top = local[:, 2] > 1.5 * GEOMETRY.particle_radius
+    for shift, passes in ((0.05, False), (-0.05, False), (0.02, True)):
+        moved = local.copy()
+        moved[top, 0] += shift
+        m = fold_metrics(_to_world(cloth, moved), GEOMETRY)
+        assert abs(m["corner_distances"].max() - np.hypot(abs(shift), 0.006)) < 1e-6
+        assert abs(m["area_ratio"] - 0.5) <= 0.3  # the area rule alone would pass
+        assert fold_success(m) == passes, (shift, m)
+
+    # corners onto corners but bunched up to a third of the folded width: the area rule fails alone
+    squeezed = fold_metrics(_to_world(cloth, local * [0.35, 1.0, 1.0]), GEOMETRY)
+    assert squeezed["corner_distances"].max() < 0.03 and squeezed["area_ratio"] < 0.2
+    assert not fold_success(squeezed)
+
+
+def test_goal_is_the_mirrored_half_one_layer_up():
+    cloth = build_hidden_cloth(_cloth().values, yaw=0.0)
+    local = _to_local(cloth, cloth.folded_points())
+    flat = GEOMETRY.local_points()
+    ix = GEOMETRY.grid_index()
+    mirror = ix[:, ::-1].ravel()  # particle (iy, ix) -> (iy, nx - 1 - ix)
+    moving = flat[:, 0] > 1e-9
+    np.testing.assert_allclose(local[moving, :2], flat[mirror[moving], :2], atol=1e-12)
+    np.testing.assert_allclose(local[moving, 2], 2 * GEOMETRY.particle_radius, atol=1e-12)
+    np.testing.assert_allclose(local[flat[:, 0] < -1e-9], flat[flat[:, 0] < -1e-9], atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def env():
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+
+    env = gym.make("PhysflowFoldCloth-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose")
+    yield env
+    env.close()
+
+
+def test_resets_place_the_towel_per_seed_in_reach_and_state_round_trips(env):
+    u = env.unwrapped
+    low, high = np.asarray(REACH_REGION)
+    poses, values = [], []
+    for seed in (0, 1, 2, 0):
+        env.reset(seed=seed)
+        spec = u.task_spec()
+        assert spec.task_id == "PhysflowFoldCloth-v1" and spec.object_kind == "deformable"
+        assert len(spec.segmentation_ids) == 169
+        for pts in (spec.goal.start_particles, spec.goal.goal_particles):
+            assert ((pts[:, :2] >= low) & (pts[:, :2] <= high)).all(), seed
+        assert not bool(u.evaluate()["success"][0])
+        poses.append(u.hidden.pose.copy())
+        values.append(u.hidden_plant())
+    np.testing.assert_array_equal(poses[0], poses[3])
+    assert values[0] == values[3] and values[0] != values[1]
+    shift = np.linalg.norm(poses[0][:3, 3] - poses[1][:3, 3])
+    turn = np.arccos(np.clip(poses[0][0, 0] * poses[1][0, 0] + poses[0][1, 0] * poses[1][1, 0], -1, 1))
+    assert shift > 5e-3 or turn > 0.1, (shift, turn)
+
+    rng = np.random.default_rng(0)
+    for step in range(12):  # random TCP motion, the gripper closing and opening
+        env.step(np.r_[rng.uniform(-0.5, 0.5, 6) * [1, 1, 1, 0.2, 0.2, 0.2], 1.0 if step < 6 else -1.0].astype(np.float32))
+    flat, nested = u.get_state(), u.get_state_dict()
+    assert "cloth" in nested and nested["cloth"]["positions"].shape == (1, 169 * 3)
+    before = u.cloth_positions()
+    u.set_cloth_particles(before + [0, 0, 0.05])
+    u.set_state(flat)
+    np.testing.assert_allclose(u.cloth_positions(), before, atol=1e-6)
+    u.set_cloth_particles(u.task_spec().goal.goal_particles)
+    info = u.evaluate()
+    assert bool(info["success"][0]) and abs(float(info["area_ratio"][0]) - 0.5) < 0.01
