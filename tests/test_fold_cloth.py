@@ -122,3 +122,56 @@ def test_resets_place_the_towel_per_seed_in_reach_and_state_round_trips(env):
     u.set_cloth_particles(u.task_spec().goal.goal_particles)
     info = u.evaluate()
     assert bool(info["success"][0]) and abs(float(info["area_ratio"][0]) - 0.5) < 0.01
+
+
+def _scripted_edge_fold(env, *, undershoot: float = 0.035, lift: float = 0.14, grasp_height: float = 0.012):
+    """One gripper folds the towel by the middle of its moving edge: down onto it, close, up
+    and over the fold line along an arc (``lift`` m high at the line), down to ``undershoot`` m
+    short of the opposite edge's middle (on release the fold's bending springs push the top
+    layer that much further out: measured 3.4 cm on seed 0), open, up. Returns the driver."""
+    from physflow.plan.rigid.ee import top_down_rotation
+    from physflow.run.plants import TcpDriver
+
+    u = env.unwrapped
+    g = u.geometry
+    rows = g.grid_index()[g.shape[0] // 2]
+    x = u.cloth_positions()
+    src, dst = x[rows[-1]], x[rows[0]]
+    dst = dst - undershoot * (dst - src) / np.linalg.norm(dst - src)
+    d = TcpDriver(env, max_step=0.01)
+    rot = top_down_rotation(np.array([1.0, 0.0]), u.robot_uids)
+    d.move(np.r_[src[:2], grasp_height + 0.05], rot, steps=120, tol=0.005)
+    d.move(np.r_[src[:2], grasp_height], rot, steps=60, tol=0.003)
+    d.set_gripper(True, steps=6)
+    assert u.cloth_held() > 0
+    mid = (src + dst) / 2
+    for p in (np.r_[src[:2], lift / 2], np.r_[mid[:2], lift], np.r_[dst[:2], 0.04], np.r_[dst[:2], grasp_height + 0.004]):
+        d.move(p, rot, steps=100, tol=0.006)
+    d.hold(10)
+    d.set_gripper(False, steps=8)
+    d.move(d.tcp()[:3, 3] + [0, 0, 0.06], rot, steps=30, tol=0.01)
+    d.hold(20)  # 1 s to settle
+    return d
+
+
+@pytest.mark.slow
+def test_scripted_one_gripper_fold_by_the_edge_middle(env):
+    """The Panda folds the towel of seed 0 with a single grasp at the middle of the moving edge:
+    the towel's in-plane springs carry the whole half, so both corner pairs come over. Measured
+    (this script, the 3.5 cm undershoot tuned on seed 0), corner distances and area ratio:
+    seed 0 1.2 / 1.2 cm, 0.47; seed 1 3.5 / 3.6 cm, 0.44 (fails: its moved corners end short
+    and up to 2 cm above the table); seed 2 2.7 / 2.8 cm; seed 3 1.9 / 2.2 cm; seed 4 1.3 /
+    1.2 cm: 4 of 5 succeed. Grasping one moving corner instead (2.5 cm undershoot) ends 2.9 /
+    2.0 cm on seed 0; without the undershoot 4.2 / 2.4 cm; a second grasp of the other moved
+    corner then made it worse (5.7 / 7.4 cm: with no self-collision the layers coincide, so
+    that grasp also takes the corner under it)."""
+    u = env.unwrapped
+    env.reset(seed=0)
+    start = u.evaluate()
+    assert float(start["corner_distance"][0]) > 0.23 and not bool(start["success"][0])
+    _scripted_edge_fold(env)
+    info = u.evaluate()
+    assert not bool(info["grasped"][0])
+    for k in (0, 1):
+        assert float(info[f"corner_distance_{k}"][0]) < 0.03, info
+    assert abs(float(info["area_ratio"][0]) - 0.5) < 0.1 and bool(info["success"][0]), info
