@@ -175,3 +175,37 @@ def test_scripted_one_gripper_fold_by_the_edge_middle(env):
     for k in (0, 1):
         assert float(info[f"corner_distance_{k}"][0]) < 0.03, info
     assert abs(float(info["area_ratio"][0]) - 0.5) < 0.1 and bool(info["success"][0]), info
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_camera_sees_both_halves_flat_and_only_the_top_one_folded():
+    """The tiles render where the particles are (back-projected depth), turned with the sheet:
+    flat, both halves show; in the goal state the moving half covers most of the other."""
+    import physflow.tasks.envs  # noqa: F401
+    from physflow.tasks.camera import read_camera
+
+    env = gym.make("PhysflowFoldCloth-v1", robot_uids="panda", obs_mode="rgb+depth+segmentation",
+                   sensor_configs=dict(width=160, height=120))
+    u = env.unwrapped
+    try:
+        obs, _ = env.reset(seed=0)
+        spec = u.task_spec()
+        ids = np.asarray(spec.segmentation_ids)
+        moving = GEOMETRY.local_points()[:, 0] > 1e-9
+
+        def seen(frame):
+            return (np.isin(frame.segmentation, ids[moving]).sum(), np.isin(frame.segmentation, ids[~moving]).sum())
+
+        frame = read_camera(obs, "base_camera")
+        top, bottom = seen(frame)
+        assert top > 100 and bottom > 100, (top, bottom)
+        pts = frame.backproject(np.isin(frame.segmentation, ids))
+        assert np.linalg.norm(np.median(pts, 0) - spec.goal.start_particles.mean(0)) < 0.05
+        assert np.abs(pts[:, 2]).max() < 0.02  # a thin sheet on the table
+        u.set_cloth_particles(spec.goal.goal_particles)
+        top_folded, bottom_folded = seen(read_camera(env, "base_camera"))
+        # measured 702 / 480 pixels flat, 397 / 134 folded (the fold line's column stays in view)
+        assert bottom_folded < 0.4 * bottom and top_folded > 2 * bottom_folded, (top_folded, bottom_folded)
+    finally:
+        env.close()
