@@ -10,9 +10,12 @@ chord under a next-but-one spring, which then pushes back.
 
 Parameters are drawn per seed from ``RANGES`` (PhysTwin's cloth is fitted per spring by its
 stage 2; here the structural and shear springs share ``spring_Y`` and the bending springs get
-``spring_Y * bend_ratio``: a towel folds flat under its own weight, so its bending springs are
-far softer than its stretch). The masses are PhysTwin's order (~1 kg a particle: PhysTwin fixes
-1 kg and identifies Y/m) so the stiffest draw is stable at dt 5e-5 s.
+``spring_Y * bend_ratio``). A towel folds flat under its own weight, so its bending springs are
+far softer than its stretch: laid exactly folded and left 2 s, a sheet of spring_Y 3e4 N,
+0.7 kg particles with bending springs as stiff as the rest (ratio 1) springs open flat (corners
+24 cm apart), at ratio 1e-2 it stays folded (corners 1 cm apart, the crease 3.5 cm high), at
+3e-4 it lies flat folded (1.4 mm). The masses are PhysTwin's order (~1 kg a particle: PhysTwin
+fixes 1 kg and identifies Y/m) so the stiffest draw is stable at dt 5e-5 s.
 
 The fold (``FoldGeometry``): the half with local x > 0 is laid over the half with x < 0 about
 the line x = 0, corner onto corner. ``folded_points`` is that goal: the moving half mirrored,

@@ -117,7 +117,7 @@ YAML_CASES = {
                                      r"deformable\.horizon: the PhysflowPlaceCup-v1 task runs the rigid executor"),
     "custom_task": (b"task: PhysflowCustomRigid-v1\n",
                     r"task: PhysflowCustomRigid-v1 needs a Python object; run it with physflow\.run\.custom\.run_custom_rigid"),
-    "unknown_task": (b"task: PhysflowFoldCloth-v1\n", r"task: Value error, unknown task 'PhysflowFoldCloth-v1'"),
+    "unknown_task": (b"task: PhysflowTieKnot-v1\n", r"task: Value error, unknown task 'PhysflowTieKnot-v1'"),
     "unknown_robot": (RIGID.encode() + b"robot: ur5\n", r"robot: Value error, unknown robot 'ur5'; known: panda, spot_arm"),
     "negative_seed": (RIGID.encode() + b"seed: -3\n", r"seed: Input should be greater than or equal to 0"),
 }

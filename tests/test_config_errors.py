@@ -62,8 +62,8 @@ def test_unknown_robot_lists_the_known_ones(tmp_path):
 
 
 def test_unknown_task(tmp_path):
-    with pytest.raises(ConfigError, match=r"task: Value error, unknown task 'PhysflowFoldCloth-v1'"):
-        load_config(_write(tmp_path, "task: PhysflowFoldCloth-v1\n"))
+    with pytest.raises(ConfigError, match=r"task: Value error, unknown task 'PhysflowTieKnot-v1'"):
+        load_config(_write(tmp_path, "task: PhysflowTieKnot-v1\n"))
 
 
 def test_missing_required_task(tmp_path):

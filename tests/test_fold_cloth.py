@@ -209,3 +209,12 @@ def test_camera_sees_both_halves_flat_and_only_the_top_one_folded():
         assert bottom_folded < 0.4 * bottom and top_folded > 2 * bottom_folded, (top_folded, bottom_folded)
     finally:
         env.close()
+
+
+def test_a_config_naming_the_task_is_refused_until_it_has_a_run_path(tmp_path):
+    from physflow.run.config import ConfigError, load_config
+
+    path = tmp_path / "fold.yaml"
+    path.write_text("task: PhysflowFoldCloth-v1\n")
+    with pytest.raises(ConfigError, match="PhysflowFoldCloth-v1 has no run path yet"):
+        load_config(path)

@@ -24,7 +24,7 @@ from physflow.plan.deformable.settings import DeformableMPCConfig
 from physflow.run.config_checks import flow_file_problems, inapplicable_keys, keyframes_problems
 from physflow.run.config_sections import NovaFlowConfig, OracleConfig, VideoFlawsConfig, VLMConfig, StrictSection
 from physflow.robots import ROBOT_UIDS
-from physflow.tasks import CUSTOM_TASK_ID, TASK_IDS
+from physflow.tasks import CUSTOM_TASK_ID, ENV_ONLY_TASK_IDS, TASK_IDS
 
 _MPC = DeformableMPCConfig()  # the deformable section's MPC defaults are the executor's
 
@@ -248,6 +248,8 @@ class TaskConfig(StrictSection):
     @field_validator("task")
     @classmethod
     def _known_task(cls, value: str) -> str:
+        if value in ENV_ONLY_TASK_IDS:
+            raise ValueError(f"{value} has no run path yet (an env for gym.make only); runnable: {', '.join(TASK_IDS)}")
         if value not in TASK_IDS + (CUSTOM_TASK_ID,):
             raise ValueError(f"unknown task {value!r}; known: {', '.join(TASK_IDS)}")
         return value
