@@ -149,3 +149,21 @@ def test_dropped_cloth_settles_on_the_table_and_never_gains_energy():
     z = coupling.positions()[:, 2]
     assert np.abs(z - ground).max() < 2e-3, "the cloth did not come to lie on the table"
     assert energy[-1] < 0.05 * energy[0]
+
+
+@pytest.mark.parametrize("bend_ratio, opens", [(1.0, True), (RANGES["bend_ratio"][1], False)])
+def test_bending_springs_unfold_a_stiff_sheet_but_not_a_towel(bend_ratio, opens):
+    """Laid exactly folded and left 2 s: with bending springs as stiff as the rest the crease
+    springs open (measured: corners 24 cm apart, flat again); at the stiffest drawn ratio the
+    towel stays folded (measured: corners 1 cm apart). Without the bending springs nothing would
+    open a fold."""
+    from physflow.tasks.cloth import fold_metrics
+
+    cloth = build_hidden_cloth(_values(spring_Y=3e4, particle_mass=0.7, bend_ratio=bend_ratio, dashpot_damping=100.0,
+                                       drag_damping=3.0, ground_friction=0.8, ground_elasticity=0.0))
+    coupling = GripperCoupling(cloth.builder(), cloth.params, dt=5e-5, grasp_radius=0.02)
+    coupling.reset(cloth.folded_points(), FAR)
+    for _ in range(40):
+        coupling.advance(FAR, 0.05)
+    corners = fold_metrics(coupling.positions(), cloth.geometry)["corner_distances"].max()
+    assert (corners > 0.15) if opens else (corners < 0.02), corners

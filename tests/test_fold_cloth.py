@@ -124,11 +124,13 @@ def test_resets_place_the_towel_per_seed_in_reach_and_state_round_trips(env):
     assert bool(info["success"][0]) and abs(float(info["area_ratio"][0]) - 0.5) < 0.01
 
 
-def _scripted_edge_fold(env, *, undershoot: float = 0.035, lift: float = 0.14, grasp_height: float = 0.012):
+def _scripted_edge_fold(env, *, undershoot: float = 0.035, lift: float = 0.14, grasp_height: float = 0.012,
+                        on_step=None):
     """One gripper folds the towel by the middle of its moving edge: down onto it, close, up
     and over the fold line along an arc (``lift`` m high at the line), down to ``undershoot`` m
     short of the opposite edge's middle (on release the fold's bending springs push the top
-    layer that much further out: measured 3.4 cm on seed 0), open, up. Returns the driver."""
+    layer that much further out: measured 3.4 cm on seed 0), open, up. ``on_step(env)`` runs
+    after every control step. Returns the driver."""
     from physflow.plan.rigid.ee import top_down_rotation
     from physflow.run.plants import TcpDriver
 
@@ -138,7 +140,7 @@ def _scripted_edge_fold(env, *, undershoot: float = 0.035, lift: float = 0.14, g
     x = u.cloth_positions()
     src, dst = x[rows[-1]], x[rows[0]]
     dst = dst - undershoot * (dst - src) / np.linalg.norm(dst - src)
-    d = TcpDriver(env, max_step=0.01)
+    d = TcpDriver(env, max_step=0.01, on_step=on_step)
     rot = top_down_rotation(np.array([1.0, 0.0]), u.robot_uids)
     d.move(np.r_[src[:2], grasp_height + 0.05], rot, steps=120, tol=0.005)
     d.move(np.r_[src[:2], grasp_height], rot, steps=60, tol=0.003)
@@ -218,3 +220,19 @@ def test_a_config_naming_the_task_is_refused_until_it_has_a_run_path(tmp_path):
     path.write_text("task: PhysflowFoldCloth-v1\n")
     with pytest.raises(ConfigError, match="PhysflowFoldCloth-v1 has no run path yet"):
         load_config(path)
+
+
+def test_spot_env_resets_and_holds_the_towel_at_rest():
+    import physflow.tasks.envs  # noqa: F401
+
+    env = gym.make("PhysflowFoldCloth-v1", robot_uids="spot_arm", obs_mode="state", control_mode="pd_joint_pos")
+    u = env.unwrapped
+    try:
+        env.reset(seed=3)
+        hold = u.agent.robot.get_qpos()[0].numpy()
+        for _ in range(5):
+            env.step(hold)
+        assert np.abs(u.cloth_positions() - u.hidden.points).max() < 1e-5
+        assert u.task_spec().robot_uid == "spot_arm" and not bool(u.evaluate()["success"][0])
+    finally:
+        env.close()
