@@ -10,14 +10,14 @@ env with ManiSkill::
 ``TASK_IDS`` lists NovaFlow's six tasks and RopeToShape, ``CUSTOM_TASK_ID`` the custom-object scene (it needs a
 ``custom_object``, so it runs from Python: ``physflow.run.custom.run_custom_rigid``).
 ``ENV_ONLY_TASK_IDS``: envs ``gym.make`` builds that ``physflow run`` cannot run yet (FoldCloth:
-no flow or executor for a cloth), so no config may name them. Each env
-accepts ``robot_uids="panda"`` or ``"spot_arm"``; see ``physflow.tasks.spec`` for the
-``TaskSpec`` every env exposes and ``physflow.tasks.camera.read_camera`` for RGB / depth /
-segmentation / K / pose.
+no flow or executor for a cloth), so no config may name them. Each env accepts
+``robot_uids="panda"`` or ``"spot_arm"``; see ``physflow.tasks.spec`` for the ``TaskSpec`` every
+env exposes and ``physflow.tasks.camera.read_camera`` for RGB / depth / segmentation / K / pose.
 
 ``physflow.tasks.volumetric_rope`` and ``physflow.tasks.cloth`` draw the hidden rope and towel
-plants of a seed (their parameters stay out of ``physflow.plan``'s reach); ``physflow.tasks.rope_sensors`` makes the depth sensors'
-segmented, noisy, partial clouds of a particle object.
+plants of a seed (their parameters stay out of ``physflow.plan``'s reach);
+``physflow.tasks.rope_sensors`` makes the depth sensors' segmented, noisy, partial clouds of a
+particle object.
 """
 
 # registered id -> the module of physflow.tasks whose import registers it

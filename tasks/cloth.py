@@ -17,7 +17,7 @@ far softer than its stretch: laid exactly folded and left 2 s, a sheet of spring
 3e-4 it lies flat folded (1.4 mm). The masses are PhysTwin's order (~1 kg a particle: PhysTwin
 fixes 1 kg and identifies Y/m) so the stiffest draw is stable at dt 5e-5 s.
 
-The fold (``FoldGeometry``): the half with local x > 0 is laid over the half with x < 0 about
+The fold: the half with local x > 0 is laid over the half with x < 0 about
 the line x = 0, corner onto corner. ``folded_points`` is that goal: the moving half mirrored,
 one layer (2 particle radii) up. ``footprint_area`` measures how much table the cloth covers:
 the union of its grid triangles projected on the table, rasterised at 1 mm.
@@ -34,8 +34,9 @@ import numpy as np
 
 from .volumetric_rope import draw_hidden_values, spring_builder
 
-__all__ = ["RANGES", "ClothGeometry", "HiddenCloth", "cloth_springs", "build_hidden_cloth", "draw_hidden_cloth", "yaw_pose",
-           "tile_frames", "footprint_area", "fold_metrics", "fold_success", "CORNER_DISTANCE", "AREA_TOLERANCE"]
+__all__ = ["RANGES", "ClothGeometry", "HiddenCloth", "cloth_springs", "build_hidden_cloth", "draw_hidden_cloth",
+           "yaw_pose", "tile_frames", "footprint_area", "corner_distances", "fold_metrics", "fold_success",
+           "CORNER_DISTANCE", "AREA_TOLERANCE"]
 
 # name -> (low, high, log-uniform)
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -237,14 +238,19 @@ def footprint_area(points: np.ndarray, triangles: np.ndarray, pixel: float = PIX
     return float(covered.sum() * pixel**2)
 
 
+def corner_distances(points: np.ndarray, geometry: ClothGeometry) -> np.ndarray:
+    """(2,) [m] between each moved corner of particles (N,3) and the corner it folds onto."""
+    pts = np.asarray(points, dtype=np.float64)
+    pairs = geometry.corner_pairs()
+    return np.linalg.norm(pts[pairs[:, 0]] - pts[pairs[:, 1]], axis=1)
+
+
 def fold_metrics(points: np.ndarray, geometry: ClothGeometry) -> dict:
     """corner_distances (2,) [m] between each moved corner and the corner it folds onto,
     footprint_area [m^2] and area_ratio (footprint over the flat area A) of particles (N,3)."""
-    pts = np.asarray(points, dtype=np.float64)
-    pairs = geometry.corner_pairs()
-    corner = np.linalg.norm(pts[pairs[:, 0]] - pts[pairs[:, 1]], axis=1)
-    area = footprint_area(pts, geometry.triangles())
-    return dict(corner_distances=corner, footprint_area=area, area_ratio=area / geometry.area)
+    area = footprint_area(points, geometry.triangles())
+    return dict(corner_distances=corner_distances(points, geometry), footprint_area=area,
+                area_ratio=area / geometry.area)
 
 
 def fold_success(metrics: dict) -> bool:

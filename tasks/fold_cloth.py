@@ -37,7 +37,8 @@ from scipy.spatial.transform import Rotation
 
 from mani_skill.utils.registration import register_env
 
-from .cloth import ClothGeometry, HiddenCloth, draw_hidden_cloth, fold_metrics, fold_success, tile_frames
+from .cloth import (ClothGeometry, HiddenCloth, corner_distances, draw_hidden_cloth, fold_metrics, fold_success,
+                    tile_frames)
 from .coupled_env import CoupledObjectEnv
 from .gripper_coupling import GripperCoupling
 from .spec import DeformableGoal
@@ -144,8 +145,7 @@ class FoldClothEnv(CoupledObjectEnv):
         return torch.tensor(moving[np.argmin(np.linalg.norm(moving - tcp, axis=1))], dtype=torch.float32)[None]
 
     def _goal_distance(self) -> torch.Tensor:
-        m = fold_metrics(self._particles(), self.geometry)
-        return torch.tensor([m["corner_distances"].max()], dtype=torch.float32)
+        return torch.tensor([corner_distances(self._particles(), self.geometry).max()], dtype=torch.float32)
 
     def _privileged_obs(self) -> dict:
         return dict(cloth_positions=torch.tensor(self._particles(), dtype=torch.float32).reshape(1, -1))
