@@ -32,7 +32,7 @@ class CoupledObjectEnv(PhysflowTaskEnv):
     ``STATE_GROUP`` (the state dict's key for the coupling's arrays)."""
 
     STATE_GROUP = ""
-    beads: list = []
+    beads: list  # the visual actors, built by the subclass's _build_objects
 
     def _coupling(self):
         raise NotImplementedError
