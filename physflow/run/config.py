@@ -213,7 +213,7 @@ class DeformableConfig(StrictSection):
     extra_steps: int = Field(_MPC.extra_steps, ge=0, le=100)
     max_steps: int = Field(40, ge=1, le=1000)
     release_at_end: bool = True
-    align_held_end: float = Field(0.0, ge=0, le=1.5)
+    align_held_end: float = Field(1.2, ge=0, le=1.5)
     taut_pull_ends: int = Field(1, ge=1, le=2)
     plant: Literal["chain", "volumetric", "physx_chain"] = "chain"
 
