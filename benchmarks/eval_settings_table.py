@@ -1,11 +1,13 @@
-"""StraightenRope on the hidden rope plant in the issue's three settings, from ``physflow eval`` folders.
+"""One task's evaluations in several named settings, from ``physflow eval`` folders, into one JSON.
 
-(a) the MPC reads the plant's true particles (``oracle.rope_particles: true``); (b) perceived state
-and the twin identified on probes (``deformable.twin: identified``); (c) perceived state and the
-default twin. Each folder is one ``physflow eval`` output; this collects its trials (``summary.json``)
-and each run's metrics and twin record (``results.json``) into one JSON and prints the README row.
+Each folder is one ``physflow eval`` output; this collects its trials (``summary.json``) and each
+run's metrics, ``privileged`` list and twin record (``results.json``), the mean of every numeric
+metric per setting, and prints a README row per setting. StraightenRope's three settings on the
+hidden plant: (a) the MPC reads the plant's true particles (``oracle.rope_particles: true``), (b)
+perceived state and the twin identified on probes (``deformable.twin: identified``), (c) perceived
+state and the default twin::
 
-    python benchmarks/rope_twin_table.py --json benchmarks/results/eval_rope_twin_summary.json \\
+    python benchmarks/eval_settings_table.py --json benchmarks/results/eval_rope_twin_summary.json \\
         a=out/twin_a b=out/twin_b c=out/twin_c
 """
 
@@ -35,10 +37,10 @@ def collect(folder: Path) -> dict:
     for t in trials:
         key = "success" if t["success"] else (t.get("failure_class") or "error")
         classes[key] = classes.get(key, 0) + 1
+    numeric = sorted({k for t in done for k, v in t["metrics"].items() if isinstance(v, float)})
     return {"trials": trials, "success": sum(bool(t["success"]) for t in trials), "count": len(trials),
             "seeds": sorted(t["seed"] for t in trials), "outcomes": classes,
-            "end_to_end_mean_m": float(np.mean([t["metrics"]["end_to_end"] for t in done])) if done else None,
-            "max_deviation_mean_m": float(np.mean([t["metrics"]["max_deviation"] for t in done])) if done else None,
+            "metric_means": {k: float(np.mean([t["metrics"][k] for t in done if k in t["metrics"]])) for k in numeric},
             "seconds_mean": float(np.mean([t["seconds"]["total"] for t in trials if t.get("seconds")]))}
 
 
@@ -56,12 +58,12 @@ def main() -> None:
     for item in args.settings:
         name, sep, folder = item.partition("=")
         if not sep or not (Path(folder) / "summary.json").is_file():
-            raise SystemExit(f"rope_twin_table: {item!r} is not NAME=FOLDER with FOLDER/summary.json")
+            raise SystemExit(f"eval_settings_table: {item!r} is not NAME=FOLDER with FOLDER/summary.json")
         out["settings"][name] = collect(Path(folder))
     Path(args.json).write_text(json.dumps(out, indent=1))
     for name, s in out["settings"].items():
-        print(f"| ({name}) | {s['success']}/{s['count']} | {s['end_to_end_mean_m']:.3f} | "
-              f"{100 * s['max_deviation_mean_m']:.1f} | {s['outcomes']} | {s['seconds_mean']:.0f} |")
+        means = " | ".join(f"{k} {v:.4f}" for k, v in s["metric_means"].items())
+        print(f"| ({name}) | {s['success']}/{s['count']} | {means} | {s['outcomes']} | {s['seconds_mean']:.0f} |")
 
 
 if __name__ == "__main__":
