@@ -143,6 +143,53 @@ def integrate_ground(q, v, ground_height, elasticity, friction, dt):
     return q1, v1
 
 
+def integrate_boxes(q, q1, v1, box_lower, box_upper, elasticity, friction, dt):
+    """Contacts with static boxes after the ground: (q1, v1) of the substep from q -> (q2, v2).
+
+    A particle whose end position q1 lies in box b (closed, corners ``box_lower[b]``,
+    ``box_upper[b]`` [m]) takes as contact plane the face its motion d = q1 − q entered through:
+    of the faces d crosses inwards, the one crossed last (entry time s = (face − q_k)/d_k in [0, 1]),
+    so a fast particle deep in a thin wall is still sent back where it came from (the nearest
+    face would push it out of the far side). A particle that started inside takes the face
+    nearest to q1 (s = 0), if it moves into it. Moving into that face (v1·n < 0), its velocity gets the ground's
+    rule: v_n -> −e·v_n, v_t -> max(0, 1 − μ(1+e)|v_n|/|v_t|)·v_t. Then q2 = q + s·d + v2·(1 − s)·dt,
+    with q2's coordinate along n held on the face's outer side. Boxes go in order, each once.
+    """
+    e = np.clip(elasticity, 0.0, 1.0)
+    mu = np.clip(friction, 0.0, 2.0)
+    rows = np.arange(q.shape[0])
+    for lo, hi in zip(np.asarray(box_lower, np.float64), np.asarray(box_upper, np.float64)):
+        inside = np.all((q1 >= lo) & (q1 <= hi), axis=1)
+        if not inside.any():
+            continue
+        d = q1 - q
+        faces = np.stack([lo, hi], axis=1).ravel()                     # (6,): lo_x, hi_x, lo_y, ...
+        sides = np.tile([-1.0, 1.0], 3)
+        axes = np.repeat(np.arange(3), 2)
+        start, delta = q[:, axes], d[:, axes]
+        crosses = np.where(sides < 0, (start <= faces) & (delta > 0.0), (start >= faces) & (delta < 0.0))
+        entry = np.where(crosses, (faces - start) / np.where(crosses, delta, 1.0), -1.0)
+        depth = np.where(sides < 0, q1[:, axes] - faces, faces - q1[:, axes])
+        entered = crosses.any(axis=1)
+        face = np.where(entered, np.argmax(entry, axis=1), np.argmin(depth, axis=1))
+        s = np.where(entered, entry[rows, face], 0.0)
+        axis, side = axes[face], sides[face]
+        vn = v1[rows, axis]
+        approach = vn * side < 0.0
+        touch = inside & (entered | approach)  # a particle at rest inside (a pin) is left where it is
+        normal = np.zeros_like(v1)
+        normal[rows, axis] = vn
+        vt = v1 - normal
+        scale = np.maximum(0.0, 1.0 - mu * (1.0 + e) * np.abs(vn) / np.maximum(np.linalg.norm(vt, axis=1), 1e-6))
+        v2 = np.where(approach[:, None], vt * scale[:, None] - e * normal, v1)
+        q2 = q + d * s[:, None] + v2 * ((1.0 - s) * dt)[:, None]
+        held = np.where(side > 0, np.maximum(q2[rows, axis], faces[face]), np.minimum(q2[rows, axis], faces[face]))
+        q2[rows, axis] = held
+        q1 = np.where(touch[:, None], q2, q1)
+        v1 = np.where(touch[:, None], v2, v1)
+    return q1, v1
+
+
 def step(q, qd, controller_q, controller_qd, attach_particle, attach_rest, host, params):
     """One substep of the whole model; ``host`` is ``SpringMassModel.host_arrays()``.
 
@@ -162,4 +209,7 @@ def step(q, qd, controller_q, controller_qd, attach_particle, attach_rest, host,
         v = eval_particle_collisions(q, v, host["particle_object"], host["particle_inv_mass"], n,
                                      params.collision_dist, params.object_elasticity, params.object_friction)
     q1, v1 = integrate_ground(q, v, params.ground_height, params.ground_elasticity, params.ground_friction, dt)
+    if params.boxes:
+        lower, upper = params.box_bounds()
+        q1, v1 = integrate_boxes(q, q1, v1, lower, upper, params.ground_elasticity, params.ground_friction, dt)
     return q1, v1, cq

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .spring_mass import PRUNED, drag_velocity, ground_position, ground_velocity, spring_force
+from .spring_mass import PRUNED, box_contacts, drag_velocity, ground_position, ground_velocity, spring_force
 
 # Forward only (the tape uses the per-effect kernels); fast math lets the compiler vectorise.
 wp.set_module_options({"enable_backward": False, "fast_math": True})
@@ -26,9 +26,11 @@ def simulate_frame_fused(
     controller_velocity_scale: float,
     inv_mass: wp.array(dtype=float), dashpot: float, gravity: wp.vec3, drag_factor: float,
     ground_height: float, elasticity: float, friction: float,
+    box_lower: wp.array(dtype=wp.vec3), box_upper: wp.array(dtype=wp.vec3), box_count: int,
     particle_count: int, controller_count: int, f: wp.array(dtype=wp.vec3),
 ):
-    """Advance world w = tid by ``substeps`` substeps of length dt, in place on q, qd, controller_q."""
+    """Advance world w = tid by ``substeps`` substeps of length dt, in place on q, qd, controller_q;
+    the ground, then ``box_count`` static boxes (corners [m])."""
     w = wp.tid()
     base = w * particle_count
     cbase = w * controller_count
@@ -62,5 +64,7 @@ def simulate_frame_fused(
             x = q[base + i]
             v0 = drag_velocity(qd[base + i], f[base + i], inv_mass[i], gravity, dt, drag_factor)
             v1 = ground_velocity(x, v0, ground_height, elasticity, friction, dt)
-            q[base + i] = ground_position(x, v0, v1, ground_height, dt)
-            qd[base + i] = v1
+            x1, v2 = box_contacts(x, ground_position(x, v0, v1, ground_height, dt), v1, box_lower, box_upper,
+                                  box_count, elasticity, friction, dt)
+            q[base + i] = x1
+            qd[base + i] = v2

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .spring_mass import PRUNED, drag_velocity, ground_position, ground_velocity, spring_force
+from .spring_mass import PRUNED, box_contacts, drag_velocity, ground_position, ground_velocity, spring_force
 
 
 @wp.func
@@ -76,8 +76,9 @@ def integrate_gather(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3), of
                      spring_k: wp.array(dtype=float), stiffness: wp.array(dtype=float), dashpot: float,
                      particle_count: int, f: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=float),
                      gravity: wp.vec3, dt: float, drag_factor: float, ground_height: float, elasticity: float,
-                     friction: float, q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
-    """Springs (gathered), drag velocity update, ground and position update of particle t in one pass.
+                     friction: float, box_lower: wp.array(dtype=wp.vec3), box_upper: wp.array(dtype=wp.vec3),
+                     box_count: int, q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
+    """Springs (gathered), drag velocity update, ground, position update and boxes of particle t in one pass.
 
     ``f`` holds the other forces [N] on t (the controller springs); positions [m], velocities [m/s].
     """
@@ -87,5 +88,7 @@ def integrate_gather(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3), of
     x = q[t]
     v0 = drag_velocity(qd[t], force, inv_mass[t % particle_count], gravity, dt, drag_factor)
     v1 = ground_velocity(x, v0, ground_height, elasticity, friction, dt)
-    q_out[t] = ground_position(x, v0, v1, ground_height, dt)
-    qd_out[t] = v1
+    x1, v2 = box_contacts(x, ground_position(x, v0, v1, ground_height, dt), v1, box_lower, box_upper, box_count,
+                          elasticity, friction, dt)
+    q_out[t] = x1
+    qd_out[t] = v2

@@ -65,6 +65,87 @@ def ground_position(x: wp.vec3, v0: wp.vec3, v1: wp.vec3, ground_height: float, 
     return x + v0 * toi + v1 * (dt - toi)
 
 
+@wp.func
+def with_component(x: wp.vec3, axis: int, value: float):
+    """x with its component ``axis`` replaced by ``value`` (exactly, no arithmetic on the others)."""
+    return wp.vec3(wp.where(axis == 0, value, x[0]), wp.where(axis == 1, value, x[1]), wp.where(axis == 2, value, x[2]))
+
+
+@wp.func
+def box_contact(x: wp.vec3, x1: wp.vec3, v1: wp.vec3, lower: wp.vec3, upper: wp.vec3, elasticity: float,
+                friction: float, dt: float):
+    """(x1 [m], v1 [m/s]) of the substep from x after the contact with one static box (NumPy twin:
+    ``reference.integrate_boxes``: the face the motion entered through last, else the nearest).
+    """
+    inside = True
+    for k in range(3):
+        if x1[k] < lower[k] or x1[k] > upper[k]:
+            inside = False
+    if not inside:
+        return x1, v1
+    d = x1 - x
+    axis = int(-1)
+    side = float(0.0)
+    face = float(0.0)
+    s = float(-1.0)
+    for k in range(3):  # faces in the order lo_x, hi_x, lo_y, ...: the first of equal entry times wins
+        if x[k] <= lower[k] and d[k] > 0.0:
+            t = (lower[k] - x[k]) / d[k]
+            if t > s:
+                s = t
+                axis = k
+                side = -1.0
+                face = lower[k]
+        if x[k] >= upper[k] and d[k] < 0.0:
+            t = (upper[k] - x[k]) / d[k]
+            if t > s:
+                s = t
+                axis = k
+                side = 1.0
+                face = upper[k]
+    entered = axis >= 0
+    if not entered:
+        s = 0.0
+        depth = float(1.0e30)
+        for k in range(3):
+            if x1[k] - lower[k] < depth:
+                depth = x1[k] - lower[k]
+                axis = k
+                side = -1.0
+                face = lower[k]
+            if upper[k] - x1[k] < depth:
+                depth = upper[k] - x1[k]
+                axis = k
+                side = 1.0
+                face = upper[k]
+    vn = v1[axis]
+    approach = vn * side < 0.0
+    if not entered and not approach:  # at rest inside (a pin) or leaving: left as it is
+        return x1, v1
+    v2 = v1
+    if approach:
+        e = wp.clamp(elasticity, 0.0, 1.0)
+        mu = wp.clamp(friction, 0.0, 2.0)
+        normal = with_component(wp.vec3(0.0), axis, vn)
+        vt = v1 - normal
+        scale = wp.max(0.0, 1.0 - mu * (1.0 + e) * wp.abs(vn) / wp.max(wp.length(vt), 1.0e-6))
+        v2 = vt * scale - e * normal
+    x2 = x + d * s + v2 * ((1.0 - s) * dt)
+    held = wp.where(side > 0.0, wp.max(x2[axis], face), wp.min(x2[axis], face))
+    return with_component(x2, axis, held), v2
+
+
+@wp.func
+def box_contacts(x: wp.vec3, x1: wp.vec3, v1: wp.vec3, box_lower: wp.array(dtype=wp.vec3),
+                 box_upper: wp.array(dtype=wp.vec3), box_count: int, elasticity: float, friction: float, dt: float):
+    """``box_contact`` with each of the ``box_count`` boxes in order; returns the final (x [m], v [m/s])."""
+    xb = x1
+    vb = v1
+    for b in range(box_count):
+        xb, vb = box_contact(x, xb, vb, box_lower[b], box_upper[b], elasticity, friction, dt)
+    return xb, vb
+
+
 @wp.kernel
 def compute_spring_stiffness(log_stiffness: wp.array(dtype=float), rest: wp.array(dtype=float), y_min: float,
                              y_max: float, stiffness: wp.array(dtype=float), spring_k: wp.array(dtype=float)):
@@ -177,15 +258,19 @@ def eval_particle_collisions(grid: wp.uint64, q: wp.array(dtype=wp.vec3), v: wp.
 
 @wp.kernel
 def integrate_ground(q: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), ground_height: float,
-                     elasticity: float, friction: float, dt: float,
+                     elasticity: float, friction: float, dt: float, box_lower: wp.array(dtype=wp.vec3),
+                     box_upper: wp.array(dtype=wp.vec3), box_count: int,
                      q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
-    """Ground impulse (restitution, friction, time of impact) and the position update [m]."""
+    """Ground impulse (restitution, friction, time of impact), the position update [m], then the
+    ``box_count`` static boxes (corners [m]) with the same e and μ."""
     i = wp.tid()
     x = q[i]
     v0 = v[i]
     v1 = ground_velocity(x, v0, ground_height, elasticity, friction, dt)
-    q_out[i] = ground_position(x, v0, v1, ground_height, dt)
-    qd_out[i] = v1
+    x1, v2 = box_contacts(x, ground_position(x, v0, v1, ground_height, dt), v1, box_lower, box_upper, box_count,
+                          elasticity, friction, dt)
+    q_out[i] = x1
+    qd_out[i] = v2
 
 
 @wp.kernel

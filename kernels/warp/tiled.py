@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .spring_mass import PRUNED, drag_velocity, ground_position, ground_velocity, spring_force
+from .spring_mass import PRUNED, box_contacts, drag_velocity, ground_position, ground_velocity, spring_force
 
 __all__ = ["TiledFrame", "SpringTable", "frame_kernel", "fill_spring_table", "build_spring_slots", "default_block_dim",
            "ROW_WIDTHS"]
@@ -175,6 +175,7 @@ def _make_frame_kernel(NP: int, NC: int, width: int, launch_bounds, SPLIT: int):
         controller_velocity_scale: float,
         inv_mass: wp.array(dtype=float), dashpot: float, gravity: wp.vec3, drag_factor: float,
         ground_height: float, elasticity: float, friction: float,
+        box_lower: wp.array(dtype=wp.vec3), box_upper: wp.array(dtype=wp.vec3), box_count: int,
         particle_count: int, controller_count: int,
     ):
         """Advance world w (one block) by ``substeps`` substeps of dt [s], in place on q, qd, controller_q."""
@@ -268,7 +269,9 @@ def _make_frame_kernel(NP: int, NC: int, width: int, launch_bounds, SPLIT: int):
                 if active:
                     v0 = drag_velocity(vi, fsum, inv_mass[p], gravity, dt, drag_factor)
                     v1 = ground_velocity(xi, v0, ground_height, elasticity, friction, dt)
-                    m = pack(ground_position(xi, v0, v1, ground_height, dt), v1)
+                    x1, v2 = box_contacts(xi, ground_position(xi, v0, v1, ground_height, dt), v1, box_lower,
+                                          box_upper, box_count, elasticity, friction, dt)
+                    m = pack(x1, v2)
                 wp.tile_scatter_masked(state, dst, wp.where(active, p, 0), m, active)
                 if use_ctrl:
                     wp.tile_scatter_masked(fctrl, dst, wp.where(active, p, 0), wp.vec3(0.0), active)
@@ -349,4 +352,4 @@ class TiledFrame:
                     control.attach_particle, control.attach_rest, cy, p.controller_velocity_scale,
                     m.particle_inv_mass, p.dashpot_damping,
                     wp.vec3(*p.gravity), float(np.exp(-p.dt * p.drag_damping)), p.ground_height,
-                    p.ground_elasticity, p.ground_friction, m.particle_count, m.controller_count])
+                    p.ground_elasticity, p.ground_friction, *m.box_arrays(), m.particle_count, m.controller_count])

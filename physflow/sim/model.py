@@ -96,6 +96,19 @@ class SpringMassModel:
             "particle_object": self.particle_object.numpy(),
         }
 
+    def box_arrays(self) -> tuple[wp.array, wp.array, int]:
+        """Device arrays of ``params.boxes``: lower and upper corners [m] (vec3, at least one entry,
+        as Warp launches need) and the box count; rebuilt only when the boxes change."""
+        boxes = self.params.boxes
+        if getattr(self, "_boxes", None) is None or self._boxes[0] != boxes:
+            lower, upper = self.params.box_bounds()
+            pad = np.zeros((max(len(boxes), 1), 3))
+            pad[:len(boxes)] = lower
+            lo = _vec3(pad, self.device)
+            pad[:len(boxes)] = upper
+            self._boxes = (boxes, lo, _vec3(pad, self.device), len(boxes))
+        return self._boxes[1:]
+
     def set_spring_stiffness(self, stiffness) -> None:
         """Set Y [N] of every spring: a scalar or (spring_count,). Re-capture graphs afterwards."""
         y = np.broadcast_to(np.asarray(stiffness, dtype=np.float64), (self.spring_count,))

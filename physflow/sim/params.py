@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
 __all__ = ["SimParams", "CONTROLLER_DAMPING"]
 
 CONTROLLER_DAMPING = ("relative", "phystwin")
@@ -35,6 +37,10 @@ class SimParams:
         collision_dist: particle-particle contact distance [m].
         particle_collision: collide particles of different objects (hash grid; off by default).
         max_speed: a particle faster than this [m/s] counts as diverged.
+        boxes: static axis-aligned box obstacles, ``((cx, cy, cz), (hx, hy, hz))`` each: centre and
+            half extents [m], world frame (default none). A particle meets a box the way it meets
+            the ground (no particle radius; ``ground_elasticity`` and ``ground_friction``): the box
+            face its substep's motion enters through is its contact plane (``reference.integrate_boxes``).
     """
 
     dt: float = 5e-5
@@ -56,6 +62,7 @@ class SimParams:
     collision_dist: float = 0.02
     particle_collision: bool = False
     max_speed: float = 50.0
+    boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
 
     def __post_init__(self):
         self.validate()
@@ -97,7 +104,30 @@ class SimParams:
                 raise ValueError(f"SimParams.{name} = {getattr(self, name)!r} {rule}")
         self.substeps = int(self.substeps)
         self.gravity = tuple(float(g) for g in self.gravity)
+        if not isinstance(self.boxes, (tuple, list)):
+            raise ValueError(f"SimParams.boxes = {self.boxes!r} must be a tuple of ((cx, cy, cz), (hx, hy, hz))")
+        self.boxes = tuple(_checked_box(k, box) for k, box in enumerate(self.boxes))
+
+    def box_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper corners [m] of the boxes, two (box_count, 3) float64 arrays."""
+        centre = np.array([c for c, _ in self.boxes], dtype=np.float64).reshape(-1, 3)
+        half = np.array([h for _, h in self.boxes], dtype=np.float64).reshape(-1, 3)
+        return centre - half, centre + half
 
     def replace(self, **changes) -> "SimParams":
         """A copy with some fields changed (validated)."""
         return dataclasses.replace(self, **changes)
+
+
+def _checked_box(index: int, box) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Box ``index`` as ((cx, cy, cz), (hx, hy, hz)) floats; ``ValueError`` naming it when malformed."""
+    try:
+        centre, half = box
+        centre, half = tuple(float(c) for c in centre), tuple(float(h) for h in half)
+    except (TypeError, ValueError):
+        centre = half = ()
+    if len(centre) != 3 or len(half) != 3 or not all(math.isfinite(c) for c in centre):
+        raise ValueError(f"SimParams.boxes[{index}] = {box!r} must be ((cx, cy, cz), (hx, hy, hz)) of finite numbers")
+    if not all(h > 0 and math.isfinite(h) for h in half):
+        raise ValueError(f"SimParams.boxes[{index}] = {box!r} must have finite half extents > 0")
+    return centre, half

@@ -81,7 +81,7 @@ class WarpGatherBackend(WarpBackend):
         if self._grid is None:
             wp.launch(G.integrate_gather, dim=B * N, device=d,
                       inputs=[a.particle_q, a.particle_qd, *csr, self._f, m.particle_inv_mass, g, dt, drag,
-                              p.ground_height, p.ground_elasticity, p.ground_friction],
+                              p.ground_height, p.ground_elasticity, p.ground_friction, *m.box_arrays()],
                       outputs=[b.particle_q, b.particle_qd])
             return
         wp.launch(G.eval_springs_gather, dim=B * N, device=d, inputs=[a.particle_q, a.particle_qd, *csr],
@@ -92,5 +92,5 @@ class WarpGatherBackend(WarpBackend):
                   inputs=[self._grid.id, a.particle_q, self._v, m.particle_object, m.particle_inv_mass, N,
                           p.collision_dist, p.object_elasticity, p.object_friction], outputs=[self._v2])
         wp.launch(K.integrate_ground, dim=B * N, device=d,
-                  inputs=[a.particle_q, self._v2, p.ground_height, p.ground_elasticity, p.ground_friction, dt],
-                  outputs=[b.particle_q, b.particle_qd])
+                  inputs=[a.particle_q, self._v2, p.ground_height, p.ground_elasticity, p.ground_friction, dt,
+                          *m.box_arrays()], outputs=[b.particle_q, b.particle_qd])

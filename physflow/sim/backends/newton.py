@@ -26,7 +26,7 @@ import warp as wp
 
 from physflow.kernels.reference import controller_stiffness as _controller_stiffness
 from physflow.kernels.warp import spring_mass as K
-from physflow.kernels.warp.spring_mass import PRUNED, ground_position, ground_velocity
+from physflow.kernels.warp.spring_mass import PRUNED, box_contacts, ground_position, ground_velocity
 
 from physflow.sim.model import Control, SpringMassModel, State
 from physflow.sim.solver import register_backend
@@ -37,8 +37,11 @@ SOLVERS = ("semi_implicit", "xpbd", "vbd")
 @wp.kernel
 def drag_and_ground(q0: wp.array(dtype=wp.vec3), stride: int, offset: int, count: int, drag_factor: float,
                     ground_height: float, elasticity: float, friction: float, dt: float,
-                    inv_mass: wp.array(dtype=float), q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
-    """After a Newton step from q0: v <- v·exp(−dt·drag), then the impulse ground and x = x0 + v0·toi + v1·(dt − toi).
+                    inv_mass: wp.array(dtype=float), box_lower: wp.array(dtype=wp.vec3),
+                    box_upper: wp.array(dtype=wp.vec3), box_count: int,
+                    q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
+    """After a Newton step from q0: v <- v·exp(−dt·drag), then the impulse ground and x = x0 + v0·toi + v1·(dt − toi),
+    then the ``box_count`` static boxes (corners [m]).
 
     Acts on Newton particle w·stride + offset + i for i < count (the object particles of world w).
     A pinned particle (physflow inverse mass 0; Newton keeps its velocity) gets v = 0 and stays at x0.
@@ -50,8 +53,10 @@ def drag_and_ground(q0: wp.array(dtype=wp.vec3), stride: int, offset: int, count
     if inv_mass[t % count] == 0.0:
         v0 = wp.vec3(0.0)
     v1 = ground_velocity(x, v0, ground_height, elasticity, friction, dt)
-    q_out[k] = ground_position(x, v0, v1, ground_height, dt)
-    qd_out[k] = v1
+    x1, v2 = box_contacts(x, ground_position(x, v0, v1, ground_height, dt), v1, box_lower, box_upper, box_count,
+                          elasticity, friction, dt)
+    q_out[k] = x1
+    qd_out[k] = v2
 
 
 @wp.kernel
@@ -316,7 +321,7 @@ class NewtonBackend:
         self.solver.step(s0, s1, None, None, dt)
         wp.launch(drag_and_ground, dim=B * N, device=d,
                   inputs=[x0, self._stride, 0, N, math.exp(-dt * p.drag_damping), p.ground_height,
-                          self._ground_elasticity, p.ground_friction, dt, m.particle_inv_mass],
+                          self._ground_elasticity, p.ground_friction, dt, m.particle_inv_mass, *m.box_arrays()],
                   outputs=[s1.particle_q, s1.particle_qd])
 
     def _copy_controllers(self, src: wp.array, dst: wp.array) -> None:

@@ -144,6 +144,9 @@ class TaichiBackend:
             mode = "eager" if p.particle_collision else ("gather" if model.device.is_cuda else cpu)
         if mode not in MODES:
             raise ValueError(f"unknown taichi mode {mode!r}; choose one of {MODES}")
+        if p.boxes:
+            raise ValueError(f"the taichi backend does not run box obstacles (SimParams.boxes holds {len(p.boxes)}); "
+                             "use backend 'warp', 'warp-gather' or 'newton'")
         if lanes is not None and (mode != "lanes" or lanes not in LANE_WIDTHS):
             raise ValueError(f"lanes={lanes!r} needs mode='lanes' and one of {LANE_WIDTHS}")
         if threads is not None and (mode != "ranges" or threads < 1):

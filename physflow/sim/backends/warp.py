@@ -115,8 +115,8 @@ class WarpBackend:
                               p.collision_dist, p.object_elasticity, p.object_friction], outputs=[self._v2])
             v = self._v2
         wp.launch(K.integrate_ground, dim=B * N, device=d,
-                  inputs=[a.particle_q, v, p.ground_height, p.ground_elasticity, p.ground_friction, dt],
-                  outputs=[b.particle_q, b.particle_qd])
+                  inputs=[a.particle_q, v, p.ground_height, p.ground_elasticity, p.ground_friction, dt,
+                          *m.box_arrays()], outputs=[b.particle_q, b.particle_qd])
 
     # -- one frame ---------------------------------------------------------------------------
     def simulate_frame(self, state: State, control: Control, substeps: int) -> None:
@@ -166,5 +166,5 @@ class WarpBackend:
                           control.attach_particle, control.attach_rest, cy, p.controller_velocity_scale,
                           m.particle_inv_mass,
                           p.dashpot_damping, wp.vec3(*p.gravity), math.exp(-p.dt * p.drag_damping),
-                          p.ground_height, p.ground_elasticity, p.ground_friction,
+                          p.ground_height, p.ground_elasticity, p.ground_friction, *m.box_arrays(),
                           m.particle_count, m.controller_count, self._f])

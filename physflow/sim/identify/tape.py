@@ -75,6 +75,9 @@ class FrameTape:
         self.frames = int(frames)
         if self.frames < 1:
             raise ValueError(f"FrameTape needs frames >= 1, got {frames}")
+        if p.boxes:
+            raise ValueError(f"FrameTape (identification) does not run box obstacles (SimParams.boxes holds "
+                             f"{len(p.boxes)}); identify on params without boxes")
         N, C = model.particle_count, model.controller_count
         F = self.frames
         if global_values is None:
