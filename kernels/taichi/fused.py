@@ -10,8 +10,7 @@ depend on the thread count. Particle–particle collision is not part of this pa
 
 import taichi as ti
 
-from .spring_mass import (F1, I1, PRUNED, V3, drag_velocity, ground_position, ground_velocity, spring_force,
-                          vec3)
+from .spring_mass import F1, I1, PRUNED, V3, drag_velocity, ground_and_boxes, spring_force, vec3
 
 
 @ti.kernel
@@ -21,6 +20,7 @@ def simulate_substep_gather(
     attach_particle: I1, attach_rest: F1, controller_stiffness: ti.f32, controller_velocity_scale: ti.f32,
     inv_mass: F1,
     dashpot: ti.f32, gravity: vec3, drag_factor: ti.f32, ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32,
+    box_lower: V3, box_upper: V3, box_count: ti.i32,
     particle_count: ti.i32, controller_count: ti.i32, f: V3, q_out: V3, qd_out: V3, controller_q_out: V3,
 ):
     """Advance every world by one substep of dt [s] from (q, qd, controller_q) into the *_out arrays.
@@ -55,7 +55,7 @@ def simulate_substep_gather(
                 j = partner[e] + base
                 acc += spring_force(xi, q[j], vi, qd[j], spring_k[s], y, dashpot)
         v0 = drag_velocity(vi, acc, inv_mass[i], gravity, dt, drag_factor)
-        v1 = ground_velocity(xi, v0, ground_height, elasticity, friction, dt)
-        q_out[t] = ground_position(xi, v0, v1, ground_height, dt)
-        qd_out[t] = v1
+        xv = ground_and_boxes(xi, v0, ground_height, elasticity, friction, dt, box_lower, box_upper, box_count)
+        q_out[t] = vec3(xv[0], xv[1], xv[2])
+        qd_out[t] = vec3(xv[3], xv[4], xv[5])
 

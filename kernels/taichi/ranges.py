@@ -24,7 +24,7 @@ Returns sync[1] (non-zero: the threads did not run together and the result is in
 
 import taichi as ti
 
-from .spring_mass import F1, I1, PRUNED, V3, drag_velocity, ground_position, ground_velocity, spring_force, vec3
+from .spring_mass import F1, I1, PRUNED, V3, drag_velocity, ground_and_boxes, spring_force, vec3
 
 SPIN_LIMIT = 1 << 26  # about a second of spinning: only a thread that never runs gets there
 # Taichi's CPU range-for hands out blocks of at least 512 iterations (``loop_config(block_dim)``
@@ -38,7 +38,8 @@ def simulate_frame_ranges(
     q: V3, qd: V3, cq: V3, cqd: V3, bounds: I1, offsets: I1, split: I1, partner: I1, entry_spring: I1,
     spring_k: F1, stiffness: F1, entry_k: F1, entry_y: F1, attach_particle: I1, attach_rest: F1,
     controller_stiffness: ti.f32, controller_velocity_scale: ti.f32, inv_mass: F1, dashpot: ti.f32, gravity: vec3,
-    drag_factor: ti.f32, ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32, particle_count: ti.i32, controller_count: ti.i32,
+    drag_factor: ti.f32, ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32,
+    box_lower: V3, box_upper: V3, box_count: ti.i32, particle_count: ti.i32, controller_count: ti.i32,
     f: V3, sync: I1,
 ) -> ti.i32:
     """Advance every world by ``substeps`` substeps of dt [s]; the result is in slot (start + substeps) % 2.
@@ -102,9 +103,10 @@ def simulate_frame_ranges(
                                     j = a * M + base + partner[e]
                                     acc += spring_force(xi, q[j], vi, qd[j], entry_k[e], y, dashpot)
                             v0 = drag_velocity(vi, acc, inv_mass[i], gravity, dt, drag_factor)
-                            v1 = ground_velocity(xi, v0, ground_height, elasticity, friction, dt)
-                            q[b * M + g] = ground_position(xi, v0, v1, ground_height, dt)
-                            qd[b * M + g] = v1
+                            xv = ground_and_boxes(xi, v0, ground_height, elasticity, friction, dt, box_lower,
+                                                 box_upper, box_count)
+                            q[b * M + g] = vec3(xv[0], xv[1], xv[2])
+                            qd[b * M + g] = vec3(xv[3], xv[4], xv[5])
                 ti.atomic_add(sync[0], 1)
                 target = sync_base + threads * (step + 1)
                 spins = 0

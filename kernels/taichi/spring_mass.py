@@ -18,6 +18,7 @@ Differences that the types force:
 import taichi as ti
 
 vec3 = ti.types.vector(3, ti.f32)
+vec6 = ti.types.vector(6, ti.f32)
 ivec3 = ti.types.vector(3, ti.i32)
 V3 = ti.types.ndarray(dtype=vec3, ndim=1)
 F1 = ti.types.ndarray(dtype=ti.f32, ndim=1)
@@ -68,6 +69,78 @@ def ground_position(x: vec3, v0: vec3, v1: vec3, ground_height: ti.f32, dt: ti.f
     if z + v0[2] * dt < 0.0 and v0[2] < -1.0e-4:
         toi = -z / v0[2]
     return x + v0 * toi + v1 * (dt - toi)
+
+
+@ti.func
+def box_contact(x: vec3, x1: vec3, v1: vec3, lower: vec3, upper: vec3, elasticity: ti.f32, friction: ti.f32,
+                dt: ti.f32) -> vec6:
+    """(x1 [m], v1 [m/s]) of the substep from x after one static box, packed as 6 floats (the Warp
+    twin: the face the motion entered through last, else the nearest one it moves into)."""
+    out = vec6(x1[0], x1[1], x1[2], v1[0], v1[1], v1[2])
+    if (x1 >= lower).all() and (x1 <= upper).all():
+        d = x1 - x
+        axis = -1
+        side = 0.0
+        face = 0.0
+        s = -1.0
+        for k in ti.static(range(3)):  # faces in the order lo_x, hi_x, lo_y, ...: the first of equal times wins
+            if x[k] <= lower[k] and d[k] > 0.0:
+                t = (lower[k] - x[k]) / d[k]
+                if t > s:
+                    s, axis, side, face = t, k, -1.0, lower[k]
+            if x[k] >= upper[k] and d[k] < 0.0:
+                t = (upper[k] - x[k]) / d[k]
+                if t > s:
+                    s, axis, side, face = t, k, 1.0, upper[k]
+        entered = axis >= 0
+        if not entered:
+            s = 0.0
+            depth = 1.0e30
+            for k in ti.static(range(3)):
+                if x1[k] - lower[k] < depth:
+                    depth, axis, side, face = x1[k] - lower[k], k, -1.0, lower[k]
+                if upper[k] - x1[k] < depth:
+                    depth, axis, side, face = upper[k] - x1[k], k, 1.0, upper[k]
+        normal = vec3(0.0)
+        for k in ti.static(range(3)):
+            if axis == k:
+                normal[k] = v1[k]
+        vn = normal.sum()
+        approach = vn * side < 0.0
+        if entered or approach:  # else at rest inside (a pin) or leaving: left as it is
+            v2 = v1
+            if approach:
+                e = ti.math.clamp(elasticity, 0.0, 1.0)
+                mu = ti.math.clamp(friction, 0.0, 2.0)
+                vt = v1 - normal
+                scale = ti.max(0.0, 1.0 - mu * (1.0 + e) * ti.abs(vn) / ti.max(vt.norm(), 1.0e-6))
+                v2 = vt * scale - e * normal
+            x2 = x + d * s + v2 * ((1.0 - s) * dt)
+            for k in ti.static(range(3)):
+                if axis == k:
+                    x2[k] = ti.select(side > 0.0, ti.max(x2[k], face), ti.min(x2[k], face))
+            out = vec6(x2[0], x2[1], x2[2], v2[0], v2[1], v2[2])
+    return out
+
+
+@ti.func
+def box_contacts(x: vec3, x1: vec3, v1: vec3, box_lower: ti.template(), box_upper: ti.template(), box_count: ti.i32, elasticity: ti.f32,
+                 friction: ti.f32, dt: ti.f32) -> vec6:
+    """``box_contact`` with each of the ``box_count`` boxes (corners [m]) in order: (x, v) packed."""
+    out = vec6(x1[0], x1[1], x1[2], v1[0], v1[1], v1[2])
+    for b in range(box_count):
+        out = box_contact(x, vec3(out[0], out[1], out[2]), vec3(out[3], out[4], out[5]), box_lower[b], box_upper[b],
+                          elasticity, friction, dt)
+    return out
+
+
+@ti.func
+def ground_and_boxes(x: vec3, v0: vec3, ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32, dt: ti.f32,
+                     box_lower: ti.template(), box_upper: ti.template(), box_count: ti.i32) -> vec6:
+    """The ground impulse and position update, then the boxes: (x [m], v [m/s]) packed."""
+    v1 = ground_velocity(x, v0, ground_height, elasticity, friction, dt)
+    return box_contacts(x, ground_position(x, v0, v1, ground_height, dt), v1, box_lower, box_upper, box_count,
+                        elasticity, friction, dt)
 
 
 @ti.func
@@ -210,10 +283,9 @@ def eval_particle_collisions(cell_start: I1, cell_count: I1, cell_particles: I1,
 
 @ti.kernel
 def integrate_ground(q: V3, v: V3, ground_height: ti.f32, elasticity: ti.f32, friction: ti.f32, dt: ti.f32,
-                     q_out: V3, qd_out: V3):
-    """Ground impulse (restitution, friction, time of impact) and the position update [m]."""
+                     box_lower: V3, box_upper: V3, box_count: ti.i32, q_out: V3, qd_out: V3):
+    """Ground impulse (restitution, friction, time of impact), the position update [m], then the boxes."""
     for t in range(q.shape[0]):
-        x, v0 = q[t], v[t]
-        v1 = ground_velocity(x, v0, ground_height, elasticity, friction, dt)
-        q_out[t] = ground_position(x, v0, v1, ground_height, dt)
-        qd_out[t] = v1
+        xv = ground_and_boxes(q[t], v[t], ground_height, elasticity, friction, dt, box_lower, box_upper, box_count)
+        q_out[t] = vec3(xv[0], xv[1], xv[2])
+        qd_out[t] = vec3(xv[3], xv[4], xv[5])

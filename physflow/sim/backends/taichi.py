@@ -88,6 +88,12 @@ def _nd(ti, dtype, values: np.ndarray, fill):
     return nd
 
 
+def _refuse_boxes_in_lanes(params) -> None:
+    if params.boxes:
+        raise ValueError(f"taichi mode='lanes' does not run box obstacles (SimParams.boxes holds {len(params.boxes)}); "
+                         "use mode 'gather', 'ranges' or 'eager'")
+
+
 def default_lanes(world_count: int) -> int:
     """Widest lane count (<= 16) that still gives each CPU core a chunk of worlds."""
     cores = max(os.cpu_count() or 1, 1)
@@ -129,7 +135,7 @@ class TaichiBackend:
             ranges, a CPU thread each, one spin barrier per substep (``kernels/taichi/ranges.py``);
             deterministic; no particle collision; CPU only. The fast path for fewer worlds than cores.
         Default: "eager" with particle collision, else "gather" on CUDA and on CPU "ranges" for
-        fewer worlds than cores, "lanes" otherwise.
+        fewer worlds than cores, "lanes" otherwise ("gather" with boxes: "lanes" has none).
     lanes: worlds per chunk in mode "lanes" (1, 2, 4, 8 or 16); default: the widest that still
         gives every CPU core a chunk.
     threads: threads of mode "ranges"; default: Taichi's CPU thread count (the core count), at
@@ -140,13 +146,12 @@ class TaichiBackend:
                  threads: int | None = None):
         p = model.params
         if mode is None:
-            cpu = "ranges" if model.world_count < (os.cpu_count() or 1) else "lanes"
+            cpu = "ranges" if model.world_count < (os.cpu_count() or 1) else ("gather" if p.boxes else "lanes")
             mode = "eager" if p.particle_collision else ("gather" if model.device.is_cuda else cpu)
         if mode not in MODES:
             raise ValueError(f"unknown taichi mode {mode!r}; choose one of {MODES}")
-        if p.boxes:
-            raise ValueError(f"the taichi backend does not run box obstacles (SimParams.boxes holds {len(p.boxes)}); "
-                             "use backend 'warp', 'warp-gather' or 'newton'")
+        if mode == "lanes":
+            _refuse_boxes_in_lanes(p)
         if lanes is not None and (mode != "lanes" or lanes not in LANE_WIDTHS):
             raise ValueError(f"lanes={lanes!r} needs mode='lanes' and one of {LANE_WIDTHS}")
         if threads is not None and (mode != "ranges" or threads < 1):
@@ -184,6 +189,8 @@ class TaichiBackend:
         self._partner = _nd(ti, ti.i32, partner, 0)
         self._entry = _nd(ti, ti.i32, entry, 0)
         self._inv_mass = _nd(ti, ti.f32, h["particle_inv_mass"].astype(np.float32), 1.0)
+        self._box_key, self._box_count = None, 0
+        self._box_lower, self._box_upper = vec3(len(p.boxes)), vec3(len(p.boxes))
         self._object = _nd(ti, ti.i32, h["particle_object"].astype(np.int32), 0)
         if p.particle_collision:
             table = 1 << max(10, int(math.ceil(math.log2(2 * B * N))))
@@ -209,6 +216,20 @@ class TaichiBackend:
             self._ranges = RangesFrame(self, threads or min(pool, max(1, model.particle_count // 128)))
 
     # -- boundary: physflow arrays <-> Taichi ndarrays ----------------------------------------
+    def boxes(self) -> tuple:
+        """(lower, upper, count) of ``params.boxes`` as Taichi arrays [m], refilled when the boxes change."""
+        p = self.model.params
+        if self._box_key != p.boxes:
+            if len(p.boxes) > self._box_lower.shape[0]:
+                raise ValueError(f"this taichi backend was built for {self._box_lower.shape[0]} box(es); "
+                                 f"SimParams.boxes now holds {len(p.boxes)}: build a new Solver")
+            for nd, corners in zip((self._box_lower, self._box_upper), p.box_bounds()):
+                pad = np.zeros((nd.shape[0], 3), np.float32)
+                pad[:len(corners)] = corners
+                nd.from_numpy(pad)
+            self._box_key, self._box_count = p.boxes, len(p.boxes)
+        return self._box_lower, self._box_upper, self._box_count
+
     def _load(self, state: State, control: Control) -> None:
         m = self.model
         self._q[0].from_numpy(state.particle_q.numpy())
@@ -230,6 +251,7 @@ class TaichiBackend:
     def _frame_lanes(self, state: State, control: Control, substeps: int) -> None:
         """Pack state and control into lanes, run the frame kernel, unpack into ``state``."""
         m, p = self.model, self.model.params
+        _refuse_boxes_in_lanes(p)  # the params may have been replaced since the backend was built
         B, N, C, L = m.world_count, m.particle_count, m.controller_count, self._lanes
         for k, arr in enumerate((state.particle_q, state.particle_qd)):
             packed = to_lanes(arr.numpy().reshape(B, N, 3), L)
@@ -300,8 +322,8 @@ class TaichiBackend:
                 dt, self._q[a], self._qd[a], self._cq[a], self._cqd, self._offsets, self._partner, self._entry,
                 self._spring_k, self._stiffness, self._attach_particle, self._attach_rest, cy,
                 p.controller_velocity_scale, self._inv_mass,
-                p.dashpot_damping, g, drag, p.ground_height, p.ground_elasticity, p.ground_friction, N, C,
-                self._f, self._q[b], self._qd[b], self._cq[b])
+                p.dashpot_damping, g, drag, p.ground_height, p.ground_elasticity, p.ground_friction, *self.boxes(),
+                N, C, self._f, self._q[b], self._qd[b], self._cq[b])
             return
         K.move_controllers(self._cq[a], self._cqd, dt, self._cq[b])
         self._f.fill(0.0)
@@ -316,5 +338,5 @@ class TaichiBackend:
                                        self._q[a], self._v, self._object, self._inv_mass, N, p.collision_dist,
                                        p.object_elasticity, p.object_friction, self._v2)
             v = self._v2
-        K.integrate_ground(self._q[a], v, p.ground_height, p.ground_elasticity, p.ground_friction, dt, self._q[b],
-                           self._qd[b])
+        K.integrate_ground(self._q[a], v, p.ground_height, p.ground_elasticity, p.ground_friction, dt, *self.boxes(),
+                           self._q[b], self._qd[b])

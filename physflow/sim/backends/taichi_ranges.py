@@ -112,7 +112,7 @@ class RangesFrame:
         args = (b._spring_k, b._stiffness, self._entry_k, self._entry_y, b._attach_particle, b._attach_rest, cy,
                 p.controller_velocity_scale, b._inv_mass, p.dashpot_damping, b._ti.Vector(list(p.gravity), dt=b._ti.f32),
                 float(np.exp(-p.dt * p.drag_damping)), p.ground_height, p.ground_elasticity, p.ground_friction,
-                m.particle_count, m.controller_count, self._f, self._sync)
+                *b.boxes(), m.particle_count, m.controller_count, self._f, self._sync)
         done, before = 0, self.active
         for threads, n in self._plan(substeps):
             if self._sync_base + threads * n >= 1 << 30:  # keep the int32 counter far from overflow
