@@ -147,13 +147,15 @@ def integrate_boxes(q, q1, v1, box_lower, box_upper, elasticity, friction, dt):
     """Contacts with static boxes after the ground: (q1, v1) of the substep from q -> (q2, v2).
 
     A particle whose end position q1 lies in box b (closed, corners ``box_lower[b]``,
-    ``box_upper[b]`` [m]) takes as contact plane the face its motion d = q1 − q entered through:
-    of the faces d crosses inwards, the one crossed last (entry time s = (face − q_k)/d_k in [0, 1]),
-    so a fast particle deep in a thin wall is still sent back where it came from (the nearest
-    face would push it out of the far side). A particle that started inside takes the face
-    nearest to q1 (s = 0), if it moves into it. Moving into that face (v1·n < 0), its velocity gets the ground's
-    rule: v_n -> −e·v_n, v_t -> max(0, 1 − μ(1+e)|v_n|/|v_t|)·v_t. Then q2 = q + s·d + v2·(1 − s)·dt,
-    with q2's coordinate along n held on the face's outer side. Boxes go in order, each once.
+    ``box_upper[b]`` [m], no particle radius, as the ground) takes as contact plane the face its
+    motion d = q1 − q entered through: of the faces d crosses inwards, the one crossed last (entry
+    time s = (face − q_k)/d_k in [0, 1]). The nearest face would push a particle that went deep
+    into a thin wall out of its far side; the entry face sends it back where it came from. A
+    particle that started inside takes the face nearest q1 (s = 0) if it moves into it, and is
+    left alone otherwise (a pin inside a box stays). Moving into the face (v1·n < 0), it gets the
+    ground's rule: v_n -> −e·v_n, v_t -> max(0, 1 − μ(1+e)|v_n|/|v_t|)·v_t. Then
+    q2 = q + s·d + v2·(1 − s)·dt (time of impact), its coordinate along n held on the face's outer
+    side. Boxes go in order, each once per substep.
     """
     e = np.clip(elasticity, 0.0, 1.0)
     mu = np.clip(friction, 0.0, 2.0)

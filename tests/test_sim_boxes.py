@@ -119,7 +119,7 @@ def test_soft_cube_thrown_at_a_wall_stays_outside_and_loses_energy(mode):
     rises = np.diff(energies)
     assert max(reach) <= FACE
     assert np.sum(np.array(reach) == FACE) >= 5  # it was pressed against the face for a while
-    assert rises.max() <= 1e-4 * energies[0]  # within float rounding: never gains energy
+    assert rises.max() <= 1e-6 * energies[0]  # never gains energy (measured: falls every frame)
     assert energies[-1] < 0.5 * energies[0]
 
 
@@ -179,9 +179,11 @@ def test_pinned_particle_inside_a_box_stays_where_it_is():
     np.testing.assert_array_equal(state.positions()[0, 0], np.float32([0.01, 0.0, 0.05]))
 
 
-def test_backends_without_boxes_refuse_them():
+def test_paths_without_boxes_refuse_them():
+    """Taichi's lanes mode and the identification tape have no boxes: they say so, naming SimParams.boxes."""
     model, _ = _particles([[0.0, 0.0, 0.3]], np.zeros((1, 3)), boxes=(BLOCK,))
-    with pytest.raises(ValueError, match=r"^taichi mode='lanes' does not run box obstacles \(SimParams\.boxes holds 1\)"):
+    refusal = r"^taichi mode='lanes' does not run box obstacles \(SimParams\.boxes holds 1\)"
+    with pytest.raises(ValueError, match=refusal):
         Solver(model, backend="taichi", mode="lanes")
     from physflow.sim.identify.tape import FrameTape
 
@@ -207,3 +209,17 @@ def test_box_params_are_validated_and_normalised():
     for boxes, message in cases:
         with pytest.raises(ValueError, match=message):
             SimParams(boxes=boxes)
+
+
+@pytest.mark.parametrize("backend, mode", [("warp", "fused"), ("taichi", "gather")])
+def test_boxes_set_after_the_solver_is_built_take_effect(backend, mode):
+    """The params may be replaced between frames (identification does): a box added then catches the
+    falling particle, and the box raised by 2 cm (same count: refilled in place) lifts it along."""
+    model, state = _particles([[0.01, 0.0, 0.15]], np.zeros((1, 3)), ground_elasticity=0.0, substeps=500)
+    solver = Solver(model, backend=backend, mode=mode)
+    model.params = model.params.replace(boxes=(BLOCK,))  # top at z = 0.1
+    solver.simulate(state, model.control(), frames=8)  # 0.2 s: lands after 0.1 s
+    assert state.positions()[0, 0, 2] == pytest.approx(0.1, abs=1e-4)
+    model.params = model.params.replace(boxes=(((0.0, 0.0, 0.06), (0.05, 0.05, 0.06)),))  # top at z = 0.12
+    solver.simulate(state, model.control(), frames=2)
+    assert state.positions()[0, 0, 2] == pytest.approx(0.12, abs=1e-4)

@@ -124,8 +124,8 @@ def box_contact(x: vec3, x1: vec3, v1: vec3, lower: vec3, upper: vec3, elasticit
 
 
 @ti.func
-def box_contacts(x: vec3, x1: vec3, v1: vec3, box_lower: ti.template(), box_upper: ti.template(), box_count: ti.i32, elasticity: ti.f32,
-                 friction: ti.f32, dt: ti.f32) -> vec6:
+def box_contacts(x: vec3, x1: vec3, v1: vec3, box_lower: ti.template(), box_upper: ti.template(), box_count: ti.i32,
+                 elasticity: ti.f32, friction: ti.f32, dt: ti.f32) -> vec6:
     """``box_contact`` with each of the ``box_count`` boxes (corners [m]) in order: (x, v) packed."""
     out = vec6(x1[0], x1[1], x1[2], v1[0], v1[1], v1[2])
     for b in range(box_count):

@@ -98,15 +98,20 @@ class SpringMassModel:
 
     def box_arrays(self) -> tuple[wp.array, wp.array, int]:
         """Device arrays of ``params.boxes``: lower and upper corners [m] (vec3, at least one entry,
-        as Warp launches need) and the box count; rebuilt only when the boxes change."""
+        as Warp launches need) and the box count. Refilled in place when the boxes change and
+        their count does not (captured graphs keep reading the same arrays), else rebuilt."""
         boxes = self.params.boxes
-        if getattr(self, "_boxes", None) is None or self._boxes[0] != boxes:
-            lower, upper = self.params.box_bounds()
-            pad = np.zeros((max(len(boxes), 1), 3))
-            pad[:len(boxes)] = lower
-            lo = _vec3(pad, self.device)
-            pad[:len(boxes)] = upper
-            self._boxes = (boxes, lo, _vec3(pad, self.device), len(boxes))
+        cached = getattr(self, "_boxes", None)
+        if cached is None or cached[0] != boxes:
+            corners = [np.zeros((max(len(boxes), 1), 3)) for _ in range(2)]
+            for pad, values in zip(corners, self.params.box_bounds()):
+                pad[:len(boxes)] = values
+            if cached is not None and cached[3] == len(boxes):
+                for arr, pad in zip(cached[1:3], corners):
+                    arr.assign(pad.astype(np.float32))
+                self._boxes = (boxes, *cached[1:])
+            else:
+                self._boxes = (boxes, *(_vec3(pad, self.device) for pad in corners), len(boxes))
         return self._boxes[1:]
 
     def set_spring_stiffness(self, stiffness) -> None:

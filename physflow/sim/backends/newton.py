@@ -40,8 +40,8 @@ def drag_and_ground(q0: wp.array(dtype=wp.vec3), stride: int, offset: int, count
                     inv_mass: wp.array(dtype=float), box_lower: wp.array(dtype=wp.vec3),
                     box_upper: wp.array(dtype=wp.vec3), box_count: int,
                     q_out: wp.array(dtype=wp.vec3), qd_out: wp.array(dtype=wp.vec3)):
-    """After a Newton step from q0: v <- v·exp(−dt·drag), then the impulse ground and x = x0 + v0·toi + v1·(dt − toi),
-    then the ``box_count`` static boxes (corners [m]).
+    """After a Newton step from q0: v <- v·exp(−dt·drag), then the impulse ground and
+    x = x0 + v0·toi + v1·(dt − toi), then the ``box_count`` static boxes (corners [m]).
 
     Acts on Newton particle w·stride + offset + i for i < count (the object particles of world w).
     A pinned particle (physflow inverse mass 0; Newton keeps its velocity) gets v = 0 and stays at x0.
