@@ -91,6 +91,20 @@ def test_self_mask_of_a_box_robot_seen_face_on(tmp_path):
     assert np.array_equal(visible, mask & (np.arange(320) >= 160)[None])
 
 
+def test_self_mask_margin_grows_the_body_only(tmp_path):
+    from physflow.run.self_mask import RobotSelfMask
+
+    path = tmp_path / "box.urdf"
+    path.write_text(BOX_URDF)
+    base = np.eye(4)
+    base[:3, 3] = [0, 0, 1.0]
+    tight = RobotSelfMask(str(path), dilate_px=0).mask({"slide": 0.0}, base, K, np.eye(4), (240, 320))
+    grown = RobotSelfMask(str(path), dilate_px=3).mask({"slide": 0.0}, base, K, np.eye(4), (240, 320))
+    assert (grown >= tight).all() and grown.sum() > tight.sum()
+    ys, xs = np.nonzero(grown)  # by the margin on each side, and nothing at the image's edge
+    assert xs.max() - xs.min() <= np.ptp(np.nonzero(tight)[1]) + 6 and not grown[[0, -1]].any() and not grown[:, [0, -1]].any()
+
+
 @pytest.mark.render
 @pytest.mark.slow
 @pytest.mark.parametrize("task_id,robot", [("PhysflowPlaceCup-v1", "panda"), ("PhysflowHangMug-v1", "spot_arm")])

@@ -81,8 +81,9 @@ class RobotSelfMask:
             cv2.fillConvexPoly(zbuf, np.round(uv[k] * 16).astype(np.int32), float(near[k]), lineType=cv2.LINE_8,
                                shift=4)
         if self.dilate_px > 0:  # the margin takes the nearest body depth around it
-            size = 2 * self.dilate_px + 1
-            zbuf = cv2.erode(zbuf, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+            size = 2 * self.dilate_px + 1  # (beyond the image edge: the edge's own, not erode's finite default)
+            zbuf = cv2.erode(zbuf, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)),
+                             borderType=cv2.BORDER_REPLICATE)
         out = np.isfinite(zbuf)
         if depth is not None:
             out &= (depth <= 0) | (depth >= zbuf - depth_tolerance)
