@@ -27,6 +27,9 @@ class RobotDescription:
     ``gripper_open`` / ``gripper_closed``: joint target for each gripper joint [m or rad].
     ``home_qpos``: (len(qpos_joint_names),) the "rest"/"arm ready" keyframe.
     ``ik_root_link``: the link the end-effector controller's IK is expressed in.
+    ``retract_qpos``: (len(qpos_joint_names),) the arm folded up, away from the table in front
+    (gripper as at home): the family of first-look poses, turned about ``turn_joint`` (the arm's
+    vertical shoulder joint), that ``physflow.run.look_pose`` chooses from.
     """
 
     uid: str
@@ -40,6 +43,8 @@ class RobotDescription:
     gripper_open: float
     gripper_closed: float
     home_qpos: np.ndarray
+    retract_qpos: np.ndarray
+    turn_joint: str
 
 
 def robot_description(uid: str) -> RobotDescription:

@@ -19,6 +19,8 @@ PANDA_GRIPPER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 PANDA_TCP_LINK = "panda_hand_tcp"
 # ManiSkill's "rest" keyframe: arm ready above the table, gripper open.
 PANDA_REST_QPOS = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4, 0.04, 0.04])
+# Retracted: shoulder leaned back, elbow folded, hand up over the base, gripper open.
+PANDA_RETRACT_QPOS = np.array([0.0, -1.2, 0.0, -2.6, 0.0, 1.6, np.pi / 4, 0.04, 0.04])
 
 
 def panda_urdf_path() -> str:
@@ -49,4 +51,6 @@ def panda_description() -> RobotDescription:
         gripper_open=0.04,
         gripper_closed=0.0,
         home_qpos=PANDA_REST_QPOS.copy(),
+        retract_qpos=PANDA_RETRACT_QPOS.copy(),
+        turn_joint="panda_joint1",
     )

@@ -216,4 +216,6 @@ def spot_description() -> RobotDescription:
         gripper_open=GRIPPER_OPEN,
         gripper_closed=GRIPPER_CLOSED,
         home_qpos=np.concatenate([np.zeros(3), ARM_READY]),
+        retract_qpos=np.concatenate([np.zeros(3), ARM_STOWED[:6], [GRIPPER_OPEN]]),
+        turn_joint="arm_sh0",
     )

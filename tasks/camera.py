@@ -120,3 +120,18 @@ def read_camera(source, name: str = "base_camera") -> CameraFrame:
     for obj in env._hidden_objects:
         obj.show_visual()
     return _frame_from(name, images, cam.get_params())
+
+
+def camera_calibration(source, name: str = "base_camera") -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """(K (3,3), world_to_cam (4,4) OpenCV, (H, W)) of an env's sensor camera, without taking
+    an image: what a calibrated camera is known by before it looks."""
+    env = getattr(source, "unwrapped", source)
+    sensors = env.scene.sensors
+    if name not in sensors:
+        raise KeyError(f"camera_calibration: no camera {name!r}; have {list(sensors)}")
+    cam = sensors[name]
+    params = cam.get_params()
+    world_to_cam = np.eye(4)
+    world_to_cam[:3, :] = _first(params["extrinsic_cv"]).astype(np.float64)[:3, :]
+    return _first(params["intrinsic_cv"]).astype(np.float64), world_to_cam, (int(cam.config.height),
+                                                                             int(cam.config.width))

@@ -6,7 +6,8 @@ The only package that combines ``physflow.flow``, ``physflow.plan`` and ``physfl
 ``observe`` (what the robot's camera and joints give the executors), ``oracle`` (the simulator
 truths a run may read and the record of those it did), ``perception`` (the run's camera and its
 answers about the scene: ``robot_camera``, ``self_mask``, ``targets``, ``goal_rules``,
-``flow_request``), ``rigid`` and ``rope`` (the
+``flow_request``), ``look_pose`` (the arm out of the camera's view before the first look),
+``rigid`` and ``rope`` (the
 executors wired to the env), ``plants`` (the env-facing TCP driver and the rope plant),
 ``rope_sensing`` (the volumetric rope's state from three depth sensors, for the rope plant),
 ``joint_plan`` (a joint-space plan executed in the env), ``rope_video`` (the imagined rope

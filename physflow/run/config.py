@@ -140,6 +140,9 @@ class RigidConfig(StrictSection):
     follow_steps (``trajopt``): control steps the follow phase takes (0.05 s each), however many
     frames the flow has: more is slower, and an arm that trails its targets at speed (Spot's,
     by up to 2 cm) trails less.
+    look_pose (``trajopt``): before the first observation, move the arm to a pose that keeps
+    it out of the camera's view (``physflow.run.look_pose``); None: where the camera sees the
+    robot (``oracle.robot_hidden`` off).
     held_object, held_object_margin [m] (``trajopt``): during the follow a rigid object is part of
     the collision model (points on the hull of its observed cloud, on the TCP), kept this far
     from the table and obstacles except where the flow itself sets it down
@@ -171,6 +174,7 @@ class RigidConfig(StrictSection):
     follow_steps: int = Field(120, ge=10, le=1000)
     held_object: bool = True
     held_object_margin: float = Field(0.005, ge=0, le=0.05)
+    look_pose: Optional[bool] = None
 
 
 class DeformableConfig(StrictSection):

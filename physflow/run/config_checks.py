@@ -23,7 +23,7 @@ __all__ = ["rigid_key_condition", "inapplicable_keys", "flow_file_problems", "ke
 
 _EE_ONLY = ("approach_height", "steps_per_waypoint", "mirror_cloud")
 _TRAJOPT_ONLY = ("side_grasp_fallback", "more_grasps_fallback", "follow_steps", "held_object",
-                 "held_object_margin")  # and every trajopt_* weight
+                 "held_object_margin", "look_pose")  # and every trajopt_* weight
 _TRAJOPT_RELEASING = ("replan_after_grasp", "checkpoint_at")
 
 

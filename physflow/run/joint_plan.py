@@ -44,6 +44,39 @@ def _controller_action(controller, targets: dict, closed: bool, desc) -> np.ndar
     return value
 
 
+def _step(env, desc, targets: dict, closed: bool) -> None:
+    """One ``pd_joint_pos`` control step toward ``targets`` ({joint: value}; the gripper closed or
+    open); ``desc``: the robot's ``RobotDescription``."""
+    import torch
+
+    u = getattr(env, "unwrapped", env)
+    controllers = u.agent.controller.controllers.values()
+    action = np.concatenate([_controller_action(c, targets, closed, desc) for c in controllers])
+    env.step(torch.as_tensor(action, dtype=torch.float32)[None])
+
+
+def _joint_error(u, desc, targets: dict) -> float:
+    """The largest gap [rad or m] between the joints' values now and ``targets`` ({joint: value})."""
+    reached = dict(zip(desc.qpos_joint_names, robot_qpos(u)))
+    return float(np.max(np.abs([reached[n] - v for n, v in targets.items()])))
+
+
+def move_joints(env, qpos: np.ndarray, *, steps: int, settle_steps: int = 10) -> float:
+    """Drive the robot (``pd_joint_pos``) in a straight joint-space line from where it stands to
+    ``qpos`` ((n,) in ``robot_description().qpos_joint_names`` order, the gripper open) over
+    ``steps`` control steps, then hold it ``settle_steps``; returns the largest joint error
+    [rad or m] left at the end."""
+    u = getattr(env, "unwrapped", env)
+    if u.control_mode != "pd_joint_pos":
+        raise ValueError(f"move_joints needs control_mode='pd_joint_pos'; the env uses {u.control_mode!r}")
+    desc = u.robot_description()
+    names = desc.qpos_joint_names
+    start, goal = robot_qpos(u), np.asarray(qpos, float)
+    for s in np.r_[np.linspace(0.0, 1.0, max(int(steps), 1) + 1)[1:], np.ones(int(settle_steps))]:
+        _step(env, desc, dict(zip(names, start + s * (goal - start))), False)
+    return _joint_error(u, desc, dict(zip(names, goal)))
+
+
 def execute_plan(env, plan: Plan, *, settle_steps: int = 60, at_rest=None,
                  max_settle_steps: int | None = None, on_phase_end=None) -> ExecutionResult:
     """Run ``plan`` in a physflow task env made with ``control_mode="pd_joint_pos"``.
@@ -57,26 +90,20 @@ def execute_plan(env, plan: Plan, *, settle_steps: int = 60, at_rest=None,
     with ``at_rest`` (a callable -> bool), for as long as it says False, up to
     ``max_settle_steps`` in all (default 3 x settle_steps). Returns the env's success after that.
     """
-    import torch
-
     u = getattr(env, "unwrapped", env)
     if u.control_mode != "pd_joint_pos":
         raise ValueError(f"execute_plan needs control_mode='pd_joint_pos'; the env uses {u.control_mode!r}")
     if max_settle_steps is None:
         max_settle_steps = 3 * settle_steps
     desc = u.robot_description()
-    controllers = list(u.agent.controller.controllers.values())
     steps, max_err = 0, 0.0
     names = list(plan.joint_names)
 
     def step(q, closed: bool) -> None:
-        targets = dict(zip(names, q))
-        action = np.concatenate([_controller_action(c, targets, closed, desc) for c in controllers])
-        env.step(torch.as_tensor(action, dtype=torch.float32)[None])
+        _step(env, desc, dict(zip(names, q)), closed)
 
     def joint_error(q_end) -> float:
-        reached = dict(zip(desc.qpos_joint_names, robot_qpos(u)))
-        return float(np.max(np.abs([reached[n] - v for n, v in zip(names, q_end)])))
+        return _joint_error(u, desc, dict(zip(names, q_end)))
 
     segments, k = list(plan.segments), 0
     while k < len(segments):

@@ -282,6 +282,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
     """
     from physflow.run.folders import (RunFolderError, check_run_folder, clean_stale_partials, partial_folder,
                                       swap_into_place)
+    from physflow.run.look_pose import look_pose_wanted, take_look_pose
     from physflow.run.oracle import Truths
     from physflow.run.outputs import StepRecorder, plot_series, write_video
     from physflow.run.perception import Perception
@@ -307,6 +308,10 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
             env.reset(seed=cfg.seed)
         _say(show_progress, f"scene ready in {timer.seconds['setup']:.1f} s")
         u = env.unwrapped
+        look = None
+        if look_pose_wanted(cfg, truths):
+            with timer("look_pose"):  # the arm out of the camera's view before the first look
+                look = take_look_pose(env)
         with timer("observe"):
             perception = Perception(env, cfg, truths)
             frame = perception.observe()
@@ -355,6 +360,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                 "selection": None if flow_result is None else flow_result.selection,
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
                 "privileged": truths.used, "conditioning": perception.conditioning,
+                "look_pose": None if look is None else look.record(),
             }
             if hasattr(u, "hidden_plant"):  # the rope's plant: for evaluation only, no planner reads it
                 results["plant"] = {"kind": u.rope_plant, **(u.hidden_plant() or {})}
