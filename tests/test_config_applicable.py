@@ -30,7 +30,7 @@ def test_every_rigid_key_applies_somewhere_and_the_executors_differ():
     ee_only = sorted(k for k in RigidConfig.model_fields if rigid_key_condition(k, trajopt) and not rigid_key_condition(k, ee))
     assert ee_only == ["approach_height", "mirror_cloud", "settle_steps", "steps_per_waypoint"]
     trajopt_only = sorted(k for k in RigidConfig.model_fields if rigid_key_condition(k, ee))
-    assert trajopt_only == sorted(["checkpoint_at", "follow_steps", "held_object", "held_object_margin",
+    assert trajopt_only == sorted(["checkpoint_at", "follow_steps", "held_object", "held_object_margin", "look_pose",
                                    "more_grasps_fallback", "replan_after_grasp", "side_grasp_fallback"]
                                   + [k for k in RigidConfig.model_fields if k.startswith("trajopt_")])
     assert rigid_key_condition("settle_steps", RigidConfig(release_at_end=False)) is None  # the hold after a pour
