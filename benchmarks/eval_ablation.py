@@ -1,7 +1,8 @@
 """The evaluation with perceived inputs beside the same with every oracle on (NovaFlow's ablation).
 
     python benchmarks/eval_ablation.py --out out/ablation [--trials 10] [--first-seed 100]
-        [--workers 2] [--modes perceived oracle] [--results benchmarks/results] CONFIG [CONFIG ...]
+        [--workers 2] [--modes perceived oracle] [--results benchmarks/results] [--prefix eval_]
+        CONFIG [CONFIG ...]
 
 Per mode, each config is written again with its ``oracle:`` section filled in and evaluated by
 ``physflow eval`` into ``OUT/<mode>``:
@@ -10,8 +11,8 @@ Per mode, each config is written again with its ``oracle:`` section filled in an
   ``privileged`` lists them);
 - ``oracle``: every switch on.
 The summaries (``physflow eval``'s ``summary.json`` and ``summary.md``) are copied to
-``RESULTS/eval_<mode>_summary.json`` / ``.md``; ``RESULTS/eval_<mode>_run.json`` names the
-machine, the command, the exit code, the wall time and the load average.
+``RESULTS/<prefix><mode>_summary.json`` / ``.md``; ``RESULTS/<prefix><mode>_run.json`` names the
+machine, the command, the exit code, the wall time and the load average (``--prefix``: ``eval_``).
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--modes", nargs="+", default=["perceived", "oracle"], choices=["perceived", "oracle"])
     parser.add_argument("--results", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument("--prefix", default="eval_", help="of the result files' names")
     args = parser.parse_args(argv)
     worst = 0
     for mode in args.modes:
@@ -81,10 +83,10 @@ def main(argv=None) -> int:
         args.results.mkdir(parents=True, exist_ok=True)
         for name in ("summary.json", "summary.md"):  # the physflow eval files, as they are
             text = (args.out / mode / name).read_text()
-            (args.results / f"eval_{mode}_{name}").write_text(text)
+            (args.results / f"{args.prefix}{mode}_{name}").write_text(text)
         run = {"mode": mode, "machine": cpu_name(), "command": " ".join(sys.argv), "exit_code": code,
                "load_average_start": load_start, "load_average_end": os.getloadavg(), "wall_s": time.time() - t0}
-        (args.results / f"eval_{mode}_run.json").write_text(json.dumps(run, indent=1) + "\n")
+        (args.results / f"{args.prefix}{mode}_run.json").write_text(json.dumps(run, indent=1) + "\n")
     return worst
 
 
