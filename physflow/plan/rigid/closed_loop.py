@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from physflow.plan.rigid.grasp import object_points_from_depth
+from physflow.plan.rigid.grasp import NoGraspError, object_points_from_depth
 from physflow.plan.rigid.in_hand import register_clouds
 from physflow.plan.types import ExecutorObservation, Plan, PlanSegment
 
@@ -48,13 +48,14 @@ def observed_offset(seen: ExecutorObservation, now: ExecutorObservation, expecte
     """(4,4) world transform E taking the object's first-seen cloud (``seen``), moved by
     ``expected``, onto the cloud the camera sees ``now`` (ICP); None to keep the plan: E moves
     the cloud's centre less than ``min_error`` or more than ``max_error`` [m] (an implausible
-    registration), or the fit's residual exceeds ``max_rms`` [m]."""
+    registration), the fit's residual exceeds ``max_rms`` [m], or the camera sees none of the
+    object ``now`` (the hand hides it)."""
     first = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world)
     first = first @ expected[:3, :3].T + expected[:3, 3]
     try:
         error, rms = register_clouds(first, object_points_from_depth(now.depth, now.object_mask, now.K,
                                                                      now.cam_to_world))
-    except ValueError:
+    except (ValueError, NoGraspError):
         return None
     c = first.mean(axis=0)
     moved = np.linalg.norm(error[:3, :3] @ c + error[:3, 3] - c)
