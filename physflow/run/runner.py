@@ -1,11 +1,12 @@
 """One end-to-end run: observe -> flow candidates -> select -> plan -> execute -> evaluate.
 
-``run_task(cfg)`` makes the task's ManiSkill env, reads the initial observation, generates and
+``run_task(cfg)`` makes the task's ManiSkill env, moves the arm out of the camera's view where the
+camera sees it (``physflow.run.look_pose``), reads the initial observation, generates and
 selects the 3D object flow (``physflow.flow.generator``, or loads ``flow.file``), executes it
 (rope: sampling MPC on the env's spring-mass rope; rigid / drawer: grasp + object-centric TCP
 targets, by trajectory optimisation or the EE controller: ``rigid.executor``) and evaluates the task's success. The run folder (``physflow.viz.run_files`` layout)::
 
-    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config, plant and twin (rope)
+    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config, look_pose, plant and twin (rope)
     RUN_DIR/images/        flow images of the candidates (candidate_<i>.png)
     RUN_DIR/video.mp4      the execution seen by the render camera
     RUN_DIR/plots/         mpc_cost.png (rope), tracking_error.png
