@@ -89,9 +89,13 @@ def test_left_out_switches_take_the_measured_default_of_the_task_and_robot(tmp_p
     perceived = set(PERCEIVED_BY_DEFAULT[("PhysflowPlaceCup-v1", "panda")])
     assert switches["obstacles"] is True  # set in the file
     assert {k for k, v in switches.items() if not v} == perceived - {"obstacles"}
-    # another robot for the same file: its own defaults (InsertBlock with the Panda: none measured)
+    # another task for the same file: its own defaults (HangMug with the Panda: none measured)
+    mug = load_config(path).with_overrides(task="PhysflowHangMug-v1")
+    assert ("PhysflowHangMug-v1", "panda") not in PERCEIVED_BY_DEFAULT
+    assert all(v for k, v in resolved_switches(mug).items() if k != "obstacles") and switches["obstacles"]
+    # InsertBlock with the Panda: every replaceable switch off, the imagined video's robot too
     block = load_config(path).with_overrides(task="PhysflowInsertBlock-v1")
-    assert ("PhysflowInsertBlock-v1", "panda") not in PERCEIVED_BY_DEFAULT
-    assert all(v for k, v in resolved_switches(block).items() if k != "obstacles") and switches["obstacles"]
+    assert {k for k, v in resolved_switches(block).items() if not v} == perceived - {"obstacles"} | {
+        "video_robot_hidden"}
     path.write_text("task: PhysflowOpenDrawer-v1\n")
     assert all(resolved_switches(load_config(path)).values())

@@ -127,6 +127,8 @@ _ALL_RIGID = ("grounding", "robot_hidden", "sensor_depth", "video_depth", "video
 PERCEIVED_BY_DEFAULT = {
     ("PhysflowPlaceCup-v1", "panda"): _ALL_RIGID,
     ("PhysflowPlaceCup-v1", "spot_arm"): _ALL_RIGID,
+    # 5/5 on seeds 100-104 with the first look's pose (benchmarks/results/eval_lookpose_perceived_summary.json)
+    ("PhysflowInsertBlock-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
 }
 
 
