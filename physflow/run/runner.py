@@ -1,11 +1,12 @@
 """One end-to-end run: observe -> flow candidates -> select -> plan -> execute -> evaluate.
 
-``run_task(cfg)`` makes the task's ManiSkill env, reads the initial observation, generates and
+``run_task(cfg)`` makes the task's ManiSkill env, moves the arm out of the camera's view where the
+camera sees it (``physflow.run.look_pose``), reads the initial observation, generates and
 selects the 3D object flow (``physflow.flow.generator``, or loads ``flow.file``), executes it
 (rope: sampling MPC on the env's spring-mass rope; rigid / drawer: grasp + object-centric TCP
 targets, by trajectory optimisation or the EE controller: ``rigid.executor``) and evaluates the task's success. The run folder (``physflow.viz.run_files`` layout)::
 
-    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config, plant and twin (rope)
+    RUN_DIR/results.json   success, metrics, seconds per module, failure_class, config, look_pose, plant and twin (rope)
     RUN_DIR/images/        flow images of the candidates (candidate_<i>.png)
     RUN_DIR/video.mp4      the execution seen by the render camera
     RUN_DIR/plots/         mpc_cost.png (rope), tracking_error.png
@@ -282,6 +283,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
     """
     from physflow.run.folders import (RunFolderError, check_run_folder, clean_stale_partials, partial_folder,
                                       swap_into_place)
+    from physflow.run.look_pose import look_pose_wanted, take_look_pose
     from physflow.run.oracle import Truths
     from physflow.run.outputs import StepRecorder, plot_series, write_video
     from physflow.run.perception import Perception
@@ -307,6 +309,10 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
             env.reset(seed=cfg.seed)
         _say(show_progress, f"scene ready in {timer.seconds['setup']:.1f} s")
         u = env.unwrapped
+        look = None
+        if look_pose_wanted(cfg, truths):
+            with timer("look_pose"):  # the arm out of the camera's view before the first look
+                look = take_look_pose(env)
         with timer("observe"):
             perception = Perception(env, cfg, truths)
             frame = perception.observe()
@@ -355,6 +361,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                 "selection": None if flow_result is None else flow_result.selection,
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
                 "privileged": truths.used, "conditioning": perception.conditioning,
+                "look_pose": None if look is None else look.record(),
             }
             if hasattr(u, "hidden_plant"):  # the rope's plant: for evaluation only, no planner reads it
                 results["plant"] = {"kind": u.rope_plant, **(u.hidden_plant() or {})}
