@@ -1,4 +1,4 @@
-"""physflow's ManiSkill3 task envs: NovaFlow's six tasks, RopeToShape, FoldCloth and a scene for your own rigid object.
+"""physflow's ManiSkill3 task envs: NovaFlow's six tasks, RopeToShape, FoldCloth, PlushToBin and a scene for your own rigid object.
 
 Importing this package is cheap (no ManiSkill); ``import physflow.tasks.envs`` registers every
 env with ManiSkill::
@@ -9,13 +9,13 @@ env with ManiSkill::
 
 ``TASK_IDS`` lists NovaFlow's six tasks and RopeToShape, ``CUSTOM_TASK_ID`` the custom-object scene (it needs a
 ``custom_object``, so it runs from Python: ``physflow.run.custom.run_custom_rigid``).
-``ENV_ONLY_TASK_IDS``: envs ``gym.make`` builds that ``physflow run`` cannot run yet (FoldCloth:
-no flow or executor for a cloth), so no config may name them. Each env accepts
+``ENV_ONLY_TASK_IDS``: envs ``gym.make`` builds that ``physflow run`` cannot run yet (FoldCloth,
+PlushToBin: no flow or executor for a cloth or a soft toy), so no config may name them. Each env accepts
 ``robot_uids="panda"`` or ``"spot_arm"``; see ``physflow.tasks.spec`` for the ``TaskSpec`` every
 env exposes and ``physflow.tasks.camera.read_camera`` for RGB / depth / segmentation / K / pose.
 
-``physflow.tasks.volumetric_rope`` and ``physflow.tasks.cloth`` draw the hidden rope and towel
-plants of a seed (their parameters stay out of ``physflow.plan``'s reach);
+``physflow.tasks.volumetric_rope``, ``physflow.tasks.cloth`` and ``physflow.tasks.plush`` draw the
+hidden rope, towel and plush toy plants of a seed (their parameters stay out of ``physflow.plan``'s reach);
 ``physflow.tasks.rope_sensors`` makes the depth sensors' segmented, noisy, partial clouds of a
 particle object.
 """
@@ -30,11 +30,12 @@ TASK_MODULES = {
     "PhysflowStraightenRope-v1": "straighten_rope",
     "PhysflowRopeToShape-v1": "rope_to_shape",
     "PhysflowFoldCloth-v1": "fold_cloth",
+    "PhysflowPlushToBin-v1": "plush_to_bin",
     "PhysflowCustomRigid-v1": "custom_rigid",
 }
 CUSTOM_TASK_ID = "PhysflowCustomRigid-v1"
 # envs without a ``physflow run`` path yet (no executor, flow or config): gym.make only
-ENV_ONLY_TASK_IDS = ("PhysflowFoldCloth-v1",)
+ENV_ONLY_TASK_IDS = ("PhysflowFoldCloth-v1", "PhysflowPlushToBin-v1")
 TASK_IDS = tuple(t for t in TASK_MODULES if t != CUSTOM_TASK_ID and t not in ENV_ONLY_TASK_IDS)
 ROPE_TASK_ID = "PhysflowStraightenRope-v1"
 SHAPE_TASK_ID = "PhysflowRopeToShape-v1"  # the one task whose goal is a stated shape (goal.shape)
@@ -51,5 +52,6 @@ TASK_OBJECT_KINDS = {
     "PhysflowStraightenRope-v1": "deformable",
     "PhysflowRopeToShape-v1": "deformable",
     "PhysflowFoldCloth-v1": "deformable",
+    "PhysflowPlushToBin-v1": "deformable",
     "PhysflowCustomRigid-v1": "rigid",
 }
