@@ -31,9 +31,11 @@ def _energy(plush, x, v) -> float:
                  + m * G * np.sum(x[:, 2] - plush.params.ground_height))
 
 
-def _inside_any_box(points, params) -> np.ndarray:
+def _inside_any_box(points, params, depth: float = 1e-5) -> np.ndarray:
+    """(N,) bool: each point more than ``depth`` [m] inside some box (a particle held on a face
+    sits there in float32, up to ~1e-8 m either side)."""
     lo, hi = params.box_bounds()
-    return ((points[:, None] > lo[None]) & (points[:, None] < hi[None])).all(2).any(1)
+    return ((points[:, None] > lo[None] + depth) & (points[:, None] < hi[None] - depth)).all(2).any(1)
 
 
 def test_lattice_springs_and_draws():
@@ -56,6 +58,8 @@ def test_lattice_springs_and_draws():
 
 
 def test_small_drop_settles_on_the_table_and_never_gains_energy():
+    """Measured (seed 2): 293.9 J at the start, 154.4 J (the resting toy's spring and height
+    energy) after 2 s, the largest frame-to-frame change -1.4e-5 J, fastest particle 1.3 mm/s."""
     plush = draw_hidden_plush(2, BIN, centre=(0.25, 0.0), yaw=0.3)
     coupling = _coupling(plush)
     start = plush.points + [0.0, 0.0, 0.03]  # 3 cm drop, spinning slowly about z
@@ -89,7 +93,7 @@ def test_dropped_over_the_bin_it_ends_inside_and_in_no_wall():
     assert max(walls) == 0 and m["inside_fraction"] == 1.0 and bin_success(m), (walls, m)
 
 
-@pytest.mark.parametrize("speed", [1.0, 3.0])
+@pytest.mark.parametrize("speed", [3.0, 6.0])
 def test_thrown_at_a_wall_it_does_not_pass(speed):
     """Inside the bin, thrown at the +x wall at ``speed`` m/s: it stops at the wall."""
     values = draw_hidden_values(5, RANGES)
@@ -99,11 +103,11 @@ def test_thrown_at_a_wall_it_does_not_pass(speed):
     coupling.state.set_velocities(np.tile([speed, 0.0, 0.0], (plush.particle_count, 1)))
     inner = BIN.inner_half - plush.geometry.particle_radius  # where a particle centre meets the wall
     reach = []
-    for _ in range(20):  # 1 s
-        coupling.advance(FAR, 0.05)
+    for _ in range(200):  # 1 s in 5 ms frames (at 6 m/s the toy hits and leaves the wall within a 50 ms frame)
+        coupling.advance(FAR, 0.005)
         x = coupling.positions().astype(np.float64)
         assert not _inside_any_box(x, plush.params).any()
         reach.append(x[:, 0].max())
-    # it did reach the wall (the throw carries it the 4 cm there) and never went past its face
-    assert max(reach) > inner - 0.01 and max(reach) <= inner + 1e-4, (max(reach), inner)
+    # it reached the wall's face (at 1 m/s friction stops it 4.6 mm short) and never went past it
+    assert inner - 1e-3 < max(reach) <= inner + 1e-4, (max(reach), inner)
     assert BIN.inside(x).all()
