@@ -35,7 +35,7 @@ from mani_skill.utils.registration import register_env
 
 from .coupled_env import CoupledObjectEnv
 from .gripper_coupling import GripperCoupling
-from .plush import Bin, HiddenPlush, PlushGeometry, bin_metrics, bin_success, draw_hidden_plush
+from .plush import Bin, HiddenPlush, PlushGeometry, bin_metrics, bin_success, draw_hidden_plush, plush_local_points
 from .rope_coupling import REACH_REGION
 from .spec import Box, DeformableGoal
 from .textures import speckle_texture, textured_material
@@ -67,8 +67,6 @@ class PlushToBinEnv(CoupledObjectEnv):
         return self.plush
 
     def _build_objects(self):
-        from .plush import plush_local_points
-
         mat = textured_material(speckle_texture(PLUSH_COLOUR, 70, dots=40))
         self.beads = []
         for i in range(len(plush_local_points(self.geometry))):

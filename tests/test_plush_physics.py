@@ -17,8 +17,7 @@ BIN = Bin((0.0, 0.0))
 
 
 def _coupling(plush):
-    coupling = GripperCoupling(plush.builder(), plush.params, dt=5e-5, grasp_radius=0.02)
-    return coupling
+    return GripperCoupling(plush.builder(), plush.params, dt=5e-5, grasp_radius=0.02)
 
 
 def _energy(plush, x, v) -> float:

@@ -136,7 +136,8 @@ def _scripted_pick_and_place(env, *, grasp_depth: float = 0.02, lift: float = 0.
     d.set_gripper(True, steps=6)
     assert u.plush_held() > 0
     bin_xy = np.asarray(u.bin_box.centre)
-    drop = top - grasp_depth - centroid[2] + u.geometry.particle_radius * 3 + (centroid[2] - x[:, 2].min())
+    # the TCP height that puts the toy's lowest particles 3 particle radii up (its lower surface 1 cm above the floor)
+    drop = (top - grasp_depth - x[:, 2].min()) + 3 * u.geometry.particle_radius
     for p in (np.r_[centroid[:2], lift], np.r_[bin_xy, lift], np.r_[bin_xy, drop]):
         d.move(p, rot, steps=120, tol=0.006)
     d.hold(10)
