@@ -1,4 +1,5 @@
-"""Shared constructors for the tests (random spring systems, the NumPy reference loop, the volumetric rope env)."""
+"""Shared constructors for the tests (random spring systems, the NumPy reference loop, the volumetric rope env,
+Spot holding still in a coupled-object env)."""
 
 from __future__ import annotations
 
@@ -77,3 +78,21 @@ def volumetric_rope_env():
                  rope_plant="volumetric")
     yield e
     e.close()
+
+
+def spot_held_still(task_id: str, seed: int, check, *, steps: int = 5) -> None:
+    """Reset ``task_id`` with Spot (joint control) on ``seed``, hold its joints ``steps`` control
+    steps, then call ``check(env.unwrapped)``; the env is closed afterwards."""
+    import gymnasium as gym
+
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+
+    env = gym.make(task_id, robot_uids="spot_arm", obs_mode="state", control_mode="pd_joint_pos")
+    try:
+        env.reset(seed=seed)
+        hold = env.unwrapped.agent.robot.get_qpos()[0].numpy()
+        for _ in range(steps):
+            env.step(hold)
+        check(env.unwrapped)
+    finally:
+        env.close()

@@ -7,7 +7,7 @@ import pytest
 
 from physflow.robots import ROBOT_UIDS
 from physflow.run.config import ConfigError, TaskConfig, load_config
-from physflow.tasks import TASK_IDS
+from physflow.tasks import ENV_ONLY_TASK_IDS, TASK_IDS
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "tasks" / "configs"
 
@@ -64,6 +64,12 @@ def test_unknown_robot_lists_the_known_ones(tmp_path):
 def test_unknown_task(tmp_path):
     with pytest.raises(ConfigError, match=r"task: Value error, unknown task 'PhysflowTieKnot-v1'"):
         load_config(_write(tmp_path, "task: PhysflowTieKnot-v1\n"))
+
+
+@pytest.mark.parametrize("task", ENV_ONLY_TASK_IDS)
+def test_a_config_naming_an_env_only_task_is_refused_until_it_has_a_run_path(tmp_path, task):
+    with pytest.raises(ConfigError, match=f"{task} has no run path yet"):
+        load_config(_write(tmp_path, f"task: {task}\n"))
 
 
 def test_missing_required_task(tmp_path):

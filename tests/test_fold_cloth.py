@@ -9,6 +9,7 @@ import pytest
 from physflow.tasks.cloth import ClothGeometry, build_hidden_cloth, draw_hidden_cloth, fold_metrics, fold_success, \
     footprint_area
 from physflow.tasks.rope_coupling import REACH_REGION
+from sim_helpers import spot_held_still
 
 GEOMETRY = ClothGeometry()
 
@@ -213,26 +214,9 @@ def test_camera_sees_both_halves_flat_and_only_the_top_one_folded():
         env.close()
 
 
-def test_a_config_naming_the_task_is_refused_until_it_has_a_run_path(tmp_path):
-    from physflow.run.config import ConfigError, load_config
-
-    path = tmp_path / "fold.yaml"
-    path.write_text("task: PhysflowFoldCloth-v1\n")
-    with pytest.raises(ConfigError, match="PhysflowFoldCloth-v1 has no run path yet"):
-        load_config(path)
-
-
 def test_spot_env_resets_and_holds_the_towel_at_rest():
-    import physflow.tasks.envs  # noqa: F401
-
-    env = gym.make("PhysflowFoldCloth-v1", robot_uids="spot_arm", obs_mode="state", control_mode="pd_joint_pos")
-    u = env.unwrapped
-    try:
-        env.reset(seed=3)
-        hold = u.agent.robot.get_qpos()[0].numpy()
-        for _ in range(5):
-            env.step(hold)
+    def check(u):
         assert np.abs(u.cloth_positions() - u.hidden.points).max() < 1e-5
         assert u.task_spec().robot_uid == "spot_arm" and not bool(u.evaluate()["success"][0])
-    finally:
-        env.close()
+
+    spot_held_still("PhysflowFoldCloth-v1", 3, check)

@@ -1,5 +1,6 @@
 """PlushToBin: the success rule on constructed states (each way of failing alone), the env's
-per-seed placement in reach, the state round trip, Spot's reset, the config refusal, and a
+per-seed placement in reach, the state round trip, Spot's reset (the config refusal is
+tests/test_config_errors.py's), and a
 scripted pick-and-place with the Panda."""
 
 import gymnasium as gym
@@ -8,6 +9,7 @@ import pytest
 
 from physflow.tasks.plush import REST_SPEED, Bin, bin_metrics, bin_success, draw_hidden_plush
 from physflow.tasks.rope_coupling import REACH_REGION
+from sim_helpers import spot_held_still
 
 BIN = Bin((-0.05, 0.02))
 
@@ -91,31 +93,14 @@ def test_resets_place_toy_and_bin_per_seed_in_reach_and_state_round_trips(env):
     assert bool(info["success"][0]) and float(info["centroid_distance"][0]) < 1e-4
 
 
-def test_a_config_naming_the_task_is_refused_until_it_has_a_run_path(tmp_path):
-    from physflow.run.config import ConfigError, load_config
-
-    path = tmp_path / "plush.yaml"
-    path.write_text("task: PhysflowPlushToBin-v1\n")
-    with pytest.raises(ConfigError, match="PhysflowPlushToBin-v1 has no run path yet"):
-        load_config(path)
-
-
 def test_spot_env_resets_and_holds_the_toy_at_rest():
-    import physflow.tasks.envs  # noqa: F401
-
-    env = gym.make("PhysflowPlushToBin-v1", robot_uids="spot_arm", obs_mode="state", control_mode="pd_joint_pos")
-    u = env.unwrapped
-    try:
-        env.reset(seed=3)
-        hold = u.agent.robot.get_qpos()[0].numpy()
-        for _ in range(5):
-            env.step(hold)
+    def check(u):
         # the robot does not touch it: it only settles under its own weight (measured 0.15 mm on seed 3)
         assert np.abs(u.plush_positions() - u.hidden.points).max() < 1e-3
         assert np.linalg.norm(u.plush_velocities(), axis=1).max() < REST_SPEED
         assert u.task_spec().robot_uid == "spot_arm" and not bool(u.evaluate()["success"][0])
-    finally:
-        env.close()
+
+    spot_held_still("PhysflowPlushToBin-v1", 3, check)
 
 
 def _scripted_pick_and_place(env, *, grasp_depth: float = 0.02, lift: float = 0.2):
