@@ -1,5 +1,5 @@
 """Shared constructors for the tests (random spring systems, the NumPy reference loop, the volumetric rope env,
-Spot holding still in a coupled-object env)."""
+Spot holding still in a coupled-object env, its state round trip)."""
 
 from __future__ import annotations
 
@@ -96,3 +96,21 @@ def spot_held_still(task_id: str, seed: int, check, *, steps: int = 5) -> None:
         check(env.unwrapped)
     finally:
         env.close()
+
+
+def coupled_state_round_trips(env, group: str, positions, set_particles, *, steps: int) -> None:
+    """Drive a coupled-object env (``pd_ee_delta_pose``) ``steps`` random TCP steps, the gripper
+    closed for the first half and open after, then check that ``get_state_dict()[group]`` holds
+    the object's positions and that ``set_state`` of the flat state undoes a 5 cm lift made
+    with ``set_particles``; ``positions()`` reads the object's (N,3) particles [m]."""
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    for step in range(steps):
+        move = rng.uniform(-0.5, 0.5, 6) * [1, 1, 1, 0.2, 0.2, 0.2]
+        env.step(np.r_[move, 1.0 if step < steps // 2 else -1.0].astype(np.float32))
+    flat, nested = u.get_state(), u.get_state_dict()
+    before = positions()
+    assert group in nested and nested[group]["positions"].shape == (1, before.size)
+    set_particles(before + [0, 0, 0.05])
+    u.set_state(flat)
+    np.testing.assert_allclose(positions(), before, atol=1e-6)

@@ -9,7 +9,7 @@ import pytest
 from physflow.tasks.cloth import ClothGeometry, build_hidden_cloth, draw_hidden_cloth, fold_metrics, fold_success, \
     footprint_area
 from physflow.tasks.rope_coupling import REACH_REGION
-from sim_helpers import spot_held_still
+from sim_helpers import coupled_state_round_trips, spot_held_still
 
 GEOMETRY = ClothGeometry()
 
@@ -111,15 +111,7 @@ def test_resets_place_the_towel_per_seed_in_reach_and_state_round_trips(env):
     turn = np.arccos(np.clip(poses[0][0, 0] * poses[1][0, 0] + poses[0][1, 0] * poses[1][1, 0], -1, 1))
     assert shift > 5e-3 or turn > 0.1, (shift, turn)
 
-    rng = np.random.default_rng(0)
-    for step in range(12):  # random TCP motion, the gripper closing and opening
-        env.step(np.r_[rng.uniform(-0.5, 0.5, 6) * [1, 1, 1, 0.2, 0.2, 0.2], 1.0 if step < 6 else -1.0].astype(np.float32))
-    flat, nested = u.get_state(), u.get_state_dict()
-    assert "cloth" in nested and nested["cloth"]["positions"].shape == (1, 169 * 3)
-    before = u.cloth_positions()
-    u.set_cloth_particles(before + [0, 0, 0.05])
-    u.set_state(flat)
-    np.testing.assert_allclose(u.cloth_positions(), before, atol=1e-6)
+    coupled_state_round_trips(env, "cloth", u.cloth_positions, u.set_cloth_particles, steps=12)
     u.set_cloth_particles(u.task_spec().goal.goal_particles)
     info = u.evaluate()
     assert bool(info["success"][0]) and abs(float(info["area_ratio"][0]) - 0.5) < 0.01

@@ -9,7 +9,7 @@ import pytest
 
 from physflow.tasks.plush import REST_SPEED, Bin, bin_metrics, bin_success, draw_hidden_plush
 from physflow.tasks.rope_coupling import REACH_REGION
-from sim_helpers import spot_held_still
+from sim_helpers import coupled_state_round_trips, spot_held_still
 
 BIN = Bin((-0.05, 0.02))
 
@@ -79,15 +79,7 @@ def test_resets_place_toy_and_bin_per_seed_in_reach_and_state_round_trips(env):
     assert values[0] == values[3] and values[0] != values[1]
     assert np.linalg.norm(starts[0].mean(0) - starts[1].mean(0)) > 5e-3
 
-    rng = np.random.default_rng(0)
-    for step in range(10):  # random TCP motion, the gripper closing and opening
-        env.step(np.r_[rng.uniform(-0.5, 0.5, 6) * [1, 1, 1, 0.2, 0.2, 0.2], 1.0 if step < 5 else -1.0].astype(np.float32))
-    flat, nested = u.get_state(), u.get_state_dict()
-    assert nested["plush"]["positions"].shape == (1, u.hidden.particle_count * 3)
-    before = u.plush_positions()
-    u.set_plush_particles(before + [0, 0, 0.05])
-    u.set_state(flat)
-    np.testing.assert_allclose(u.plush_positions(), before, atol=1e-6)
+    coupled_state_round_trips(env, "plush", u.plush_positions, u.set_plush_particles, steps=10)
     u.set_plush_particles(u.task_spec().goal.goal_particles)
     info = u.evaluate()
     assert bool(info["success"][0]) and float(info["centroid_distance"][0]) < 1e-4
