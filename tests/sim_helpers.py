@@ -67,17 +67,22 @@ def reference_run(model, q, qd, controller_qd, control, substeps: int):
     return q, qd
 
 
-def volumetric_rope_env():
-    """The rope task env (Panda, end-effector deltas) on the hidden volumetric plant; a generator
-    for a module fixture: yields the env, closes it after."""
+def panda_env(task_id: str, **kwargs):
+    """The task env ``task_id`` with the Panda (end-effector deltas, state observations; ``kwargs``
+    go to ``gym.make``); a generator for a module fixture: yields the env, closes it after."""
     import gymnasium as gym
 
     import physflow.tasks.envs  # noqa: F401  (registers the envs)
 
-    e = gym.make("PhysflowStraightenRope-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose",
-                 rope_plant="volumetric")
+    e = gym.make(task_id, robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose", **kwargs)
     yield e
     e.close()
+
+
+def volumetric_rope_env():
+    """The rope task env (Panda, end-effector deltas) on the hidden volumetric plant; a generator
+    for a module fixture: yields the env, closes it after."""
+    yield from panda_env("PhysflowStraightenRope-v1", rope_plant="volumetric")
 
 
 def spot_held_still(task_id: str, seed: int, check, *, steps: int = 5) -> None:

@@ -9,7 +9,7 @@ import pytest
 from physflow.tasks.cloth import ClothGeometry, build_hidden_cloth, draw_hidden_cloth, fold_metrics, fold_success, \
     footprint_area
 from physflow.tasks.rope_coupling import REACH_REGION
-from sim_helpers import coupled_state_round_trips, spot_held_still
+from sim_helpers import coupled_state_round_trips, panda_env, spot_held_still
 
 GEOMETRY = ClothGeometry()
 
@@ -84,11 +84,7 @@ def test_goal_is_the_mirrored_half_one_layer_up():
 
 @pytest.fixture(scope="module")
 def env():
-    import physflow.tasks.envs  # noqa: F401  (registers the envs)
-
-    env = gym.make("PhysflowFoldCloth-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose")
-    yield env
-    env.close()
+    yield from panda_env("PhysflowFoldCloth-v1")
 
 
 def test_resets_place_the_towel_per_seed_in_reach_and_state_round_trips(env):

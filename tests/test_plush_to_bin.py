@@ -3,13 +3,12 @@ per-seed placement in reach, the state round trip, Spot's reset (the config refu
 tests/test_config_errors.py's), and a
 scripted pick-and-place with the Panda."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
 from physflow.tasks.plush import REST_SPEED, Bin, bin_metrics, bin_success, draw_hidden_plush
 from physflow.tasks.rope_coupling import REACH_REGION
-from sim_helpers import coupled_state_round_trips, spot_held_still
+from sim_helpers import coupled_state_round_trips, panda_env, spot_held_still
 
 BIN = Bin((-0.05, 0.02))
 
@@ -42,11 +41,7 @@ def test_success_rule_on_constructed_states():
 
 @pytest.fixture(scope="module")
 def env():
-    import physflow.tasks.envs  # noqa: F401  (registers the envs)
-
-    env = gym.make("PhysflowPlushToBin-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose")
-    yield env
-    env.close()
+    yield from panda_env("PhysflowPlushToBin-v1")
 
 
 def test_resets_place_toy_and_bin_per_seed_in_reach_and_state_round_trips(env):
