@@ -133,3 +133,32 @@ def test_scripted_pick_lift_over_the_wall_and_release_into_the_bin(env):
     assert not bool(info["grasped"][0])
     assert float(info["inside_fraction"][0]) == 1.0 and bool(info["success"][0]), info
     assert float(info["centroid_distance"][0]) < 0.05, info
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_camera_sees_the_toy_and_the_bin_walls_where_they_are():
+    """The beads and the bin's walls render where the sim has them (back-projected depth)."""
+    import gymnasium as gym
+
+    import physflow.tasks.envs  # noqa: F401
+    from physflow.tasks.camera import read_camera
+
+    env = gym.make("PhysflowPlushToBin-v1", robot_uids="panda", obs_mode="rgb+depth+segmentation",
+                   sensor_configs=dict(width=160, height=120))
+    u = env.unwrapped
+    try:
+        obs, _ = env.reset(seed=0)
+        spec = u.task_spec()
+        frame = read_camera(obs, "base_camera")
+        toy = np.isin(frame.segmentation, np.asarray(spec.segmentation_ids))
+        walls = np.isin(frame.segmentation, u.actor_seg_ids(u.bin_actor))
+        assert toy.sum() > 50 and walls.sum() > 50, (toy.sum(), walls.sum())
+        pts = frame.backproject(toy)
+        assert np.linalg.norm(np.median(pts, 0) - spec.goal.start_particles.mean(0)) < 0.03
+        seen = frame.backproject(walls)  # every wall pixel lies on a wall box
+        lo, hi = u.hidden.params.box_bounds()
+        on_wall = ((seen[:, None] >= lo[None] - 0.005) & (seen[:, None] <= hi[None] + 0.005)).all(2).any(1)
+        assert on_wall.mean() > 0.98, on_wall.mean()
+    finally:
+        env.close()
