@@ -138,7 +138,9 @@ def test_scripted_pick_lift_over_the_wall_and_release_into_the_bin(env):
 @pytest.mark.render
 @pytest.mark.slow
 def test_camera_sees_the_toy_and_the_bin_walls_where_they_are():
-    """The beads and the bin's walls render where the sim has them (back-projected depth)."""
+    """The beads and the bin's walls render where the sim has them (back-projected depth).
+    Measured on seed 0 at 160 x 120: 105 toy pixels, each 5.4 mm (median; at most 6.0 mm) from
+    the nearest particle centre (the beads' radius is 5 mm); 1481 wall pixels, all on a wall box."""
     import gymnasium as gym
 
     import physflow.tasks.envs  # noqa: F401
@@ -154,8 +156,10 @@ def test_camera_sees_the_toy_and_the_bin_walls_where_they_are():
         toy = np.isin(frame.segmentation, np.asarray(spec.segmentation_ids))
         walls = np.isin(frame.segmentation, u.actor_seg_ids(u.bin_actor))
         assert toy.sum() > 50 and walls.sum() > 50, (toy.sum(), walls.sum())
-        pts = frame.backproject(toy)
-        assert np.linalg.norm(np.median(pts, 0) - spec.goal.start_particles.mean(0)) < 0.03
+        from scipy.spatial import cKDTree
+
+        near, _ = cKDTree(spec.goal.start_particles).query(frame.backproject(toy))
+        assert near.max() < u.geometry.particle_radius + 0.003, near.max()  # on a bead's surface
         seen = frame.backproject(walls)  # every wall pixel lies on a wall box
         lo, hi = u.hidden.params.box_bounds()
         on_wall = ((seen[:, None] >= lo[None] - 0.005) & (seen[:, None] <= hi[None] + 0.005)).all(2).any(1)
