@@ -94,7 +94,9 @@ def test_dropped_over_the_bin_it_ends_inside_and_in_no_wall():
 
 @pytest.mark.parametrize("speed", [3.0, 6.0])
 def test_thrown_at_a_wall_it_does_not_pass(speed):
-    """Inside the bin, thrown at the +x wall at ``speed`` m/s: it stops at the wall."""
+    """Inside the bin, thrown at the +x wall at ``speed`` m/s: it stops at the wall. Measured
+    (seed 5's values): the furthest particle reaches the face at 3 and at 6 m/s and no further;
+    the same throw at 3 m/s with ``boxes=()`` carries it to x = 0.59 m."""
     values = draw_hidden_values(5, RANGES)
     plush = build_hidden_plush(values, BIN, centre=(0.0, 0.0))
     coupling = _coupling(plush)
