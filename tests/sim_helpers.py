@@ -1,5 +1,5 @@
 """Shared constructors for the tests (random spring systems, the NumPy reference loop, the volumetric rope env,
-Spot holding still in a coupled-object env, its state round trip)."""
+Spot holding still in a coupled-object env, its resets in reach and state round trip)."""
 
 from __future__ import annotations
 
@@ -119,3 +119,21 @@ def coupled_state_round_trips(env, group: str, positions, set_particles, *, step
     set_particles(before + [0, 0, 0.05])
     u.set_state(flat)
     np.testing.assert_allclose(positions(), before, atol=1e-6)
+
+
+def deformable_resets_in_reach(env, task_id: str, seeds, particle_count: int):
+    """Reset ``env`` on each of ``seeds`` and check its ``TaskSpec``: ``task_id``, a deformable
+    object of ``particle_count`` segmentation ids, every start and goal particle in
+    ``REACH_REGION``, and no success at the start; yields (seed, spec) after each."""
+    from physflow.tasks.rope_coupling import REACH_REGION
+
+    low, high = np.asarray(REACH_REGION)
+    for seed in seeds:
+        env.reset(seed=seed)
+        spec = env.unwrapped.task_spec()
+        assert spec.task_id == task_id and spec.object_kind == "deformable"
+        assert len(spec.segmentation_ids) == particle_count
+        for pts in (spec.goal.start_particles, spec.goal.goal_particles):
+            assert ((pts[:, :2] >= low) & (pts[:, :2] <= high)).all(), seed
+        assert not bool(env.unwrapped.evaluate()["success"][0])
+        yield seed, spec

@@ -8,8 +8,7 @@ import pytest
 
 from physflow.tasks.cloth import ClothGeometry, build_hidden_cloth, draw_hidden_cloth, fold_metrics, fold_success, \
     footprint_area
-from physflow.tasks.rope_coupling import REACH_REGION
-from sim_helpers import coupled_state_round_trips, panda_env, spot_held_still
+from sim_helpers import coupled_state_round_trips, deformable_resets_in_reach, panda_env, spot_held_still
 
 GEOMETRY = ClothGeometry()
 
@@ -89,16 +88,8 @@ def env():
 
 def test_resets_place_the_towel_per_seed_in_reach_and_state_round_trips(env):
     u = env.unwrapped
-    low, high = np.asarray(REACH_REGION)
     poses, values = [], []
-    for seed in (0, 1, 2, 0):
-        env.reset(seed=seed)
-        spec = u.task_spec()
-        assert spec.task_id == "PhysflowFoldCloth-v1" and spec.object_kind == "deformable"
-        assert len(spec.segmentation_ids) == 169
-        for pts in (spec.goal.start_particles, spec.goal.goal_particles):
-            assert ((pts[:, :2] >= low) & (pts[:, :2] <= high)).all(), seed
-        assert not bool(u.evaluate()["success"][0])
+    for _ in deformable_resets_in_reach(env, "PhysflowFoldCloth-v1", (0, 1, 2, 0), 169):
         poses.append(u.hidden.pose.copy())
         values.append(u.hidden_plant())
     np.testing.assert_array_equal(poses[0], poses[3])

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from physflow.tasks.plush import REST_SPEED, Bin, bin_metrics, bin_success, draw_hidden_plush
-from physflow.tasks.rope_coupling import REACH_REGION
-from sim_helpers import coupled_state_round_trips, panda_env, spot_held_still
+from sim_helpers import coupled_state_round_trips, deformable_resets_in_reach, panda_env, spot_held_still
 
 BIN = Bin((-0.05, 0.02))
 
@@ -48,17 +47,10 @@ def test_resets_place_toy_and_bin_per_seed_in_reach_and_state_round_trips(env):
     from physflow.tasks.plush_to_bin import PLUSH_DISTANCE
 
     u = env.unwrapped
-    low, high = np.asarray(REACH_REGION)
     starts, values = [], []
-    for seed in (0, 1, 2, 0):
-        env.reset(seed=seed)
-        spec = u.task_spec()
-        assert spec.task_id == "PhysflowPlushToBin-v1" and spec.object_kind == "deformable"
-        assert len(spec.segmentation_ids) == u.hidden.particle_count
-        for pts in (spec.goal.start_particles, spec.goal.goal_particles):
-            assert ((pts[:, :2] >= low) & (pts[:, :2] <= high)).all(), seed
+    for _, spec in deformable_resets_in_reach(env, "PhysflowPlushToBin-v1", (0, 1, 2, 0), 259):
         info = u.evaluate()
-        assert not bool(info["success"][0]) and float(info["inside_fraction"][0]) == 0.0
+        assert float(info["inside_fraction"][0]) == 0.0
         assert abs(float(info["centroid_distance"][0]) - PLUSH_DISTANCE) < 1e-4
         # the SAPIEN bin stands where the sim's walls are, and the spec lists them as obstacles
         np.testing.assert_allclose(u.actor_pose(u.bin_actor).position[:2], u.bin_box.centre, atol=1e-6)
