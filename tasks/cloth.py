@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .volumetric_rope import draw_hidden_values, spring_builder
+from .volumetric_rope import DrawnPlant, draw_hidden_values, spring_builder
 
 __all__ = ["RANGES", "ClothGeometry", "HiddenCloth", "cloth_springs", "build_hidden_cloth", "draw_hidden_cloth",
            "yaw_pose", "tile_frames", "footprint_area", "corner_distances", "fold_metrics", "fold_success",
@@ -119,7 +119,7 @@ def yaw_pose(centre, yaw: float, height: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class HiddenCloth:
+class HiddenCloth(DrawnPlant):
     """A drawn plant. pose (4,4): its frame in the world; points (N,3) rest positions [m] (the
     flat grid placed by ``pose``); springs (S,2); stiffness (S,) Y [N]; params: its
     ``SimParams``; values: the draws."""
@@ -132,10 +132,6 @@ class HiddenCloth:
     springs: np.ndarray
     stiffness: np.ndarray
     params: object
-
-    @property
-    def particle_count(self) -> int:
-        return len(self.points)
 
     def builder(self, positions: np.ndarray | None = None):
         """A ``SpringMassBuilder`` of the cloth at ``positions`` (default its flat rest ``points``)."""
@@ -150,10 +146,6 @@ class HiddenCloth:
         folded = np.c_[-np.abs(local[:, 0]), local[:, 1], up]
         return folded @ self.pose[:3, :3].T + self.pose[:3, 3]
 
-    def privileged(self) -> dict:
-        """The drawn values for a run's record (an oracle's view: never for a planner)."""
-        return {"seed": self.seed, **self.values, "particle_count": self.particle_count,
-                "spring_count": int(len(self.springs))}
 
 
 def cloth_springs(points: np.ndarray, geometry: ClothGeometry, values: dict) -> tuple[np.ndarray, np.ndarray]:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .volumetric_rope import draw_hidden_values, spring_builder
+from .volumetric_rope import DrawnPlant, draw_hidden_values, spring_builder
 
 __all__ = ["RANGES", "REST_SPEED", "PlushGeometry", "Bin", "HiddenPlush", "plush_mesh", "plush_local_points",
            "build_hidden_plush", "draw_hidden_plush", "bin_metrics", "bin_success"]
@@ -135,7 +135,7 @@ class Bin:
 
 
 @dataclass(frozen=True)
-class HiddenPlush:
+class HiddenPlush(DrawnPlant):
     """A drawn plant: points (N,3) rest positions [m] (the toy at rest on the table, body frame
     turned by ``yaw`` [rad] about z); springs (S,2); stiffness (S,) Y [N]; params: its ``SimParams``
     (the bin's walls among its ``boxes``); values: the draws."""
@@ -149,10 +149,6 @@ class HiddenPlush:
     params: object
     bin: Bin = field(repr=False)
 
-    @property
-    def particle_count(self) -> int:
-        return len(self.points)
-
     def builder(self, positions: np.ndarray | None = None):
         """A ``SpringMassBuilder`` of the toy at ``positions`` (default its rest ``points``)."""
         return spring_builder(self.points, self.springs, self.stiffness, self.values["particle_mass"], positions)
@@ -162,10 +158,6 @@ class HiddenPlush:
         shift = np.asarray(self.bin.centre) - self.points[:, :2].mean(0)
         return self.points + np.r_[shift, 0.0]
 
-    def privileged(self) -> dict:
-        """The drawn values for a run's record (an oracle's view: never for a planner)."""
-        return {"seed": self.seed, **self.values, "particle_count": self.particle_count,
-                "spring_count": int(len(self.springs))}
 
 
 def build_hidden_plush(values: dict, bin: Bin, *, seed: int = 0, centre=(0.0, 0.0), yaw: float = 0.0,

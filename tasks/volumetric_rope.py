@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["RANGES", "PLASTIC_RANGES", "yielded_rest_lengths", "spring_slices", "RopeGeometry", "HiddenRope", "draw_hidden_values",
-           "spring_builder", "build_hidden_rope", "draw_hidden_rope", "capsule_particles", "straight_centreline", "centreline_weights"]
+           "spring_builder", "DrawnPlant", "build_hidden_rope", "draw_hidden_rope", "capsule_particles", "straight_centreline", "centreline_weights"]
 
 # name -> (low, high, log-uniform); see the module docstring for PhysTwin's intervals
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -169,8 +169,22 @@ def spring_builder(points: np.ndarray, springs: np.ndarray, stiffness: np.ndarra
     return b
 
 
+class DrawnPlant:
+    """What every drawn plant (``HiddenRope``, ``cloth.HiddenCloth``, ``plush.HiddenPlush``)
+    shares: its ``points`` (N,3) [m], ``springs`` (S,2), ``seed`` and drawn ``values``."""
+
+    @property
+    def particle_count(self) -> int:
+        return len(self.points)
+
+    def privileged(self) -> dict:
+        """The drawn values for a run's record (an oracle's view: never for a planner)."""
+        return {"seed": self.seed, **self.values, "particle_count": self.particle_count,
+                "spring_count": int(len(self.springs))}
+
+
 @dataclass(frozen=True)
-class HiddenRope:
+class HiddenRope(DrawnPlant):
     """A drawn plant. points (N,3) rest positions [m]; axial (N,) arc length along the
     centreline [m] (< 0 or > length in the caps); cross (N,2) offsets from the axis [m];
     springs (S,2); stiffness (S,) Y [N]; params: the plant's ``SimParams``; values: the draws."""
@@ -185,10 +199,6 @@ class HiddenRope:
     stiffness: np.ndarray
     params: object
     centreline: np.ndarray = field(repr=False)
-
-    @property
-    def particle_count(self) -> int:
-        return len(self.points)
 
     @property
     def particle_mass(self) -> float:
@@ -207,10 +217,6 @@ class HiddenRope:
         """The particles moved onto another centreline of the same length (bent, not rebuilt): (N,3)."""
         return place_on(centreline, self.axial, self.cross)
 
-    def privileged(self) -> dict:
-        """The drawn values for a run's record (an oracle's view: never for a planner)."""
-        return {"seed": self.seed, **self.values, "particle_count": self.particle_count,
-                "spring_count": int(len(self.springs))}
 
 
 def build_hidden_rope(values: dict, *, seed: int = 0, centreline: np.ndarray | None = None,
