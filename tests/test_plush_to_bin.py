@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from physflow.tasks.plush import REST_SPEED, Bin, bin_metrics, bin_success, draw_hidden_plush
+from physflow.tasks.rope_coupling import REACH_REGION
 from sim_helpers import coupled_state_round_trips, deformable_resets_in_reach, panda_env, spot_held_still
 
 BIN = Bin((-0.05, 0.02))
@@ -57,6 +58,7 @@ def test_resets_place_toy_and_bin_per_seed_in_reach_and_state_round_trips(env):
         walls = [o for o in spec.obstacles if o.name.startswith("bin_wall")]
         assert len(walls) == 4
         lo, hi = u.hidden.params.box_bounds()
+        assert ((lo[:, :2] >= REACH_REGION[0]) & (hi[:, :2] <= REACH_REGION[1])).all()  # the bin too is in reach
         for w, a, b in zip(walls, lo, hi):
             np.testing.assert_allclose(w.centre - w.half_size, a + u.geometry.particle_radius, atol=1e-9)
             np.testing.assert_allclose(w.centre + w.half_size, b - u.geometry.particle_radius, atol=1e-9)
