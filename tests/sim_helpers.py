@@ -1,4 +1,5 @@
-"""Shared constructors for the tests (random spring systems, the NumPy reference loop, the volumetric rope env)."""
+"""Shared constructors for the tests (random spring systems, the NumPy reference loop, the volumetric rope env,
+Spot holding still in a coupled-object env, its resets in reach and state round trip)."""
 
 from __future__ import annotations
 
@@ -66,14 +67,73 @@ def reference_run(model, q, qd, controller_qd, control, substeps: int):
     return q, qd
 
 
-def volumetric_rope_env():
-    """The rope task env (Panda, end-effector deltas) on the hidden volumetric plant; a generator
-    for a module fixture: yields the env, closes it after."""
+def panda_env(task_id: str, **kwargs):
+    """The task env ``task_id`` with the Panda (end-effector deltas, state observations; ``kwargs``
+    go to ``gym.make``); a generator for a module fixture: yields the env, closes it after."""
     import gymnasium as gym
 
     import physflow.tasks.envs  # noqa: F401  (registers the envs)
 
-    e = gym.make("PhysflowStraightenRope-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose",
-                 rope_plant="volumetric")
+    e = gym.make(task_id, robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose", **kwargs)
     yield e
     e.close()
+
+
+def volumetric_rope_env():
+    """The rope task env (Panda, end-effector deltas) on the hidden volumetric plant; a generator
+    for a module fixture: yields the env, closes it after."""
+    yield from panda_env("PhysflowStraightenRope-v1", rope_plant="volumetric")
+
+
+def spot_held_still(task_id: str, seed: int, check, *, steps: int = 5) -> None:
+    """Reset ``task_id`` with Spot (joint control) on ``seed``, hold its joints ``steps`` control
+    steps, then call ``check(env.unwrapped)``; the env is closed afterwards."""
+    import gymnasium as gym
+
+    import physflow.tasks.envs  # noqa: F401  (registers the envs)
+
+    env = gym.make(task_id, robot_uids="spot_arm", obs_mode="state", control_mode="pd_joint_pos")
+    try:
+        env.reset(seed=seed)
+        hold = env.unwrapped.agent.robot.get_qpos()[0].numpy()
+        for _ in range(steps):
+            env.step(hold)
+        check(env.unwrapped)
+    finally:
+        env.close()
+
+
+def coupled_state_round_trips(env, group: str, positions, set_particles, *, steps: int) -> None:
+    """Drive a coupled-object env (``pd_ee_delta_pose``) ``steps`` random TCP steps, the gripper
+    closed for the first half and open after, then check that ``get_state_dict()[group]`` holds
+    the object's positions and that ``set_state`` of the flat state undoes a 5 cm lift made
+    with ``set_particles``; ``positions()`` reads the object's (N,3) particles [m]."""
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    for step in range(steps):
+        move = rng.uniform(-0.5, 0.5, 6) * [1, 1, 1, 0.2, 0.2, 0.2]
+        env.step(np.r_[move, 1.0 if step < steps // 2 else -1.0].astype(np.float32))
+    flat, nested = u.get_state(), u.get_state_dict()
+    before = positions()
+    assert group in nested and nested[group]["positions"].shape == (1, before.size)
+    set_particles(before + [0, 0, 0.05])
+    u.set_state(flat)
+    np.testing.assert_allclose(positions(), before, atol=1e-6)
+
+
+def deformable_resets_in_reach(env, task_id: str, seeds, particle_count: int):
+    """Reset ``env`` on each of ``seeds`` and check its ``TaskSpec``: ``task_id``, a deformable
+    object of ``particle_count`` segmentation ids, every start and goal particle in
+    ``REACH_REGION``, and no success at the start; yields (seed, spec) after each."""
+    from physflow.tasks.rope_coupling import REACH_REGION
+
+    low, high = np.asarray(REACH_REGION)
+    for seed in seeds:
+        env.reset(seed=seed)
+        spec = env.unwrapped.task_spec()
+        assert spec.task_id == task_id and spec.object_kind == "deformable"
+        assert len(spec.segmentation_ids) == particle_count
+        for pts in (spec.goal.start_particles, spec.goal.goal_particles):
+            assert ((pts[:, :2] >= low) & (pts[:, :2] <= high)).all(), seed
+        assert not bool(env.unwrapped.evaluate()["success"][0])
+        yield seed, spec

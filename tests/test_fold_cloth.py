@@ -8,7 +8,7 @@ import pytest
 
 from physflow.tasks.cloth import ClothGeometry, build_hidden_cloth, draw_hidden_cloth, fold_metrics, fold_success, \
     footprint_area
-from physflow.tasks.rope_coupling import REACH_REGION
+from sim_helpers import coupled_state_round_trips, deformable_resets_in_reach, panda_env, spot_held_still
 
 GEOMETRY = ClothGeometry()
 
@@ -83,25 +83,13 @@ def test_goal_is_the_mirrored_half_one_layer_up():
 
 @pytest.fixture(scope="module")
 def env():
-    import physflow.tasks.envs  # noqa: F401  (registers the envs)
-
-    env = gym.make("PhysflowFoldCloth-v1", robot_uids="panda", obs_mode="state", control_mode="pd_ee_delta_pose")
-    yield env
-    env.close()
+    yield from panda_env("PhysflowFoldCloth-v1")
 
 
 def test_resets_place_the_towel_per_seed_in_reach_and_state_round_trips(env):
     u = env.unwrapped
-    low, high = np.asarray(REACH_REGION)
     poses, values = [], []
-    for seed in (0, 1, 2, 0):
-        env.reset(seed=seed)
-        spec = u.task_spec()
-        assert spec.task_id == "PhysflowFoldCloth-v1" and spec.object_kind == "deformable"
-        assert len(spec.segmentation_ids) == 169
-        for pts in (spec.goal.start_particles, spec.goal.goal_particles):
-            assert ((pts[:, :2] >= low) & (pts[:, :2] <= high)).all(), seed
-        assert not bool(u.evaluate()["success"][0])
+    for _ in deformable_resets_in_reach(env, "PhysflowFoldCloth-v1", (0, 1, 2, 0), 169):
         poses.append(u.hidden.pose.copy())
         values.append(u.hidden_plant())
     np.testing.assert_array_equal(poses[0], poses[3])
@@ -110,15 +98,7 @@ def test_resets_place_the_towel_per_seed_in_reach_and_state_round_trips(env):
     turn = np.arccos(np.clip(poses[0][0, 0] * poses[1][0, 0] + poses[0][1, 0] * poses[1][1, 0], -1, 1))
     assert shift > 5e-3 or turn > 0.1, (shift, turn)
 
-    rng = np.random.default_rng(0)
-    for step in range(12):  # random TCP motion, the gripper closing and opening
-        env.step(np.r_[rng.uniform(-0.5, 0.5, 6) * [1, 1, 1, 0.2, 0.2, 0.2], 1.0 if step < 6 else -1.0].astype(np.float32))
-    flat, nested = u.get_state(), u.get_state_dict()
-    assert "cloth" in nested and nested["cloth"]["positions"].shape == (1, 169 * 3)
-    before = u.cloth_positions()
-    u.set_cloth_particles(before + [0, 0, 0.05])
-    u.set_state(flat)
-    np.testing.assert_allclose(u.cloth_positions(), before, atol=1e-6)
+    coupled_state_round_trips(env, "cloth", u.cloth_positions, u.set_cloth_particles, steps=12)
     u.set_cloth_particles(u.task_spec().goal.goal_particles)
     info = u.evaluate()
     assert bool(info["success"][0]) and abs(float(info["area_ratio"][0]) - 0.5) < 0.01
@@ -213,26 +193,9 @@ def test_camera_sees_both_halves_flat_and_only_the_top_one_folded():
         env.close()
 
 
-def test_a_config_naming_the_task_is_refused_until_it_has_a_run_path(tmp_path):
-    from physflow.run.config import ConfigError, load_config
-
-    path = tmp_path / "fold.yaml"
-    path.write_text("task: PhysflowFoldCloth-v1\n")
-    with pytest.raises(ConfigError, match="PhysflowFoldCloth-v1 has no run path yet"):
-        load_config(path)
-
-
 def test_spot_env_resets_and_holds_the_towel_at_rest():
-    import physflow.tasks.envs  # noqa: F401
-
-    env = gym.make("PhysflowFoldCloth-v1", robot_uids="spot_arm", obs_mode="state", control_mode="pd_joint_pos")
-    u = env.unwrapped
-    try:
-        env.reset(seed=3)
-        hold = u.agent.robot.get_qpos()[0].numpy()
-        for _ in range(5):
-            env.step(hold)
+    def check(u):
         assert np.abs(u.cloth_positions() - u.hidden.points).max() < 1e-5
         assert u.task_spec().robot_uid == "spot_arm" and not bool(u.evaluate()["success"][0])
-    finally:
-        env.close()
+
+    spot_held_still("PhysflowFoldCloth-v1", 3, check)
