@@ -26,6 +26,7 @@ from physflow.plan.rigid.ee import top_down_rotation
 from physflow.run.observe import robot_qpos, tcp_pose
 
 POS_SCALE = 0.1  # pd_ee_delta_pose: action 1 = 0.1 m / 0.1 rad (both robots)
+TURN_PER_STEP = 0.05  # rad a turn is given per control step in a pull (half the controller's most)
 
 
 class TcpDriver:
@@ -237,25 +238,19 @@ class ManiSkillRopePlant:
         the shape they were grasped in, so the held end stays hooked off the line the pull draws
         the rest onto; no pull can reach it (``held_end_angle``).
         """
-        pts = self._rope_points()
         grip = self.grip_point()
-        near0 = np.linalg.norm(pts[0] - grip) < np.linalg.norm(pts[-1] - grip)
-        far = pts[-1] if near0 else pts[0]
-        away = np.r_[grip[:2] - far[:2], 0.0]
+        pts = held_end_first(self._rope_points(), grip)
+        away = np.r_[grip[:2] - pts[-1, :2], 0.0]
         if np.linalg.norm(away) < 1e-6 or distance <= 0:
             return 0.0
         goal = grip + distance * away / np.linalg.norm(away)
         if low is not None:
             goal = np.clip(goal, low, high)
-        rotation = self.rotation
-        if align > 0:
-            turn = float(np.clip(held_end_angle(pts if near0 else pts[::-1], held_span), -align, align))
-            rotation = Rotation.from_rotvec([0.0, 0.0, turn]).as_matrix() @ self.rotation
+        turn = float(np.clip(held_end_angle(pts, held_span), -align, align)) if align > 0 else 0.0
         fast, self.driver.max_step = self.driver.max_step, float(speed)
         try:
-            steps = int(np.ceil(max(np.linalg.norm(goal - grip) / speed, abs(np.arccos(
-                np.clip((np.trace(rotation @ self.rotation.T) - 1) / 2, -1, 1))) / 0.05))) + 5
-            self.rotation = rotation
+            steps = int(np.ceil(max(np.linalg.norm(goal - grip) / speed, abs(turn) / TURN_PER_STEP))) + 5
+            self.rotation = Rotation.from_rotvec([0.0, 0.0, turn]).as_matrix() @ self.rotation
             self.driver.move(self._tcp_for_grip(goal), self.rotation, steps=steps, tol=0.004)
         finally:
             self.driver.max_step = fast
@@ -277,6 +272,13 @@ class ManiSkillRopePlant:
         self.driver.set_gripper(False, steps=6)
         up = self.driver.tcp()[:3, 3] + [0, 0, 0.08]
         self.driver.move(up, self.rotation, steps=15)
+
+
+def held_end_first(points: np.ndarray, grip: np.ndarray) -> np.ndarray:
+    """The centreline ``points`` (N,3) [m] ordered from the end nearer the pinch point ``grip``
+    (3,) [m] (the held end) to the far end."""
+    points = np.asarray(points)
+    return points if np.linalg.norm(points[0] - grip) < np.linalg.norm(points[-1] - grip) else points[::-1]
 
 
 def held_end_angle(points: np.ndarray, span: float) -> float:

@@ -89,7 +89,7 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     """
     from physflow.plan.deformable.correspondence import flow_arrays
     from physflow.plan.deformable.executor import DeformableExecutor
-    from physflow.run.plants import ManiSkillRopePlant
+    from physflow.run.plants import ManiSkillRopePlant, held_end_first
 
     u = env.unwrapped
     d = cfg.deformable
@@ -124,8 +124,7 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
         plant.release()
         if u.TAUT_PULL > 0 and d.taut_pull_ends == 2:
             # the free end keeps the curl it started with (no tension reaches it): hold it and pull
-            points, grip = plant.observe().positions, plant.grip_point()
-            far = points[0] if np.linalg.norm(points[0] - grip) > np.linalg.norm(points[-1] - grip) else points[-1]
+            far = held_end_first(plant.observe().positions, plant.grip_point())[-1]
             if plant.grasp_at(far) > 0:
                 plant.pull_taut(FAR_END_PULL, **box)
             plant.set_down()
