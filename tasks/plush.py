@@ -31,7 +31,7 @@ import numpy as np
 
 from .volumetric_rope import DrawnPlant, draw_hidden_values, spring_builder
 
-__all__ = ["RANGES", "REST_SPEED", "PlushGeometry", "Bin", "HiddenPlush", "plush_mesh", "plush_local_points",
+__all__ = ["RANGES", "REST_SPEED", "PLUSH_COLOUR", "BIN_COLOUR", "PlushGeometry", "Bin", "HiddenPlush", "plush_mesh", "plush_local_points",
            "build_hidden_plush", "draw_hidden_plush", "bin_metrics", "bin_success"]
 
 # name -> (low, high, log-uniform)
@@ -44,6 +44,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "particle_mass": (0.7, 2.0, True),  # kg
 }
 REST_SPEED = 0.05  # m/s: at rest when no particle moves faster
+PLUSH_COLOUR, BIN_COLOUR = (0.85, 0.45, 0.6), (0.3, 0.55, 0.35)  # RGB in [0, 1]: what the task states of them
 
 
 @dataclass(frozen=True)

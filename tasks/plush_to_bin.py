@@ -35,14 +35,14 @@ from mani_skill.utils.registration import register_env
 
 from .coupled_env import CoupledObjectEnv
 from .gripper_coupling import GripperCoupling
-from .plush import Bin, HiddenPlush, PlushGeometry, bin_metrics, bin_success, draw_hidden_plush, plush_local_points
+from .plush import BIN_COLOUR, PLUSH_COLOUR, Bin, HiddenPlush, PlushGeometry, bin_metrics, bin_success, draw_hidden_plush, plush_local_points
 from .rope_coupling import REACH_REGION
+from .rope_sensors import BoxOccluder, sensor_clouds
 from .spec import Box, DeformableGoal
 from .textures import speckle_texture, textured_material
 
 BIN_CENTRE, BIN_SPREAD = (-0.06, 0.0), (0.04, 0.08)  # m
 PLUSH_DISTANCE = 0.22  # m: the toy's centroid to the bin's centre at the start
-PLUSH_COLOUR, BIN_COLOUR = (0.85, 0.45, 0.6), (0.3, 0.55, 0.35)  # RGB in [0, 1]
 DT = 5e-5  # s: the toy's substep
 PLACE_TRIES = 64
 
@@ -54,6 +54,8 @@ class PlushToBinEnv(CoupledObjectEnv):
     OBJECT_NAME = "plush toy"
     OBJECT_KIND = "deformable"
     STATE_GROUP = "plush"
+    # higher than the scene's default: the toy is carried up to ~20 cm over the table
+    SENSOR_EYE, SENSOR_TARGET = (0.30, 0.15, 0.62), (-0.10, 0.0, 0.05)
 
     def __init__(self, *args, geometry: PlushGeometry = PlushGeometry(), grasp_radius: float = 0.02, **kwargs):
         """geometry: the toy's shape, lattice and spring search; grasp_radius [m] per controller point."""
@@ -135,6 +137,23 @@ class PlushToBinEnv(CoupledObjectEnv):
         self.plush.state.set_positions(pts)
         self.plush.state.set_velocities(vel)
         self._update_beads()
+
+    def set_object_particles(self, points) -> None:
+        """Draw the toy's beads at ``points`` (N,3) [m] (an imagined frame); the toy's state is untouched."""
+        pts = np.asarray(points, float)
+        if pts.shape != (len(self.beads), 3) or not np.isfinite(pts).all():
+            raise ValueError(f"set_object_particles: need finite ({len(self.beads)}, 3) points, got {pts.shape}")
+        for bead, p in zip(self.beads, pts):
+            bead._objs[0].set_pose(sapien.Pose(p))
+
+    def object_clouds(self, sensors, *, rng: np.random.Generator, occluders=()) -> list[np.ndarray]:
+        """What the depth ``sensors`` (``rope_sensors.DepthSensor``) see of the toy now: one
+        segmented, noisy, occluded world-frame cloud (N_i,3) [m] each (``sensor_clouds`` of its
+        particles as spheres), the bin's walls hiding what lies behind them besides
+        ``occluders``. A sensor's render, like the camera's image."""
+        walls = [BoxOccluder(c, h) for c, h in self.bin_box.walls()]
+        return sensor_clouds(self._particles(), sensors, particle_radius=self.geometry.particle_radius, rng=rng,
+                             occluders=[*occluders, *walls])
 
     def _goal(self) -> DeformableGoal:
         return DeformableGoal(start_particles=self._particles(), goal_particles=self.hidden.in_bin_points())

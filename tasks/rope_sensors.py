@@ -4,7 +4,7 @@ The object as a sensor sees it: the union of spheres of radius ``particle_radius
 particles. Each sensor is a pinhole depth camera. Visibility is a z-buffer: points sampled on
 the camera-facing half of every sphere are projected, and per pixel only the nearest survives,
 so a sphere hidden behind others (the rope's interior, its far side) leaves no point. Occluders
-(the gripper: spheres) hide what lies behind them and are segmented away. Depth noise acts along
+(the gripper: spheres; a bin's walls: boxes) hide what lies behind them and are segmented away. Depth noise acts along
 the viewing ray with standard deviation ``noise_floor + noise_quadratic · z²`` (stereo depth
 error grows with the square of the distance); a fraction of the points are "flying pixels",
 pushed back along their ray by 5-30 mm, as at depth edges. The result is the labelled object
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["DepthSensor", "Occluder", "sensors_around", "sensor_clouds", "sphere_directions"]
+__all__ = ["DepthSensor", "Occluder", "BoxOccluder", "sensors_around", "sensor_clouds", "sphere_directions"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,29 @@ class Occluder:
     radius: float
 
 
+@dataclass(frozen=True)
+class BoxOccluder:
+    """An axis-aligned box (a bin's wall) between the sensors and the object: ``centre`` and
+    ``half`` (3,) [m]."""
+
+    centre: tuple
+    half: tuple
+
+
+def _box_hides(box: BoxOccluder, eye: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(M,) bool: the segment eye -> point crosses ``box`` (slab test)."""
+    lo = np.asarray(box.centre, float) - np.asarray(box.half, float)
+    hi = np.asarray(box.centre, float) + np.asarray(box.half, float)
+    ray = points - eye
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - eye) / ray, (hi - eye) / ray
+    t1 = np.where(ray == 0, np.where((eye >= lo) & (eye <= hi), -np.inf, np.inf), t1)
+    t2 = np.where(ray == 0, np.where((eye >= lo) & (eye <= hi), np.inf, -np.inf), t2)
+    enter = np.minimum(t1, t2).max(axis=1)
+    leave = np.maximum(t1, t2).min(axis=1)
+    return (enter <= leave) & (leave >= 0.0) & (enter <= 1.0)
+
+
 def sensors_around(centre, *, count: int = 3, distance: float = 0.55, height: float = 0.40,
                    azimuth: float = 0.0, **options) -> tuple[DepthSensor, ...]:
     """``count`` sensors evenly spaced in azimuth around ``centre`` (3,) [m], ``distance`` away
@@ -84,9 +107,12 @@ def sphere_directions(count: int) -> np.ndarray:
 
 
 def _hidden_by(occluders, eye: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(M,) bool: the segment eye -> point passes through (or ends in) an occluder."""
+    """(M,) bool: the segment eye -> point passes through (or ends in) an occluder (a sphere or a box)."""
     hidden = np.zeros(len(points), bool)
     for occ in occluders:
+        if isinstance(occ, BoxOccluder):
+            hidden |= _box_hides(occ, eye, points)
+            continue
         centre, radius = np.asarray(occ.centre, float), float(occ.radius)
         ray = points - eye
         length = np.linalg.norm(ray, axis=1)

@@ -114,9 +114,10 @@ class ImaginedTaskVideoSource:
                 env.set_drawer_opening(float(q[t]))
         else:
             particles = motion.particles
+            draw = getattr(env, "set_object_particles", None) or env.set_rope_particles  # the beads only, or the rope
 
             def set_frame(t):
-                env.set_rope_particles(particles[t])
+                draw(particles[t])
         frames = []
         try:
             env.set_robot_visible(self.show_robot)

@@ -92,4 +92,5 @@ class OracleConfig(StrictSection):
     table_height: Optional[bool] = None
     handle_pose: Optional[bool] = None
     rope_particles: Optional[bool] = None
+    object_particles: Optional[bool] = None
     object_at_rest: Optional[bool] = None

@@ -145,3 +145,20 @@ def take_look_pose(env) -> LookPose:
         return look
     error = move_joints(env, look.qpos, steps=MOVE_STEPS, settle_steps=SETTLE_STEPS)
     return LookPose(look.qpos, look.turn, look.robot_share, look.start_share, error)
+
+
+def first_look(env, cfg, truths) -> dict | None:
+    """Move the arm out of the camera's view before the run's first look, where ``cfg`` (its
+    ``Truths``: ``truths``) wants it: the look pose (``look_pose_wanted``, ``take_look_pose``)
+    or, for PlushToBin with the robot in view, the gripper up and back
+    (``physflow.run.plush.take_look_position``). Returns the ``results.json`` ``look_pose``
+    record, or None where the arm stays."""
+    from physflow.tasks import PLUSH_TASK_ID
+
+    if look_pose_wanted(cfg, truths):
+        return take_look_pose(env).record()
+    if cfg.task == PLUSH_TASK_ID and not truths.switches["robot_hidden"]:
+        from physflow.run.plush import take_look_position
+
+        return take_look_position(env)
+    return None

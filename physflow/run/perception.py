@@ -51,6 +51,7 @@ class Perception:
         self._table_top: float | None = None
         self.conditioning: dict | None = None  # what the imagined videos were conditioned on (results.json)
         self.rope_sensing = None  # physflow.run.rope_sensing.PerceivedRope, from the rope's first look
+        self.object_sensing = None  # physflow.run.object_sensing.PerceivedObject (the plush), from its first look
         self.twin: dict | None = None  # the rope twin's identification record (results.json twin)
 
     def observe(self):

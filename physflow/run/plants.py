@@ -129,7 +129,56 @@ class TcpDriver:
         self.hold(steps)
 
 
-class ManiSkillRopePlant:
+class GripperPlant:
+    """What the deformable tasks' plants share: the TCP driver, the pinch point the MPC plans,
+    ``apply`` (one MPC action over ``env_steps`` control steps from the actual TCP) and
+    ``release``. Subclasses give ``observe`` and ``grasp_at`` (``RopePlant``) and set
+    ``rotation`` (the TCP's) when grasping.
+
+    Args:
+        env: a coupled task env in ``pd_ee_delta_pose`` mode, reset.
+        env_steps: control steps per MPC step (the MPC's step time = env_steps / control_freq).
+        on_step: callback after every control step.
+        perceived: the object's estimate from the sensors (None: the env's true particles).
+        table_height: the table top [m] (None: the task's, read now).
+    """
+
+    def __init__(self, env, *, env_steps: int = 2, on_step=None, perceived=None,
+                 table_height: float | None = None) -> None:
+        self.u = env.unwrapped
+        self.driver = TcpDriver(env, on_step=on_step)
+        self.env_steps = int(env_steps)
+        self.rotation = None
+        self.target = None
+        self.tcp_error: list[float] = []  # |commanded - actual| TCP after each MPC step [m]
+        self.perceived = perceived
+        self.table_height = float(self.u.task_spec().table_height if table_height is None else table_height)
+
+    def grip_point(self) -> np.ndarray:
+        """(3,) actual pinch point of the gripper [m]."""
+        return self.u.grip_matrix()[:3, 3].copy()
+
+    def _tcp_for_grip(self, grip) -> np.ndarray:
+        """(3,) TCP position that puts the pinch point at ``grip`` with the grasp rotation."""
+        return np.asarray(grip, float) - self.rotation @ self.u.grip_offset
+
+    def apply(self, action) -> None:
+        action = np.asarray(action, dtype=np.float64)
+        # from the actual TCP, as the MPC planned it: a commanded path the arm cannot follow
+        # (reach, contact) must not run away from the robot
+        start = self.driver.tcp()[:3, 3]
+        self.target = self.grip_point() + action[:3]
+        for k in range(1, self.env_steps + 1):
+            self.driver.step_toward(start + (k / self.env_steps) * action[:3], self.rotation)
+        self.tcp_error.append(float(np.linalg.norm(self.grip_point() - self.target)))
+
+    def release(self) -> None:
+        self.driver.set_gripper(False, steps=6)
+        up = self.driver.tcp()[:3, 3] + [0, 0, 0.08]
+        self.driver.move(up, self.rotation, steps=15)
+
+
+class ManiSkillRopePlant(GripperPlant):
     """The rope task's robot and rope as a ``RopePlant`` for ``DeformableExecutor.run``.
 
     Args:
@@ -147,20 +196,13 @@ class ManiSkillRopePlant:
 
     def __init__(self, env, *, env_steps: int = 2, grasp_height: float = 0.012, approach: float = 0.08,
                  end_overhang: float | None = None, on_step=None, perceived=None, table_height: float | None = None) -> None:
-        self.u = env.unwrapped
-        if not hasattr(self.u, "rope_positions"):
-            raise ValueError(f"ManiSkillRopePlant needs the rope task env, got {type(self.u).__name__}")
-        self.driver = TcpDriver(env, on_step=on_step)
-        self.env_steps = int(env_steps)
+        if not hasattr(env.unwrapped, "rope_positions"):
+            raise ValueError(f"ManiSkillRopePlant needs the rope task env, got {type(env.unwrapped).__name__}")
+        super().__init__(env, env_steps=env_steps, on_step=on_step, perceived=perceived, table_height=table_height)
         if end_overhang is None:
             chain = getattr(self.u, "chain", None)
             end_overhang = 0.015 if chain is None else -chain.cfg.link_length / 2
         self.grasp_height, self.approach, self.end_overhang = float(grasp_height), float(approach), float(end_overhang)
-        self.rotation = None
-        self.target = None
-        self.tcp_error: list[float] = []  # |commanded - actual| TCP after each MPC step [m]
-        self.perceived = perceived
-        self.table_height = float(self.u.task_spec().table_height if table_height is None else table_height)
 
     def _rope_points(self) -> np.ndarray:
         """(count,3) the rope's points now [m]: the estimate's centreline, or the env's particles."""
@@ -178,14 +220,6 @@ class ManiSkillRopePlant:
         else:
             vel = self.perceived.centreline_velocities()
         return RopeObservation(points, self.grip_point(), vel, 0.0)
-
-    def grip_point(self) -> np.ndarray:
-        """(3,) actual pinch point of the gripper [m]."""
-        return self.u.grip_matrix()[:3, 3].copy()
-
-    def _tcp_for_grip(self, grip) -> np.ndarray:
-        """(3,) TCP position that puts the pinch point at ``grip`` with the grasp rotation."""
-        return np.asarray(grip, float) - self.rotation @ self.u.grip_offset
 
     def grasp_at(self, tcp) -> int:
         tcp = np.asarray(tcp, dtype=np.float64)
@@ -215,16 +249,6 @@ class ManiSkillRopePlant:
             self.perceived.update(True)
             return self.perceived.held()
         return self.u.rope_held()
-
-    def apply(self, action) -> None:
-        action = np.asarray(action, dtype=np.float64)
-        # from the actual TCP, as the MPC planned it: a commanded path the arm cannot follow
-        # (reach, contact) must not run away from the robot
-        start = self.driver.tcp()[:3, 3]
-        self.target = self.grip_point() + action[:3]
-        for k in range(1, self.env_steps + 1):
-            self.driver.step_toward(start + (k / self.env_steps) * action[:3], self.rotation)
-        self.tcp_error.append(float(np.linalg.norm(self.grip_point() - self.target)))
 
     def pull_taut(self, distance: float, *, speed: float = 0.01, low=None, high=None,
                   align: float = 0.0, held_span: float = 0.03) -> float:
@@ -267,11 +291,6 @@ class ManiSkillRopePlant:
             self.driver.move(self._tcp_for_grip(low), self.rotation, steps=steps, tol=0.003)
         finally:
             self.driver.max_step = fast
-
-    def release(self) -> None:
-        self.driver.set_gripper(False, steps=6)
-        up = self.driver.tcp()[:3, 3] + [0, 0, 0.08]
-        self.driver.move(up, self.rotation, steps=15)
 
 
 def held_end_first(points: np.ndarray, grip: np.ndarray) -> np.ndarray:

@@ -11,12 +11,8 @@ plant's draws) on a regular lattice.
 1. First look (rope at rest, gripper away): the fused cloud's centreline (``cloud_centreline``),
    the twin laid on it and registered once to the clouds; the twin is then built at rest on the
    registered centreline (the rope lies at rest in its own shape).
-2. ``update``: from the last estimate, the twin is simulated through the gripper's motion since
-   (its controller cube grasping and releasing as the robot's gripper is commanded): the
-   prediction; ``CloudStateEstimator.register`` corrects it toward the clouds, with the table
-   (plus a particle radius) as the floor, and the twin relaxes from the corrected positions for
-   ``RELAX`` s (the correction's spring strain let out). Velocities: the estimate's change over
-   the elapsed time.
+2. ``update`` (``physflow.run.object_sensing.SensedTwin``): the twin simulated through the
+   gripper's motion since the last estimate, corrected toward the clouds and relaxed.
 3. The MPC's particles: the twin's centreline at the planning chain's count (``centreline``:
    slice means of the estimated twin particles, ``volumetric_rope.centreline_weights``); its
    velocities the same weights applied to the twin's.
@@ -27,20 +23,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from physflow.run.object_sensing import GRIPPER_RADIUS, TWIN_VALUES, SensedTwin
+
 __all__ = ["TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "even_weights", "PerceivedRope", "rope_sensing"]
 
-# PhysTwin's configs/real.yaml defaults (spring Y, dashpot, drag, ground friction and
-# elasticity, object radius and neighbours) and its unit particle mass: the twin before
-# identification (elastic, as PhysTwin's; rebuilt at rest at each look, where the rope has yielded)
-TWIN_VALUES = dict(spring_Y=3e4, spring_spread=0.0, dashpot_damping=100.0, drag_damping=3.0, ground_friction=0.3,
-                   ground_elasticity=0.5, particle_mass=1.0, spring_radius=0.02, max_neighbours=30)
-GRIPPER_RADIUS = 0.03  # m: the occluder the sensors' view loses around the pinch point
 CELL = 0.01  # m: the table-plane cells of the first look's centreline
 # m: the twin's lattice pitch. Coarser than the plant's 4 mm: 205 particles and 1.7k springs
 # simulate 4.5x faster than 456 and 7k, which the probes' identification (tens of candidate
 # rollouts) needs on a CPU.
 TWIN_SPACING = 0.005
-RELAX = 0.005  # s of the twin at rest after each registration (``PerceivedRope._relaxed``)
 PLACEMENT_MARGIN = 5e-4  # m above the table the twin's lattice is laid (as the plant's)
 
 
@@ -119,7 +110,7 @@ def even_weights(weights: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return even @ weights
 
 
-class PerceivedRope:
+class PerceivedRope(SensedTwin):
     """The rope's state from the env's depth sensors through the twin (see the module docstring).
 
     Args:
@@ -217,56 +208,10 @@ class PerceivedRope:
         self.sim.set_state(kept)
         self.identified = dict(values)
 
-    def _clock(self) -> int:
-        return int(np.asarray(self.env.elapsed_steps).reshape(-1)[0])
-
     def _clouds(self, grip: np.ndarray) -> list:
         from physflow.tasks.rope_sensors import Occluder
 
         return self.env.rope_clouds(self.sensors, rng=self.rng, occluders=[Occluder(tuple(grip[:3, 3]), GRIPPER_RADIUS)])
-
-    def update(self, closed: bool) -> None:
-        """Estimate the rope now, the gripper ``closed`` as commanded; a no-op when no control
-        step ran since the last estimate."""
-        now = self._clock()
-        if now == self._step:
-            if closed != self.sim.grasped:
-                self._hold(closed)
-            return
-        elapsed = (now - self._step) / self.env.control_freq
-        grip = self.env.grip_matrix()
-        self.sim.state.set_positions(self.positions)
-        self.sim.state.set_velocities(self.velocities)
-        self.sim.advance(grip, elapsed)  # the controllers from their last pose to the pinch point now
-        prediction = self.sim.positions().astype(np.float64)
-        self.last_clouds = self._clouds(grip)
-        x, _, self.residual = self.estimator.register(prediction, self.last_clouds, self.eyes)
-        x = self._relaxed(x, grip)
-        self.velocities, self.positions, self._step = (x - self.positions) / elapsed, x, now
-        self.sim.state.set_positions(x)
-        self.sim.state.set_velocities(self.velocities)
-        self._hold(closed)
-
-    def _relaxed(self, x: np.ndarray, grip: np.ndarray) -> np.ndarray:
-        """``x`` after ``RELAX`` s of the twin from it at rest, the gripper still at ``grip``: the
-        registration's corrections strain the twin's springs, and where friction holds the
-        particles on the table that strain cannot slide out; fed on, it kicks them off the
-        table (measured on a 6 cm pull of seed 2 at friction 0.9: 100+ mm off within 0.4 s;
-        relaxed, 2.7-5.3 mm)."""
-        self.sim.state.set_positions(x)
-        self.sim.state.set_velocities(np.zeros_like(x))
-        self.sim.advance(grip, RELAX)
-        return self.sim.positions().astype(np.float64)
-
-    def _hold(self, closed: bool) -> None:
-        if closed and not self.sim.grasped:
-            self.sim.grasp()
-        elif not closed and self.sim.grasped:
-            self.sim.release()
-
-    def held(self) -> int:
-        """Twin particles the gripper holds (what the planner believes it grasped)."""
-        return int((self.sim.control.attach_particle.numpy() >= 0).sum())
 
     def _even(self) -> np.ndarray:
         return even_weights(self.weights, self.positions)

@@ -107,12 +107,21 @@ def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=No
     ``physflow.run.oracle.Truths`` (default: the config's switches)."""
     from physflow.flow.task_video import ImaginedTaskVideoSource
     from physflow.run.oracle import Truths
+    from physflow.tasks import PLUSH_TASK_ID
 
     truths = Truths.from_config(cfg) if truths is None else truths
     spec = env.unwrapped.task_spec()
     show_robot = not truths.use("video_robot_hidden")
     motions, note = None, None
-    if spec.object_kind == "rigid" and not truths.use("video_goal"):
+    if env.unwrapped.TASK_ID == PLUSH_TASK_ID:
+        from physflow.run.plush import plush_video_motions
+
+        if perception is None or view is None:
+            raise ValueError("video_source: PlushToBin's carries need the perception and first view")
+
+        def motions():
+            return plush_video_motions(cfg, perception, view)
+    elif spec.object_kind == "rigid" and not truths.use("video_goal"):
         from physflow.run.goal_rules import perceived_rigid_motions
 
         if perception is None or view is None:

@@ -51,13 +51,13 @@ def make_env(cfg, **env_kwargs):
 
     import physflow.tasks.envs  # noqa: F401  (registers the envs)
     from physflow.run.rigid import control_mode_for
-    from physflow.tasks import ROPE_TASK_IDS, SHAPE_TASK_ID
+    from physflow.tasks import PLUSH_TASK_ID, ROPE_TASK_IDS, SHAPE_TASK_ID
 
     w, h = cfg.camera.width, cfg.camera.height
     if cfg.scene_variation:
         env_kwargs = dict(env_kwargs, scene_variation=True)
     rope = cfg.task in ROPE_TASK_IDS
-    mode = "pd_ee_delta_pose" if rope else control_mode_for(cfg)
+    mode = "pd_ee_delta_pose" if rope or cfg.task == PLUSH_TASK_ID else control_mode_for(cfg)
     if rope:
         env_kwargs = dict(env_kwargs, rope_plant=cfg.deformable.plant)
     if cfg.task == SHAPE_TASK_ID:
@@ -235,21 +235,26 @@ def _execute(env, flow, cfg, perception, recorder, timer, show):
     """(execution details dict, plot series dict, failure class or None, message)."""
     kind = perception.object_kind
     if kind == "deformable":
+        from physflow.run.plush import execute_plush
         from physflow.run.rope import execute_rope
+        from physflow.tasks import PLUSH_TASK_ID
 
         bar = _bar(show, cfg.deformable.max_steps, "MPC steps")
+        execute = execute_plush if cfg.task == PLUSH_TASK_ID else execute_rope
         with timer("execute"):
-            log, plant = execute_rope(env, flow, cfg, perception, on_step=recorder,
-                                      progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
+            log, plant = execute(env, flow, cfg, perception, on_step=recorder,
+                                 progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))
         bar.close()
         held = log.particles_held
         if held == 0:
-            return {"particles_held": 0}, {}, "grasp", "the gripper closed on no rope particle"
+            return {"particles_held": 0}, {}, "grasp", f"the gripper closed on no {perception.object_name} particle"
         arr = log.as_arrays()
         detail = {"particles_held": held, "mpc_steps": int(len(arr["actions"])),
                   "mpc_seconds_per_step": float(np.mean(arr["step_seconds"])) if len(arr["step_seconds"]) else 0.0,
                   "final_tracking_error_m": float(arr["tracking_error"][-1]),
                   "mean_tcp_error_m": float(np.mean(plant.tcp_error)) if plant.tcp_error else 0.0}
+        if hasattr(plant, "settled_steps"):
+            detail["settle_steps"] = plant.settled_steps
         steps = np.arange(len(arr["planned_cost"]))
         plots = {"mpc_cost": {"planned cost": (steps, arr["planned_cost"])},
                  "tracking_error": {"rope to flow [m]": (np.arange(len(arr["tracking_error"])), arr["tracking_error"]),
@@ -283,7 +288,7 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
     """
     from physflow.run.folders import (RunFolderError, check_run_folder, clean_stale_partials, partial_folder,
                                       swap_into_place)
-    from physflow.run.look_pose import look_pose_wanted, take_look_pose
+    from physflow.run.look_pose import first_look
     from physflow.run.oracle import Truths
     from physflow.run.outputs import StepRecorder, plot_series, write_video
     from physflow.run.perception import Perception
@@ -309,10 +314,8 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
             env.reset(seed=cfg.seed)
         _say(show_progress, f"scene ready in {timer.seconds['setup']:.1f} s")
         u = env.unwrapped
-        look = None
-        if look_pose_wanted(cfg, truths):
-            with timer("look_pose"):  # the arm out of the camera's view before the first look
-                look = take_look_pose(env)
+        with timer("look_pose"):  # the arm out of the camera's view before the first look
+            look = first_look(env, cfg, truths)
         with timer("observe"):
             perception = Perception(env, cfg, truths)
             frame = perception.observe()
@@ -361,10 +364,10 @@ def run_task(cfg, *, out_dir: Path | None = None, show_progress: bool = True, en
                 "selection": None if flow_result is None else flow_result.selection,
                 "video": "video.mp4" if video else None, "config": json.loads(cfg.model_dump_json()),
                 "privileged": truths.used, "conditioning": perception.conditioning,
-                "look_pose": None if look is None else look.record(),
+                "look_pose": look,
             }
-            if hasattr(u, "hidden_plant"):  # the rope's plant: for evaluation only, no planner reads it
-                results["plant"] = {"kind": u.rope_plant, **(u.hidden_plant() or {})}
+            if hasattr(u, "hidden_plant"):  # the rope's or the toy's plant: for evaluation only, no planner reads it
+                results["plant"] = {"kind": getattr(u, "rope_plant", u.STATE_GROUP), **(u.hidden_plant() or {})}
             if perception.twin is not None:
                 results["twin"] = perception.twin
             _write_viewer_files(tmp, results, flows, selected, frame, recorder, u, cfg, ee_targets)

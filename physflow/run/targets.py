@@ -14,6 +14,7 @@ import numpy as np
 
 from physflow.flow.object_choice import ObjectDescription
 from physflow.tasks.objects import BLOCK_HALF, BOARD, CUP, MUG, POT, RACK, SAUCER
+from physflow.tasks.plush import BIN_COLOUR, PLUSH_COLOUR, Bin, PlushGeometry
 from physflow.tasks.rope_coupling import BAND_COLOURS
 from physflow.tasks.volumetric_rope import RopeGeometry
 
@@ -28,6 +29,15 @@ def _rope() -> ObjectDescription:
     rope = RopeGeometry()
     return ObjectDescription("rope", (rope.length, 2 * rope.radius, 2 * rope.radius),
                              tuple(float(c) for c in np.mean(BAND_COLOURS, axis=0)), shape="strand")
+
+
+def _plush() -> tuple[ObjectDescription, ObjectDescription]:
+    """The toy (its body's footprint, ears to body's bottom tall) and the bin (outer square, wall height)."""
+    g, b = PlushGeometry(), Bin((0.0, 0.0))
+    side = 2 * (b.inner_half + b.wall_thickness)
+    return (ObjectDescription("plush toy", (2 * g.body[0], 2 * g.body[1], g.body[2] + g.ear[2] + g.ear_radius),
+                              PLUSH_COLOUR),
+            ObjectDescription("bin", (side, side, b.height), BIN_COLOUR))
 
 
 # task id -> (the object to move, the target it is moved relative to, or None)
@@ -47,6 +57,7 @@ TASK_OBJECTS = {
                            ObjectDescription("rack", (0.2, 0.14, 0.02 + RACK["post_height"]), (0.45, 0.32, 0.2))),
     "PhysflowStraightenRope-v1": (_rope(), None),
     "PhysflowRopeToShape-v1": (_rope(), None),
+    "PhysflowPlushToBin-v1": _plush(),
 }
 
 

@@ -1,0 +1,205 @@
+"""PlushToBin in the runner: the toy's twin, its imagined carries, the closed-loop MPC in the env.
+
+The toy as the planner knows it: without ``oracle.object_particles``, the twin of its first
+look through the env's three depth sensors (``physflow.run.object_sensing.PerceivedObject``),
+re-estimated from their clouds at every MPC step; with it, the plant's true particles. The
+planning model is a spring-mass twin on those particles (PhysTwin's radius springs of the
+config's ``model_stiffness``, PhysTwin's default damping and friction, substep ``model_dt``);
+the imagined carries are ``physflow.run.plush_video``'s. The MPC holds the toy at its top from
+the flow's first frame to its last (the toy set down just above the bin's floor), then the
+gripper opens, rises and waits ``SETTLE_STEPS`` control steps (with ``oracle.object_at_rest``:
+until the plant's fastest particle is below the task's rest speed, at most as long).
+Units: m, s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from physflow.robots import CONTROL_DT
+from physflow.run.plants import GripperPlant
+
+TRUE_PITCH = 0.01  # m: the lattice of the plant's particles (the task's stated toy), for the oracle's twin
+GRIP_FLOOR = 0.012  # m: the pinch point stays this far above the table
+LIFT_MARGIN = 0.03  # m the pinch point may rise above the flow's highest point
+SETTLE_STEPS = 40  # control steps (2 s) the released toy is given to come to rest
+APPROACH = 0.08  # m above the grasp the gripper comes down from
+
+
+LOOK_OFFSET = (0.25, 0.0, 0.45)  # m: the gripper's look position from the robot's base, up and back
+
+
+def take_look_position(env) -> dict:
+    """Move the gripper up and back toward the robot's base (``LOOK_OFFSET``, the robot's own
+    frame read from its kinematics, nothing of the scene) before the first look: at home the
+    Panda's hand stands over the bin, and the imagined carry would pass behind it. Returns the
+    ``results.json`` ``look_pose`` record."""
+    from physflow.plan.rigid.ee import top_down_rotation
+    from physflow.run.plants import TcpDriver
+
+    u = env.unwrapped
+    base = u.robot_base_pose().matrix()
+    grip = base[:3, 3] + base[:3, :3] @ np.asarray(LOOK_OFFSET)
+    rotation = top_down_rotation(np.array([1.0, 0.0]), u.robot_uids)
+    driver = TcpDriver(env)
+    error = driver.move(grip - rotation @ u.grip_offset, rotation, steps=80, tol=0.01)
+    return {"kind": "gripper position", "grip_m": np.round(u.grip_matrix()[:3, 3], 4).tolist(),
+            "position_error_m": round(float(error), 4)}
+
+
+def planning_model(points: np.ndarray, cfg, ground: float, pitch: float):
+    """(builder, SimParams) of the planning twin on ``points`` (N,3) [m] (a lattice of ``pitch``)
+    for ``DeformableConfig`` ``cfg``, over a ground at ``ground`` [m]."""
+    from physflow.run.object_sensing import TWIN_VALUES, object_twin, twin_params
+
+    values = dict(TWIN_VALUES, spring_Y=cfg.model_stiffness)
+    builder, _ = object_twin(points, pitch, values)
+    substeps = max(1, int(round(CONTROL_DT / cfg.model_dt)))
+    params = twin_params(values, ground).replace(dt=CONTROL_DT / substeps, substeps=substeps, controller_Y=1e3)
+    return builder, params
+
+
+def object_sensing(perception):
+    """The run's ``PerceivedObject`` (made at the first call: the first look; ``perception``
+    keeps it)."""
+    from physflow.run.object_sensing import PerceivedObject
+
+    if perception.object_sensing is None:
+        perception.object_sensing = PerceivedObject(perception.u, table_height=perception.table_top(),
+                                                    seed=perception.cfg.seed)
+    return perception.object_sensing
+
+
+def known_toy(perception):
+    """(points (N,3) [m], lattice pitch [m], PerceivedObject or None): the toy's particles as the
+    run may know them: the sensors' estimate, or the plant's (``oracle.object_particles``)."""
+    if perception.truths.use("object_particles"):
+        return perception.u.plush_positions(), TRUE_PITCH, None
+    sensed = object_sensing(perception)
+    return sensed.positions.copy(), sensed.pitch, sensed
+
+
+def bin_goal(perception, view) -> tuple[np.ndarray, float, dict]:
+    """(bin centre (2,) [m], its wall's top [m], the ``conditioning`` record): the perceived bin,
+    or the task's (``oracle.video_goal``)."""
+    if perception.truths.use("video_goal"):
+        b = perception.u.bin_box
+        return (np.asarray(b.centre, float), b.table_height + b.height,
+                {"frame": "observed", "goal": "the task's true bin (oracle.video_goal)"})
+    target = perception.target_cluster(view)
+    return (np.asarray(target.footprint_centre, float), float(target.top),
+            {"frame": "observed", "goal": "in the perceived bin",
+             "target": {"footprint_centre_m": np.round(target.footprint_centre, 4).tolist(),
+                        "footprint_size_m": np.round(target.footprint_size, 4).tolist(),
+                        "top_m": round(float(target.top), 4)}})
+
+
+def plush_video_motions(cfg, perception, view) -> list:
+    """The embedded imaginer's ``CandidateMotion`` list for PlushToBin (``physflow.run.plush_video``)."""
+    from physflow.run.plush_video import plush_motions
+
+    points, pitch, _ = known_toy(perception)
+    table = perception.table_top()
+    builder, params = planning_model(points, cfg.deformable, float(points[:, 2].min()), pitch)
+    centre, wall_top, perception.conditioning = bin_goal(perception, view)
+    anchor = perception.u.plush_positions()  # the renderer's one read: where its beads are drawn now
+    return plush_motions(points, builder, params, centre, wall_top=wall_top, floor=table, anchor=anchor,
+                         grasp_radius=perception.u.grasp_radius, cfg_flow=cfg.flow, seed=cfg.seed)
+
+
+class ManiSkillObjectPlant(GripperPlant):
+    """A coupled task's robot and object (the plush toy) as a ``RopePlant``: ``observe`` reads
+    the sensors' estimate (``perceived``, a ``PerceivedObject``) or the env's particles;
+    ``grasp_at`` comes down from above onto the given point, top-down, and closes."""
+
+    def __init__(self, env, *, perceived=None, **kwargs) -> None:
+        from physflow.plan.rigid.ee import top_down_rotation
+
+        super().__init__(env, perceived=perceived, **kwargs)
+        self.rotation = top_down_rotation(np.array([1.0, 0.0]), self.u.robot_uids)
+
+    def _points(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.perceived is None:
+            return self.u.plush_positions(), self.u.plush_velocities()
+        self.perceived.update(self.driver.closed)
+        return self.perceived.positions.copy(), self.perceived.velocities.copy()
+
+    def observe(self):
+        from physflow.plan.deformable.rope_rollout import RopeObservation
+
+        points, velocities = self._points()
+        return RopeObservation(points, self.grip_point(), velocities, 0.0)
+
+    def grasp_at(self, tcp) -> int:
+        from physflow.run.plush_video import GRASP_DEPTH
+
+        grip = np.asarray(tcp, float) - [0.0, 0.0, GRASP_DEPTH]
+        grip[2] = max(grip[2], self.table_height + GRIP_FLOOR)
+        d = self.driver
+        d.closed = False
+        d.move(self._tcp_for_grip(grip + [0, 0, APPROACH]), self.rotation, steps=80, tol=0.006)
+        d.move(self._tcp_for_grip(grip), self.rotation, steps=50, tol=0.003)
+        d.set_gripper(True, steps=8)
+        self.target = self.grip_point()
+        if self.perceived is not None:  # what the twin holds: the planner's belief
+            self.perceived.update(True)
+            return self.perceived.held()
+        return self.u.plush_held()
+
+    def settle(self, steps: int, at_rest=None) -> int:
+        """Wait up to ``steps`` control steps (``at_rest``: a callable that ends the wait when
+        True); returns the steps waited."""
+        for k in range(int(steps)):
+            if at_rest is not None and at_rest():
+                return k
+            self.driver.hold(1)
+        return int(steps)
+
+
+def mpc_config(cfg, table_height: float, flow_points: np.ndarray, grasp_radius: float):
+    """The ``DeformableMPCConfig`` of a PlushToBin run: the config's ``deformable`` keys, the
+    pinch point's box over the table (within both arms' reach) up to ``LIFT_MARGIN`` over the
+    flow's highest seen point (``flow_points`` (M,3) [m])."""
+    from physflow.plan.deformable.gripper import GripperSpec
+    from physflow.plan.deformable.settings import DeformableMPCConfig
+
+    d = cfg.deformable
+    table = float(table_height)
+    top = max(float(flow_points[:, 2].max()) if len(flow_points) else table, table + 0.05) + LIFT_MARGIN
+    tuned = {k: getattr(d, k) for k in ("planner", "cost", "num_samples", "iterations", "horizon", "max_step",
+                                        "noise_scale", "temperature", "extra_steps")}
+    return DeformableMPCConfig(
+        **tuned, frames_per_step=d.env_steps_per_mpc_step, workspace_low=(-0.45, -0.45, table + GRIP_FLOOR),
+        workspace_high=(0.35, 0.45, top), gripper=GripperSpec(half_size=0.01, grasp_radius=grasp_radius),
+        release_at_end=False, seed=cfg.seed)
+
+
+def execute_plush(env, flow, cfg, perception, *, on_step=None, progress=None):
+    """Closed-loop MPC of the env's toy toward ``flow``, then the release; returns (ExecutionLog, plant)."""
+    from physflow.plan.deformable.correspondence import flow_arrays
+    from physflow.plan.deformable.executor import DeformableExecutor
+    from physflow.run.plush_video import grasp_particle
+    from physflow.tasks.plush import REST_SPEED
+
+    u = env.unwrapped
+    d = cfg.deformable
+    points, pitch, sensed = known_toy(perception)
+    table = perception.table_top()
+    plant = ManiSkillObjectPlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step, perceived=sensed,
+                                 table_height=table)
+    builder, params = planning_model(points, d, float(points[:, 2].min()), pitch)
+    seen, visible, _ = flow_arrays(flow)
+    mpc = mpc_config(cfg, table, seen[visible], u.grasp_radius)
+    executor = DeformableExecutor(builder, flow, config=mpc, params=params)
+    executor.start(plant.observe())  # the flow matched to the toy: its length in MPC steps
+    log = executor.run(plant, steps=min(executor.total_steps, d.max_steps), grasp_particle=grasp_particle(points),
+                       progress=progress)
+    if log.particles_held == 0:
+        return log, plant
+    plant.release()
+    at_rest = None
+    if perception.truths.use("object_at_rest"):
+        def at_rest():
+            return float(np.linalg.norm(u.plush_velocities(), axis=1).max()) < REST_SPEED
+    plant.settled_steps = plant.settle(SETTLE_STEPS, at_rest)
+    return log, plant
