@@ -26,20 +26,20 @@ SETTLE_STEPS = 40  # control steps (2 s) the released toy is given to come to re
 APPROACH = 0.08  # m above the grasp the gripper comes down from
 
 
-LOOK_OFFSET = (0.25, 0.0, 0.45)  # m: the gripper's look position from the robot's base, up and back
+LOOK_SHIFT = (-0.35, 0.0, 0.28)  # m: the gripper's look position from where it stands at the start: up and back
 
 
 def take_look_position(env) -> dict:
-    """Move the gripper up and back toward the robot's base (``LOOK_OFFSET``, the robot's own
-    frame read from its kinematics, nothing of the scene) before the first look: at home the
-    Panda's hand stands over the bin, and the imagined carry would pass behind it. Returns the
-    ``results.json`` ``look_pose`` record."""
+    """Move the gripper up and back, toward the robot (``LOOK_SHIFT`` in the robot's frame from
+    where the gripper stands: the robot's own state, nothing of the scene) before the first look:
+    at home both robots' hands stand over the middle of the table, by the bin, and the imagined
+    carry would pass behind them. Returns the ``results.json`` ``look_pose`` record."""
     from physflow.plan.rigid.ee import top_down_rotation
     from physflow.run.plants import TcpDriver
 
     u = env.unwrapped
     base = u.robot_base_pose().matrix()
-    grip = base[:3, 3] + base[:3, :3] @ np.asarray(LOOK_OFFSET)
+    grip = u.grip_matrix()[:3, 3] + base[:3, :3] @ np.asarray(LOOK_SHIFT)
     rotation = top_down_rotation(np.array([1.0, 0.0]), u.robot_uids)
     driver = TcpDriver(env)
     error = driver.move(grip - rotation @ u.grip_offset, rotation, steps=80, tol=0.01)
