@@ -83,13 +83,16 @@ def integrate_velocity(qd, f, inv_mass, particle_count, gravity, dt, drag_dampin
     return np.where(inv_m == 0.0, 0.0, v)
 
 
-def eval_particle_collisions(q, v, particle_object, inv_mass, particle_count, collision_dist, elasticity, friction):
+def eval_particle_collisions(q, v, particle_object, inv_mass, particle_count, collision_dist, elasticity, friction,
+                             rest_q=None, self_collision=False, self_rest_dist=0.0):
     """Impulses between approaching particles of different objects, averaged over contacts.
 
     For u = v_j − v_i and n = unit(x_j − x_i) with u·n < 0: the relative normal velocity is
     reversed and scaled by e, the tangential one scaled by a = max(0, 1 − μ(1+e)|u_n|/|u_t|);
     with equal masses each side takes half: Δv_i = ((1+e)·u_n − (a − 1)·u_t)/2. A pinned j
     (inverse mass 0) takes no share, so i takes the whole; a pinned i keeps its velocity.
+    With ``self_collision`` a pair of one object collides too when its rest distance
+    |X_j − X_i| (``rest_q`` (N,3) [m], the rest shape) is at least ``self_rest_dist`` [m].
     """
     out = v.copy()
     total = q.shape[0]
@@ -101,7 +104,8 @@ def eval_particle_collisions(q, v, particle_object, inv_mass, particle_count, co
         if inv_mass[i % particle_count] == 0.0:
             continue
         for j in range(lo, hi):
-            if j == i or particle_object[j % particle_count] == particle_object[i % particle_count]:
+            if j == i or not _colliding_pair(i % particle_count, j % particle_count, particle_object, rest_q,
+                                             self_collision, self_rest_dist):
                 continue
             dx = q[j] - q[i]
             dist = np.linalg.norm(dx)
@@ -117,6 +121,14 @@ def eval_particle_collisions(q, v, particle_object, inv_mass, particle_count, co
         if count:
             out[i] = v[i] + dv / count
     return out
+
+
+def _colliding_pair(i, j, particle_object, rest_q, self_collision, self_rest_dist):
+    """Whether particles i and j (ids within a world) may collide: different objects, or with
+    ``self_collision`` one object and at least ``self_rest_dist`` [m] apart in the rest shape."""
+    if particle_object[i] != particle_object[j]:
+        return True
+    return bool(self_collision) and np.linalg.norm(rest_q[j] - rest_q[i]) >= self_rest_dist
 
 
 def integrate_ground(q, v, ground_height, elasticity, friction, dt):
@@ -209,7 +221,8 @@ def step(q, qd, controller_q, controller_qd, attach_particle, attach_rest, host,
     v = integrate_velocity(qd, f, host["particle_inv_mass"], n, params.gravity, dt, params.drag_damping)
     if params.particle_collision:
         v = eval_particle_collisions(q, v, host["particle_object"], host["particle_inv_mass"], n,
-                                     params.collision_dist, params.object_elasticity, params.object_friction)
+                                     params.collision_dist, params.object_elasticity, params.object_friction,
+                                     host["particle_rest_q"], params.self_collision, params.self_collision_rest_dist)
     q1, v1 = integrate_ground(q, v, params.ground_height, params.ground_elasticity, params.ground_friction, dt)
     if params.boxes:
         lower, upper = params.box_bounds()

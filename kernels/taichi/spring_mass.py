@@ -242,11 +242,24 @@ def integrate_velocity(qd: V3, f: V3, inv_mass: F1, particle_count: ti.i32, grav
         v_out[t] = drag_velocity(qd[t], f[t], inv_mass[t % particle_count], gravity, dt, drag_factor)
 
 
+@ti.func
+def colliding_pair(i: ti.i32, j: ti.i32, particle_object: I1, rest_q: V3, self_collision: ti.i32,
+                   self_rest_dist: ti.f32) -> ti.i32:
+    """Particles i, j (ids within a world) may collide: different objects, or with self_collision
+    one object at least self_rest_dist [m] apart in the rest shape rest_q [m] (Warp twin)."""
+    ok = particle_object[i] != particle_object[j]
+    if not ok and self_collision != 0:
+        ok = (rest_q[j] - rest_q[i]).norm() >= self_rest_dist
+    return ok
+
+
 @ti.kernel
 def eval_particle_collisions(cell_start: I1, cell_count: I1, cell_particles: I1, cell_size: ti.f32, q: V3, v: V3,
                              particle_object: I1, inv_mass: F1, particle_count: ti.i32, collision_dist: ti.f32,
-                             elasticity: ti.f32, friction: ti.f32, v_out: V3):
-    """Impulses between approaching particles of different objects in one world, averaged (Warp twin).
+                             elasticity: ti.f32, friction: ti.f32, rest_q: V3, self_collision: ti.i32,
+                             self_rest_dist: ti.f32, v_out: V3):
+    """Impulses between approaching particles of different objects in one world, averaged (Warp twin);
+    with self_collision != 0 also of one object at least self_rest_dist [m] apart at rest (rest_q [m]).
 
     Candidates come from the 27 grid cells around x_i (grid of ``grid.py``, cell size >= collision_dist).
     A pinned i (inv_mass 0) keeps its velocity; a pinned j leaves i the whole impulse.
@@ -255,16 +268,17 @@ def eval_particle_collisions(cell_start: I1, cell_count: I1, cell_particles: I1,
     for t in range(q.shape[0]):
         xi, vi = q[t], v[t]
         wi = t // particle_count
-        oi = particle_object[t % particle_count]
+        li = t % particle_count
         dv = vec3(0.0)
         count = 0
         c = cell_of(xi, cell_size)
-        free = inv_mass[t % particle_count] > 0.0
+        free = inv_mass[li] > 0.0
         for ox, oy, oz in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
             h = cell_hash(c[0] + ox, c[1] + oy, c[2] + oz, wi, table)
             for m in range(cell_start[h], cell_start[h] + cell_count[h]):
                 j = cell_particles[m]
-                if free and j != t and j // particle_count == wi and particle_object[j % particle_count] != oi:
+                if free and j != t and j // particle_count == wi and colliding_pair(
+                        li, j % particle_count, particle_object, rest_q, self_collision, self_rest_dist):
                     dx = q[j] - xi
                     dist = dx.norm()
                     u = v[j] - vi

@@ -216,29 +216,43 @@ def integrate_velocity(qd: wp.array(dtype=wp.vec3), f: wp.array(dtype=wp.vec3), 
     v_out[i] = drag_velocity(qd[i], f[i], inv_mass[i % particle_count], gravity, dt, drag_factor)
 
 
+@wp.func
+def colliding_pair(i: int, j: int, particle_object: wp.array(dtype=wp.int32), rest_q: wp.array(dtype=wp.vec3),
+                   self_collision: int, self_rest_dist: float):
+    """Particles i, j (ids within a world) may collide: different objects, or with self_collision
+    one object at least self_rest_dist [m] apart in the rest shape rest_q [m]."""
+    ok = particle_object[i] != particle_object[j]
+    if not ok and self_collision != 0:
+        ok = wp.length(rest_q[j] - rest_q[i]) >= self_rest_dist
+    return ok
+
+
 @wp.kernel
 def eval_particle_collisions(grid: wp.uint64, q: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                              particle_object: wp.array(dtype=wp.int32), inv_mass: wp.array(dtype=float),
                              particle_count: int, collision_dist: float, elasticity: float, friction: float,
+                             rest_q: wp.array(dtype=wp.vec3), self_collision: int, self_rest_dist: float,
                              v_out: wp.array(dtype=wp.vec3)):
     """Impulses between approaching particles of different objects in one world, averaged.
 
     u = v_j − v_i, n = unit(x_j − x_i), u·n < 0: Δv_i = s·((1+e)·u_n − (a − 1)·u_t) with
     a = max(0, 1 − μ(1+e)|u_n|/|u_t|) and s = 1/2 (equal masses share the impulse), or s = 1
-    when j is pinned (inv_mass 0); a pinned i keeps its velocity.
+    when j is pinned (inv_mass 0); a pinned i keeps its velocity. With self_collision != 0 a
+    pair of one object collides too when |X_j − X_i| >= self_rest_dist [m] (rest_q: the rest shape).
     """
     i = wp.tid()
     xi = q[i]
     vi = v[i]
     wi = i // particle_count
-    oi = particle_object[i % particle_count]
+    li = i % particle_count
     dv = wp.vec3(0.0)
     count = int(0)
     query = wp.hash_grid_query(grid, xi, collision_dist)
     j = int(0)
-    free = inv_mass[i % particle_count] > 0.0
+    free = inv_mass[li] > 0.0
     while wp.hash_grid_query_next(query, j):
-        if free and j != i and j // particle_count == wi and particle_object[j % particle_count] != oi:
+        if free and j != i and j // particle_count == wi and colliding_pair(li, j % particle_count, particle_object,
+                                                                             rest_q, self_collision, self_rest_dist):
             dx = q[j] - xi
             dist = wp.length(dx)
             u = v[j] - vi

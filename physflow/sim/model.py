@@ -94,6 +94,7 @@ class SpringMassModel:
             "particle_mass": self.particle_mass.copy(),
             "particle_pinned": self.particle_pinned.copy(),
             "particle_object": self.particle_object.numpy(),
+            "particle_rest_q": self.rest_positions.copy(),
         }
 
     def box_arrays(self) -> tuple[wp.array, wp.array, int]:

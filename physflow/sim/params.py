@@ -7,9 +7,10 @@ import math
 
 import numpy as np
 
-__all__ = ["SimParams", "CONTROLLER_DAMPING"]
+__all__ = ["SimParams", "CONTROLLER_DAMPING", "SELF_COLLISION_REST_FACTOR"]
 
 CONTROLLER_DAMPING = ("relative", "phystwin")
+SELF_COLLISION_REST_FACTOR = 2.0  # same-object pairs closer than this x collision_dist at rest never collide
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -36,6 +37,12 @@ class SimParams:
         object_elasticity, object_friction: the same for particle-particle collisions.
         collision_dist: particle-particle contact distance [m].
         particle_collision: collide particles of different objects (hash grid; off by default).
+        self_collision: with ``particle_collision``, collide particles of the same object too (a
+            folded cloth's layers), by the same impulse rule, except pairs whose distance in the
+            rest shape (the builder's particle positions, ``SpringMassModel.rest_positions``) is
+            below ``SELF_COLLISION_REST_FACTOR`` (2) x ``collision_dist``: neighbours in the sheet,
+            joined by springs, which would otherwise be pushed apart all the time. Build such an
+            object in its rest shape, not already folded. Off by default; PhysTwin's cloth sets it.
         max_speed: a particle faster than this [m/s] counts as diverged.
         boxes: static axis-aligned box obstacles, ``((cx, cy, cz), (hx, hy, hz))`` each: centre and
             half extents [m], world frame (default none). A particle meets a box the way it meets
@@ -61,6 +68,7 @@ class SimParams:
     object_friction: float = 0.3
     collision_dist: float = 0.02
     particle_collision: bool = False
+    self_collision: bool = False
     max_speed: float = 50.0
     boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
 
@@ -76,6 +84,12 @@ class SimParams:
     def controller_velocity_scale(self) -> float:
         """Weight of the controller's velocity in its springs' dashpot: 1 ("relative") or 0 ("phystwin")."""
         return 1.0 if self.controller_damping == "relative" else 0.0
+
+    @property
+    def self_collision_rest_dist(self) -> float:
+        """Rest distance [m] below which two particles of one object never collide:
+        ``SELF_COLLISION_REST_FACTOR`` x ``collision_dist``."""
+        return SELF_COLLISION_REST_FACTOR * self.collision_dist
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first parameter outside its valid range."""
@@ -97,6 +111,9 @@ class SimParams:
             ("object_elasticity", 0.0 <= self.object_elasticity <= 1.0, "must lie in [0, 1]"),
             ("object_friction", 0.0 <= self.object_friction <= 2.0, "must lie in [0, 2]"),
             ("collision_dist", self.collision_dist > 0, "must be > 0"),
+            ("self_collision", isinstance(self.self_collision, (bool, np.bool_)), "must be a bool"),
+            ("self_collision", not self.self_collision or self.particle_collision,
+             "needs particle_collision=True (it extends the particle collisions to the same object)"),
             ("max_speed", self.max_speed > 0, "must be > 0"),
         ]
         for name, ok, rule in checks:

@@ -88,9 +88,8 @@ class WarpGatherBackend(WarpBackend):
                   outputs=[self._f])
         wp.launch(K.integrate_velocity, dim=B * N, device=d,
                   inputs=[a.particle_qd, self._f, m.particle_inv_mass, N, g, dt, drag], outputs=[self._v])
-        wp.launch(K.eval_particle_collisions, dim=B * N, device=d,
-                  inputs=[self._grid.id, a.particle_q, self._v, m.particle_object, m.particle_inv_mass, N,
-                          p.collision_dist, p.object_elasticity, p.object_friction], outputs=[self._v2])
+        wp.launch(K.eval_particle_collisions, dim=B * N, device=d, inputs=self.collision_inputs(a, self._v),
+                  outputs=[self._v2])
         wp.launch(K.integrate_ground, dim=B * N, device=d,
                   inputs=[a.particle_q, self._v2, p.ground_height, p.ground_elasticity, p.ground_friction, dt,
                           *m.box_arrays()], outputs=[b.particle_q, b.particle_qd])

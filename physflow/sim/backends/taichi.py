@@ -196,6 +196,8 @@ class TaichiBackend:
             table = 1 << max(10, int(math.ceil(math.log2(2 * B * N))))
             self._cell_start, self._cell_count, self._cell_cursor = (ti.ndarray(ti.i32, table) for _ in range(3))
             self._cell_particles = ti.ndarray(ti.i32, B * N)
+            self._rest_q = vec3(N)
+            self._rest_q.from_numpy(model.rest_positions.astype(np.float32))
         if mode == "lanes":
             self._lanes = lanes or default_lanes(B)
             chunks = -(-B // self._lanes)
@@ -336,7 +338,8 @@ class TaichiBackend:
         if p.particle_collision:
             K.eval_particle_collisions(self._cell_start, self._cell_count, self._cell_particles, p.collision_dist,
                                        self._q[a], self._v, self._object, self._inv_mass, N, p.collision_dist,
-                                       p.object_elasticity, p.object_friction, self._v2)
+                                       p.object_elasticity, p.object_friction, self._rest_q, int(p.self_collision),
+                                       p.self_collision_rest_dist, self._v2)
             v = self._v2
         K.integrate_ground(self._q[a], v, p.ground_height, p.ground_elasticity, p.ground_friction, dt, *self.boxes(),
                            self._q[b], self._qd[b])

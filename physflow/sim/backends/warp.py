@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import warp as wp
 
 from physflow.kernels.reference import controller_stiffness as _controller_stiffness
@@ -68,6 +69,7 @@ class WarpBackend:
         self._grid = None
         if p.particle_collision:
             self._grid = wp.HashGrid(128, 128, 128, device=d)
+            self._rest_q = wp.array(model.rest_positions.astype(np.float32), dtype=wp.vec3, device=d)
         self._scratch: State | None = None
         self._graphs: dict = {}
         self._tiled = TiledFrame(model, **tiled_options) if mode == "tiled" else None
@@ -111,12 +113,18 @@ class WarpBackend:
         v = self._v
         if self._grid is not None:
             wp.launch(K.eval_particle_collisions, dim=B * N, device=d,
-                      inputs=[self._grid.id, a.particle_q, self._v, m.particle_object, m.particle_inv_mass, N,
-                              p.collision_dist, p.object_elasticity, p.object_friction], outputs=[self._v2])
+                      inputs=self.collision_inputs(a, self._v), outputs=[self._v2])
             v = self._v2
         wp.launch(K.integrate_ground, dim=B * N, device=d,
                   inputs=[a.particle_q, v, p.ground_height, p.ground_elasticity, p.ground_friction, dt,
                           *m.box_arrays()], outputs=[b.particle_q, b.particle_qd])
+
+    def collision_inputs(self, a: State, v: wp.array) -> list:
+        """The inputs of ``eval_particle_collisions`` for state ``a`` and velocities ``v``."""
+        m, p = self.model, self.model.params
+        return [self._grid.id, a.particle_q, v, m.particle_object, m.particle_inv_mass, m.particle_count,
+                p.collision_dist, p.object_elasticity, p.object_friction, self._rest_q, int(p.self_collision),
+                p.self_collision_rest_dist]
 
     # -- one frame ---------------------------------------------------------------------------
     def simulate_frame(self, state: State, control: Control, substeps: int) -> None:
