@@ -91,6 +91,12 @@ class SimParams:
         ``SELF_COLLISION_REST_FACTOR`` x ``collision_dist``."""
         return SELF_COLLISION_REST_FACTOR * self.collision_dist
 
+    @property
+    def collision_switches(self) -> str:
+        """The particle collision switches that are on, as refusals name them."""
+        on = [f"SimParams.{name}=True" for name in ("particle_collision", "self_collision") if getattr(self, name)]
+        return " and ".join(on) or "no particle collision"
+
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first parameter outside its valid range."""
         checks = [

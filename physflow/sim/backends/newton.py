@@ -202,7 +202,7 @@ class NewtonBackend:
         self._graphs: dict = {}
         if model.params.particle_collision:
             raise ValueError("the newton backend does not run particle-particle collision "
-                             "(SimParams.particle_collision=True); use backend 'warp' or 'taichi'")
+                             f"({model.params.collision_switches}); use backend 'warp' or 'taichi'")
         if iterations is not None and solver == "semi_implicit":
             raise ValueError("iterations applies to solver='xpbd' or 'vbd' only")
         self.model, self.solver_name = model, solver

@@ -159,7 +159,8 @@ class TaichiBackend:
         if mode == "ranges" and model.device.is_cuda:
             raise ValueError("taichi mode='ranges' runs on the CPU only; use mode='gather' on CUDA")
         if mode in ("lanes", "gather", "ranges") and p.particle_collision:
-            raise ValueError(f"taichi mode={mode!r} does not run particle collision; use mode='eager'")
+            raise ValueError(f"taichi mode={mode!r} does not run particle collision ({p.collision_switches}); "
+                             "use mode='eager'")
         self.arch = init_taichi(model.device)
         import taichi as ti
 

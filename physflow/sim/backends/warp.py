@@ -51,7 +51,8 @@ class WarpBackend:
         if mode not in MODES:
             raise ValueError(f"unknown warp mode {mode!r}; choose one of {MODES}")
         if mode in ("fused", "tiled") and p.particle_collision:
-            raise ValueError(f"mode={mode!r} does not run particle collision; use mode='eager' or 'graph'")
+            raise ValueError(f"warp mode={mode!r} does not run particle collision ({p.collision_switches}); "
+                             "use mode='eager' or 'graph'")
         tiled_options = {"block_dim": block_dim, "row_width": row_width, "min_blocks_per_sm": min_blocks_per_sm,
                          "split": split}
         tiled_options = {k: v for k, v in tiled_options.items() if v is not None}

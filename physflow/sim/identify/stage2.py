@@ -144,8 +144,9 @@ def fit_springs(model, observation: MotionObservation, *, config=None, backend: 
     config = config or IdentifyConfig()
     check_gradient_backend(backend)
     if model.params.particle_collision:
-        raise NotImplementedError("stage 2 does not differentiate particle-particle collision; "
-                                  "set SimParams.particle_collision=False for identification")
+        raise NotImplementedError("stage 2 does not differentiate particle-particle collision "
+                                  f"({model.params.collision_switches}); set SimParams.particle_collision=False "
+                                  "for identification")
     p = model.params
     idx = observation.check_model(model.rest_positions, model.controller_count, p.frame_dt)
     log_y = model.spring_log_stiffness.numpy().astype(np.float64)
