@@ -115,3 +115,37 @@ def test_perceived_toy_follows_the_plant_through_a_grasp_and_lift():
         assert u.plush_positions().mean(0)[2] - truth.mean(0)[2] > 0.04  # off the table (measured 4.9 cm)
     finally:
         env.close()
+
+
+# seed 0 with the Panda, every switch perceived (the default); smaller budgets than the shipped config
+SMALL_PLUSH = """
+task: PhysflowPlushToBin-v1
+robot: panda
+seed: 0
+camera: {width: 320, height: 240}
+flow: {candidates: 1, frame_count: 49, fps: 12.0, track_grid: 32}
+deformable: {num_samples: 16, iterations: 2, horizon: 3, max_step: 0.05, env_steps_per_mpc_step: 2,
+             extra_steps: 4, max_steps: 44, model_stiffness: 3000.0, model_dt: 0.00025}
+execution: {video: false}
+"""
+
+
+@pytest.mark.slow
+def test_run_plush_task_end_to_end_perceived(tmp_path):
+    """`physflow run` puts the toy in the bin reading no simulator truth: the toy started 22 cm
+    from the bin's centre, outside it, and ends inside it at rest."""
+    import json
+
+    from physflow.cli import main
+
+    cfg = tmp_path / "plush.yaml"
+    cfg.write_text(SMALL_PLUSH)
+    out = tmp_path / "run"
+    assert main(["run", str(cfg), "--out", str(out), "--no-progress"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["privileged"] == []
+    assert results["look_pose"]["kind"] == "gripper position"
+    assert results["conditioning"]["goal"] == "in the perceived bin"
+    assert results["execution"]["particles_held"] > 20
+    assert results["success"], results["message"]
+    assert results["metrics"]["inside_fraction"] == 1.0 and results["metrics"]["max_speed"] < 0.05

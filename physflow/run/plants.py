@@ -162,6 +162,22 @@ class GripperPlant:
         """(3,) TCP position that puts the pinch point at ``grip`` with the grasp rotation."""
         return np.asarray(grip, float) - self.rotation @ self.u.grip_offset
 
+    def _close_at(self, grip, approach: float, true_held) -> int:
+        """Come down onto the pinch point ``grip`` (3,) [m] from ``approach`` m above it and
+        close; returns the particles held: what the twin holds (the planner's belief) with a
+        ``perceived`` estimate, else ``true_held()``, the plant's count."""
+        grip = np.asarray(grip, float)
+        d = self.driver
+        d.closed = False
+        d.move(self._tcp_for_grip(grip + [0, 0, approach]), self.rotation, steps=80, tol=0.006)
+        d.move(self._tcp_for_grip(grip), self.rotation, steps=50, tol=0.003)
+        d.set_gripper(True, steps=8)
+        self.target = self.grip_point()
+        if self.perceived is not None:
+            self.perceived.update(True)
+            return self.perceived.held()
+        return true_held()
+
     def apply(self, action) -> None:
         action = np.asarray(action, dtype=np.float64)
         # from the actual TCP, as the MPC planned it: a commanded path the arm cannot follow
@@ -238,17 +254,7 @@ class ManiSkillRopePlant(GripperPlant):
             # overhang the end: the held particles keep their curved shape, so hold as few as possible
             out = tangent[:2] / np.linalg.norm(tangent[:2]) * (1.0 if i == len(pts) - 1 else -1.0)
             xy = pts[i, :2] + self.end_overhang * out
-        low = np.r_[xy, self.table_height + self.grasp_height]
-        d = self.driver
-        d.closed = False
-        d.move(self._tcp_for_grip(low + [0, 0, self.approach]), self.rotation, steps=80, tol=0.006)
-        d.move(self._tcp_for_grip(low), self.rotation, steps=50, tol=0.003)
-        d.set_gripper(True, steps=8)
-        self.target = self.grip_point()
-        if self.perceived is not None:  # what the twin holds: the planner's belief, not the plant's springs
-            self.perceived.update(True)
-            return self.perceived.held()
-        return self.u.rope_held()
+        return self._close_at(np.r_[xy, self.table_height + self.grasp_height], self.approach, self.u.rope_held)
 
     def pull_taut(self, distance: float, *, speed: float = 0.01, low=None, high=None,
                   align: float = 0.0, held_span: float = 0.03) -> float:

@@ -135,16 +135,7 @@ class ManiSkillObjectPlant(GripperPlant):
 
         grip = np.asarray(tcp, float) - [0.0, 0.0, GRASP_DEPTH]
         grip[2] = max(grip[2], self.table_height + GRIP_FLOOR)
-        d = self.driver
-        d.closed = False
-        d.move(self._tcp_for_grip(grip + [0, 0, APPROACH]), self.rotation, steps=80, tol=0.006)
-        d.move(self._tcp_for_grip(grip), self.rotation, steps=50, tol=0.003)
-        d.set_gripper(True, steps=8)
-        self.target = self.grip_point()
-        if self.perceived is not None:  # what the twin holds: the planner's belief
-            self.perceived.update(True)
-            return self.perceived.held()
-        return self.u.plush_held()
+        return self._close_at(grip, APPROACH, self.u.plush_held)
 
     def settle(self, steps: int, at_rest=None) -> int:
         """Wait up to ``steps`` control steps (``at_rest``: a callable that ends the wait when
@@ -156,29 +147,12 @@ class ManiSkillObjectPlant(GripperPlant):
         return int(steps)
 
 
-def mpc_config(cfg, table_height: float, flow_points: np.ndarray, grasp_radius: float):
-    """The ``DeformableMPCConfig`` of a PlushToBin run: the config's ``deformable`` keys, the
-    pinch point's box over the table (within both arms' reach) up to ``LIFT_MARGIN`` over the
-    flow's highest seen point (``flow_points`` (M,3) [m])."""
-    from physflow.plan.deformable.gripper import GripperSpec
-    from physflow.plan.deformable.settings import DeformableMPCConfig
-
-    d = cfg.deformable
-    table = float(table_height)
-    top = max(float(flow_points[:, 2].max()) if len(flow_points) else table, table + 0.05) + LIFT_MARGIN
-    tuned = {k: getattr(d, k) for k in ("planner", "cost", "num_samples", "iterations", "horizon", "max_step",
-                                        "noise_scale", "temperature", "extra_steps")}
-    return DeformableMPCConfig(
-        **tuned, frames_per_step=d.env_steps_per_mpc_step, workspace_low=(-0.45, -0.45, table + GRIP_FLOOR),
-        workspace_high=(0.35, 0.45, top), gripper=GripperSpec(half_size=0.01, grasp_radius=grasp_radius),
-        release_at_end=False, seed=cfg.seed)
-
-
 def execute_plush(env, flow, cfg, perception, *, on_step=None, progress=None):
     """Closed-loop MPC of the env's toy toward ``flow``, then the release; returns (ExecutionLog, plant)."""
     from physflow.plan.deformable.correspondence import flow_arrays
     from physflow.plan.deformable.executor import DeformableExecutor
     from physflow.run.plush_video import grasp_particle
+    from physflow.run.rope import mpc_config
     from physflow.tasks.plush import REST_SPEED
 
     u = env.unwrapped
@@ -189,7 +163,9 @@ def execute_plush(env, flow, cfg, perception, *, on_step=None, progress=None):
                                  table_height=table)
     builder, params = planning_model(points, d, float(points[:, 2].min()), pitch)
     seen, visible, _ = flow_arrays(flow)
-    mpc = mpc_config(cfg, table, seen[visible], u.grasp_radius)
+    # the toy is carried up over the wall at the flow's pace: no tighter vertical bound
+    mpc = mpc_config(cfg, table, seen[visible], u.grasp_radius, grip_floor=GRIP_FLOOR, lift_margin=LIFT_MARGIN,
+                     min_top=0.05, max_step_z=None)
     executor = DeformableExecutor(builder, flow, config=mpc, params=params)
     executor.start(plant.observe())  # the flow matched to the toy: its length in MPC steps
     log = executor.run(plant, steps=min(executor.total_steps, d.max_steps), grasp_particle=grasp_particle(points),

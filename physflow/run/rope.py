@@ -132,20 +132,24 @@ def execute_rope(env, flow, cfg, perception, *, on_step=None, progress=None):
     return log, plant
 
 
-def mpc_config(cfg, table_height: float, flow_points: np.ndarray, grasp_radius: float):
+def mpc_config(cfg, table_height: float, flow_points: np.ndarray, grasp_radius: float, *, grip_floor: float = GRIP_FLOOR,
+               lift_margin: float = LIFT_MARGIN, min_top: float = 0.03, max_step_z: float | None = MAX_STEP_Z):
     """The ``DeformableMPCConfig`` of a rope run: the config's ``deformable`` keys, the TCP box
-    over the table (within both arms' reach), no higher than the flow goes (``flow_points``
-    (M,3) its seen points [m]): above the rope the cost hardly sees the height, so a sampled
-    height would random-walk up and the lifted rope sag off the line."""
+    over the table (within both arms' reach, ``grip_floor`` m above it), no higher than
+    ``lift_margin`` over the flow's highest point (``flow_points`` (M,3) its seen points [m];
+    at least ``min_top`` m over the table): above the rope the cost hardly sees the height, so a
+    sampled height would random-walk up and the lifted rope sag off the line. ``max_step_z``
+    [m]: the vertical step bound (None: ``max_step``). PlushToBin's passes its own values."""
     from physflow.plan.deformable.settings import DeformableMPCConfig
     from physflow.plan.deformable.gripper import GripperSpec
 
     d = cfg.deformable
     table = float(table_height)
-    top = max(float(flow_points[:, 2].max()) if len(flow_points) else table, table + 0.03) + LIFT_MARGIN
+    top = max(float(flow_points[:, 2].max()) if len(flow_points) else table, table + min_top) + lift_margin
     tuned = {k: getattr(d, k) for k in ("planner", "cost", "num_samples", "iterations", "horizon", "max_step",
                                         "noise_scale", "temperature", "extra_steps")}
     return DeformableMPCConfig(
-        **tuned, frames_per_step=d.env_steps_per_mpc_step, max_step_z=min(MAX_STEP_Z, d.max_step),
-        workspace_low=(-0.45, -0.45, table + GRIP_FLOOR), workspace_high=(0.35, 0.45, top),
+        **tuned, frames_per_step=d.env_steps_per_mpc_step,
+        max_step_z=None if max_step_z is None else min(max_step_z, d.max_step),
+        workspace_low=(-0.45, -0.45, table + grip_floor), workspace_high=(0.35, 0.45, top),
         gripper=GripperSpec(half_size=0.01, grasp_radius=grasp_radius), release_at_end=False, seed=cfg.seed)
