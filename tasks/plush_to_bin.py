@@ -11,7 +11,10 @@ releases them. The table top is its ground; the bin's 4 walls are its ``SimParam
 The bin (``plush.Bin``: 18 x 18 cm inside, walls 1 cm thick and 9 cm tall, its floor the table)
 is also one static SAPIEN actor of 4 visual + collision boxes at the same place, so the robot
 collides with its walls and the sensor camera sees them. The toy is drawn by one kinematic
-sphere bead per particle (a particle radius, each its own segmentation id) in ``PLUSH_COLOUR``.
+sphere bead per particle (a particle radius, each its own segmentation id) in ``PLUSH_COLOUR``;
+``set_object_particles`` draws the beads elsewhere (an imagined frame) and ``object_clouds``
+gives what depth sensors see of the toy (the bin's walls hide what lies behind them). The
+sensor camera stands higher and nearer than the scene's default: the toy is carried up to ~20 cm.
 
 Randomisation (per seed): the bin's centre in ``BIN_CENTRE`` +- ``BIN_SPREAD`` [m]; the toy's
 centroid ``PLUSH_DISTANCE`` (0.22 m) from it in a uniform direction, redrawn until every
