@@ -76,8 +76,10 @@ def test_goal_oracles_off_need_a_goal_stated_relative_to_a_target(tmp_path):
     path = tmp_path / "cfg.yaml"
     path.write_text("task: PhysflowInsertBlock-v1\noracle: {video_goal: false, selector_goal: false, obstacles: false}\n")
     assert not load_config(path).oracle.video_goal
-    path.write_text("task: PhysflowHangMug-v1\noracle: {selector_goal: false}\n")
-    with pytest.raises(ConfigError, match=r"oracle.selector_goal: cannot be off for PhysflowHangMug-v1"):
+    path.write_text("task: PhysflowHangMug-v1\noracle: {video_goal: false, selector_goal: false}\n")
+    assert not load_config(path).oracle.selector_goal  # the goal on the perceived rack's peg
+    path.write_text("task: PhysflowOpenDrawer-v1\noracle: {selector_goal: false}\n")
+    with pytest.raises(ConfigError, match=r"oracle.selector_goal: cannot be off for PhysflowOpenDrawer-v1"):
         load_config(path)
 
 

@@ -3,9 +3,10 @@
 "Put the cup on the saucer" is a goal relative to another object: the cup's base centred on the
 saucer's top. Each rule here turns such a statement into the object's goal pose and the via
 poses on the way, from the *perceived* target (a ``physflow.flow.scene_clusters.Cluster``: its
-footprint centre, yaw and top) and the pose the motion starts from, never from the simulator's
-goal. The numbers in the rules (lift heights, a pour's tilt) are the task's statement, the same
-constants the task's own goal uses (``physflow.tasks``). Poses are object-frame-to-world (4, 4);
+footprint centre, yaw and top; the mug rack's pose from its points, ``rack_pose``) and the pose
+the motion starts from, never from the simulator's goal. The numbers in the rules (lift heights,
+a pour's tilt, the peg's height) are the task's statement, the same constants the task's own
+goal uses (``physflow.tasks``). Poses are object-frame-to-world (4, 4);
 an object's frame has its origin at its base centre, z up (``physflow.tasks.objects``).
 
 ``perceived_pose`` is where the camera puts an object: its footprint centre on the table, turned
@@ -21,10 +22,13 @@ import numpy as np
 
 @dataclass(frozen=True)
 class RigidGoalPlan:
-    """goal (4, 4) and via (list of (4, 4)) poses of the object's frame, in order."""
+    """goal (4, 4) and via (list of (4, 4)) poses of the object's frame, in order; ``insertion``:
+    the path from the last via to the goal threads the object onto something (the mug's ring onto
+    the peg: that via is a precise pre-insertion pose, ``physflow.tasks.spec.RigidGoal``)."""
 
     goal: np.ndarray
     via: list
+    insertion: bool = False
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -92,8 +96,60 @@ def _water_plant(start, target, table_z):
     return RigidGoalPlan(goal, [_raised(start, 0.15), _pose(start[:3, :3], beside)])
 
 
+PLATE_TOP = 0.02  # the rack's base plate's top above the table [m] (physflow.tasks.objects.build_rack)
+
+
+def rack_pose(target, table_z: float) -> np.ndarray:
+    """(4, 4) the mug rack's pose (base centre on the table, its peg along its +y) from its
+    perceived ``target`` cluster's points.
+
+    The square base plate (the points below its top) gives the centre and the yaw up to a
+    quarter turn (its minimum-area rectangle); the peg (the points at its height, away from the
+    post) says which quarter: the rack's +y is the plate's side nearest the peg's direction."""
+    from physflow.flow.scene_clusters import footprint
+    from physflow.tasks.objects import RACK
+
+    points = np.asarray(target.points, float)
+    height = points[:, 2] - table_z
+    plate = points[height < PLATE_TOP + 0.01]
+    if len(plate) < 20:
+        raise ValueError(f"rack_pose: {len(plate)} points on the rack's base plate, too few for its pose")
+    centre, _, plate_yaw = footprint(plate)
+    tip_z = RACK["peg_z"] + RACK["peg_length"] * np.sin(RACK["peg_tilt"])
+    near_peg = (height > RACK["peg_z"] - 0.02) & (height < tip_z + 0.03)
+    peg = points[near_peg & (np.linalg.norm(points[:, :2] - centre, axis=1) > RACK["post_radius"] + 0.018)]
+    if len(peg) < 10:
+        raise ValueError(f"rack_pose: {len(peg)} points on the rack's peg, too few for its direction")
+    out = peg[:, :2].mean(axis=0) - centre
+    peg_yaw = np.arctan2(out[1], out[0]) - np.pi / 2  # the rack's yaw were the peg exactly on its +y
+    yaw = plate_yaw + np.round((peg_yaw - plate_yaw) / (np.pi / 2)) * np.pi / 2
+    yaw = float((yaw + np.pi) % (2 * np.pi) - np.pi)
+    return _pose(_rz(yaw), np.r_[centre, table_z])
+
+
+def _hang_mug(start, target, table_z):
+    from physflow.tasks.hang_mug import BEYOND_TIP, PEG_SLOT
+    from physflow.tasks.objects import MUG, RACK, mug_handle_centre
+
+    rack = rack_pose(target, table_z)
+    rotation = rack[:3, :3]  # upright, the ring's axis (the mug's y) along the peg
+    peg0 = rack[:3, 3] + np.array([0.0, 0.0, RACK["peg_z"]])
+    direction = rotation @ np.array([0.0, np.cos(RACK["peg_tilt"]), np.sin(RACK["peg_tilt"])])
+
+    def ring_at(centre):
+        return _pose(rotation, centre - rotation @ mug_handle_centre())
+
+    drop = MUG["handle_major"] - MUG["handle_minor"] - RACK["peg_radius"]  # the ring's top rests on the peg
+    goal = ring_at(peg0 + PEG_SLOT * direction - np.array([0.0, 0.0, drop]))
+    clear = table_z + PLATE_TOP + RACK["post_height"] + 0.04  # the mug's base 4 cm over the post's top
+    lift = _pose(start[:3, :3], np.r_[start[:2, 3], max(start[2, 3] + 0.30, clear)])
+    before_tip = ring_at(peg0 + (RACK["peg_length"] + BEYOND_TIP) * direction + np.array([0.0, 0.0, 0.006]))
+    above_tip = _pose(rotation, np.r_[before_tip[:2, 3], max(lift[2, 3], before_tip[2, 3] + 0.06)])
+    return RigidGoalPlan(goal, [lift, above_tip, before_tip], insertion=True)
+
+
 RULES = {"PhysflowPlaceCup-v1": _place_cup, "PhysflowInsertBlock-v1": _insert_block,
-         "PhysflowWaterPlant-v1": _water_plant}
+         "PhysflowWaterPlant-v1": _water_plant, "PhysflowHangMug-v1": _hang_mug}
 
 
 def rigid_goal(task_id: str, start: np.ndarray, target, table_z: float) -> RigidGoalPlan:
@@ -130,12 +186,12 @@ def perceived_rigid_motions(cfg, perception, view, keyframes=None) -> list:
 
     start = perception.render_anchor
     if keyframes is not None:
-        goal, via = np.asarray(keyframes[-1], float), []
+        goal, via, insertion = np.asarray(keyframes[-1], float), [], False
         perception.conditioning = {"frame": "observed", "goal": "the user's keyframes", "keyframes": len(keyframes)}
     else:
         target = perception.target_cluster(view)
         plan = perception.goal_plan(view, start)
-        goal, via = plan.goal, plan.via
+        goal, via, insertion = plan.goal, plan.via, plan.insertion
         perception.conditioning = {
             "frame": "observed", "goal": f"stated relative to the perceived {perception.descriptions()[1].name}",
             "target": {"footprint_centre_m": np.round(target.footprint_centre, 4).tolist(),
@@ -144,4 +200,5 @@ def perceived_rigid_motions(cfg, perception, view, keyframes=None) -> list:
             "goal_position_m": np.round(goal[:3, 3], 4).tolist(), "via_count": len(via)}
     f = cfg.flow
     return rigid_candidates(start, goal, via, f.frame_count, count=f.candidates, implausible=tuple(f.implausible),
-                            table_height=perception.table_height(view), keyframes=keyframes, seed=cfg.seed)
+                            table_height=perception.table_height(view), keyframes=keyframes,
+                            insertion=insertion, seed=cfg.seed)
