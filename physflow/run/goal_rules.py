@@ -6,8 +6,8 @@ poses on the way, from the *perceived* target (a ``physflow.flow.scene_clusters.
 footprint centre, yaw and top; the mug rack's pose from its points, ``rack_pose``) and the pose
 the motion starts from, never from the simulator's goal. The numbers in the rules (lift heights,
 a pour's tilt, the peg's height) are the task's statement, the same constants the task's own
-goal uses (``physflow.tasks``). Poses are object-frame-to-world (4, 4);
-an object's frame has its origin at its base centre, z up (``physflow.tasks.objects``).
+goal uses (``physflow.tasks``). Poses are object-frame-to-world (4, 4); an object's frame has its
+origin at its base centre, z up (``physflow.tasks.objects``).
 
 ``perceived_pose`` is where the camera puts an object: its footprint centre on the table, turned
 by its footprint's yaw.
@@ -121,13 +121,14 @@ def rack_pose(target, table_z: float) -> np.ndarray:
     if len(peg) < 10:
         raise ValueError(f"rack_pose: {len(peg)} points on the rack's peg, too few for its direction")
     out = peg[:, :2].mean(axis=0) - centre
-    peg_yaw = np.arctan2(out[1], out[0]) - np.pi / 2  # the rack's yaw were the peg exactly on its +y
+    peg_yaw = np.arctan2(out[1], out[0]) - np.pi / 2  # the rack's yaw if the peg lay along its +y
     yaw = plate_yaw + np.round((peg_yaw - plate_yaw) / (np.pi / 2)) * np.pi / 2
     yaw = float((yaw + np.pi) % (2 * np.pi) - np.pi)
     return _pose(_rz(yaw), np.r_[centre, table_z])
 
 
 def _hang_mug(start, target, table_z):
+    # HangMugEnv._goal_pose and _via_poses on the perceived rack's pose
     from physflow.tasks.hang_mug import BEYOND_TIP, PEG_SLOT
     from physflow.tasks.objects import MUG, RACK, mug_handle_centre
 
