@@ -31,7 +31,7 @@ import numpy as np
 
 from .volumetric_rope import DrawnPlant, draw_hidden_values, spring_builder
 
-__all__ = ["RANGES", "REST_SPEED", "PLUSH_COLOUR", "BIN_COLOUR", "PlushGeometry", "Bin", "HiddenPlush", "plush_mesh", "plush_local_points",
+__all__ = ["RANGES", "REST_SPEED", "PLUSH_COLOUR", "BIN_COLOUR", "bead_colours", "PlushGeometry", "Bin", "HiddenPlush", "plush_mesh", "plush_local_points",
            "build_hidden_plush", "draw_hidden_plush", "bin_metrics", "bin_success"]
 
 # name -> (low, high, log-uniform)
@@ -191,6 +191,20 @@ def draw_hidden_plush(seed: int, bin: Bin, *, centre=(0.0, 0.0), yaw: float = 0.
     """The plant of ``seed``: values from ``draw_hidden_values(seed, RANGES)``, built by ``build_hidden_plush``."""
     return build_hidden_plush(draw_hidden_values(seed, RANGES), bin, seed=seed, centre=centre, yaw=yaw,
                               geometry=geometry)
+
+
+def bead_colours(geometry: PlushGeometry = PlushGeometry(), seed: int = 70, spots: int = 10) -> np.ndarray:
+    """(N,3) RGB in [0, 1] of the toy's beads, one per particle of ``plush_local_points``: the
+    toy's colour with a brightness of its own per bead (0.8-1.2) and darker spots (``spots``
+    patches of 1.2 cm radius at 0.6): a plush's pattern, which the camera's tracks can hold
+    on to (beads of one colour look alike, and the tracks slip from one to the next)."""
+    local = plush_local_points(geometry)
+    rng = np.random.default_rng(seed)
+    shade = rng.uniform(0.8, 1.2, len(local))
+    centres = local[rng.choice(len(local), spots, replace=False)]
+    near = np.linalg.norm(local[:, None] - centres[None], axis=2).min(axis=1) < 0.012
+    shade[near] *= 0.6
+    return np.clip(np.asarray(PLUSH_COLOUR)[None] * shade[:, None], 0.0, 1.0)
 
 
 def bin_metrics(points: np.ndarray, velocities: np.ndarray, bin: Bin) -> dict:

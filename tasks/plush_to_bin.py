@@ -11,7 +11,8 @@ releases them. The table top is its ground; the bin's 4 walls are its ``SimParam
 The bin (``plush.Bin``: 18 x 18 cm inside, walls 1 cm thick and 9 cm tall, its floor the table)
 is also one static SAPIEN actor of 4 visual + collision boxes at the same place, so the robot
 collides with its walls and the sensor camera sees them. The toy is drawn by one kinematic
-sphere bead per particle (a particle radius, each its own segmentation id) in ``PLUSH_COLOUR``;
+sphere bead per particle (a particle radius, each its own segmentation id) in ``PLUSH_COLOUR``
+with its own brightness and darker spots (``plush.bead_colours``);
 ``set_object_particles`` draws the beads elsewhere (an imagined frame) and ``object_clouds``
 gives what depth sensors see of the toy (the bin's walls hide what lies behind them). The
 sensor camera stands higher and nearer than the scene's default: the toy is carried up to ~20 cm.
@@ -38,7 +39,7 @@ from mani_skill.utils.registration import register_env
 
 from .coupled_env import CoupledObjectEnv
 from .gripper_coupling import GripperCoupling
-from .plush import BIN_COLOUR, PLUSH_COLOUR, Bin, HiddenPlush, PlushGeometry, bin_metrics, bin_success, draw_hidden_plush, plush_local_points
+from .plush import BIN_COLOUR, Bin, HiddenPlush, PlushGeometry, bead_colours, bin_metrics, bin_success, draw_hidden_plush
 from .rope_coupling import REACH_REGION
 from .rope_sensors import BoxOccluder, sensor_clouds
 from .spec import Box, DeformableGoal
@@ -72,10 +73,10 @@ class PlushToBinEnv(CoupledObjectEnv):
         return self.plush
 
     def _build_objects(self):
-        mat = textured_material(speckle_texture(PLUSH_COLOUR, 70, dots=40))
         self.beads = []
-        for i in range(len(plush_local_points(self.geometry))):
+        for i, colour in enumerate(bead_colours(self.geometry)):
             b = self.scene.create_actor_builder()
+            mat = sapien.render.RenderMaterial(base_color=[*colour, 1.0], roughness=0.9)
             b.add_sphere_visual(radius=self.geometry.particle_radius, material=mat)
             b.initial_pose = sapien.Pose([0, 0, 0.5 + 0.01 * i])
             self.beads.append(b.build_kinematic(name=f"plush_bead_{i}"))
