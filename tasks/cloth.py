@@ -36,7 +36,7 @@ from .volumetric_rope import DrawnPlant, draw_hidden_values, spring_builder
 
 __all__ = ["RANGES", "ClothGeometry", "HiddenCloth", "cloth_springs", "build_hidden_cloth", "draw_hidden_cloth",
            "yaw_pose", "tile_frames", "footprint_area", "corner_distances", "fold_metrics", "fold_success",
-           "CORNER_DISTANCE", "AREA_TOLERANCE"]
+           "CORNER_DISTANCE", "AREA_TOLERANCE", "HALF_COLOURS"]
 
 # name -> (low, high, log-uniform)
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -51,6 +51,9 @@ RANGES: dict[str, tuple[float, float, bool]] = {
 CORNER_DISTANCE = 0.03  # m: each moved corner within this of the corner it folds onto
 AREA_TOLERANCE = 0.6  # |footprint - A/2| <= AREA_TOLERANCE * A/2, A the cloth's area
 PIXEL = 0.001  # m: the footprint raster's pitch
+# the two halves' colours, RGB in [0, 1]: the half that moves (local x > 0), the half it folds
+# onto; the task states them ("the blue half onto the orange one")
+HALF_COLOURS = ((0.15, 0.45, 0.8), (0.95, 0.6, 0.15))
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,9 @@ COUPLING_KEYS = ("positions", "velocities", "controllers", "attach_particle", "a
 
 class CoupledObjectEnv(PhysflowTaskEnv):
     """Subclasses give ``_coupling()`` (the ``GripperCoupling``, or None when the object is not
-    physflow's), ``_bead_poses()`` (one ``sapien.Pose`` per actor in ``self.beads``) and
+    physflow's), ``_bead_poses(points=None)`` (one ``sapien.Pose`` per actor in ``self.beads``,
+    for the object's particles or the (N,3) ``points`` given), ``geometry`` (its
+    ``particle_radius``) and
     ``STATE_GROUP`` (the state dict's key for the coupling's arrays)."""
 
     STATE_GROUP = ""
@@ -37,7 +39,7 @@ class CoupledObjectEnv(PhysflowTaskEnv):
     def _coupling(self):
         raise NotImplementedError
 
-    def _bead_poses(self):
+    def _bead_poses(self, points=None):
         raise NotImplementedError
 
     # ---- the gripper ----------------------------------------------------------------------
@@ -82,9 +84,47 @@ class CoupledObjectEnv(PhysflowTaskEnv):
         coupling.advance(self.grip_matrix(), 1.0 / self.control_freq)
         self._update_beads()
 
-    def _update_beads(self):
-        for bead, pose in zip(self.beads, self._bead_poses()):
+    def _update_beads(self, points: np.ndarray | None = None):
+        for bead, pose in zip(self.beads, self._bead_poses(points)):
             bead._objs[0].set_pose(pose)  # raw entity pose: ~us per bead, no tensor round-trip
+
+    # ---- the object as the run reads it ---------------------------------------------------
+    def _particles(self) -> np.ndarray:
+        return self._coupling().positions().astype(np.float64)
+
+    def object_positions(self) -> np.ndarray:
+        """(N,3) the object's particles [m]."""
+        return self._particles()
+
+    def object_velocities(self) -> np.ndarray:
+        """(N,3) the object's particle velocities [m/s]."""
+        return self._coupling().state.velocities()[0].astype(np.float64)
+
+    def object_held(self) -> int:
+        """How many controller springs hold the object."""
+        return self._coupling().held()
+
+    def set_object_particles(self, points) -> None:
+        """Draw the object's beads at ``points`` (N,3) [m] (an imagined frame); its state is untouched."""
+        pts = np.asarray(points, float)
+        if pts.shape != (len(self.beads), 3) or not np.isfinite(pts).all():
+            raise ValueError(f"set_object_particles: need finite ({len(self.beads)}, 3) points, got {pts.shape}")
+        self._update_beads(pts)
+
+    def _sensor_occluders(self) -> list:
+        """What hides the object from the depth sensors besides itself (``rope_sensors`` occluders)."""
+        return []
+
+    def object_clouds(self, sensors, *, rng: np.random.Generator, occluders=()) -> list[np.ndarray]:
+        """What the depth ``sensors`` (``rope_sensors.DepthSensor``) see of the object now: one
+        segmented, noisy, occluded world-frame cloud (N_i,3) [m] each (``sensor_clouds`` of its
+        particles as spheres of the geometry's particle radius), ``occluders`` and the task's
+        own (``_sensor_occluders``) hiding what lies behind them. A sensor's render, like the
+        camera's image."""
+        from .rope_sensors import sensor_clouds
+
+        return sensor_clouds(self._particles(), sensors, particle_radius=self.geometry.particle_radius, rng=rng,
+                             occluders=[*occluders, *self._sensor_occluders()])
 
     # ---- state ----------------------------------------------------------------------------
     def get_state_dict(self):

@@ -37,7 +37,7 @@ from scipy.spatial.transform import Rotation
 
 from mani_skill.utils.registration import register_env
 
-from .cloth import (ClothGeometry, HiddenCloth, corner_distances, draw_hidden_cloth, fold_metrics, fold_success,
+from .cloth import (HALF_COLOURS, ClothGeometry, HiddenCloth, corner_distances, draw_hidden_cloth, fold_metrics, fold_success,
                     tile_frames)
 from .coupled_env import CoupledObjectEnv
 from .gripper_coupling import GripperCoupling
@@ -45,8 +45,6 @@ from .spec import DeformableGoal
 from .textures import stripe_texture, textured_material
 
 CLOTH_CENTRE, CLOTH_SPREAD = (-0.085, -0.06), (0.03, 0.04)
-# the two halves' colours, RGB in [0, 1]: the half that moves, the half it folds onto
-HALF_COLOURS = ((0.15, 0.45, 0.8), (0.95, 0.6, 0.15))
 DT = 5e-5  # s: the cloth's substep
 
 
@@ -57,6 +55,9 @@ class FoldClothEnv(CoupledObjectEnv):
     OBJECT_NAME = "towel"
     OBJECT_KIND = "deformable"
     STATE_GROUP = "cloth"
+    # high over the table's near side, looking down on the towel: the fold's arc (up to ~15 cm)
+    # in view, the hand at its look position (up and back) above the image's top edge
+    SENSOR_EYE, SENSOR_TARGET = (0.25, 0.10, 0.60), (-0.09, -0.06, 0.02)
 
     def __init__(self, *args, geometry: ClothGeometry = ClothGeometry(), grasp_radius: float = 0.02, **kwargs):
         """geometry: the towel's size, grid and spring search; grasp_radius [m] per controller point."""
@@ -81,8 +82,8 @@ class FoldClothEnv(CoupledObjectEnv):
             b.initial_pose = sapien.Pose([0, 0, 0.5 + 0.01 * i])
             self.beads.append(b.build_kinematic(name=f"cloth_tile_{i}"))
 
-    def _bead_poses(self):
-        x = self._particles()
+    def _bead_poses(self, points=None):
+        x = self._particles() if points is None else np.asarray(points, float)
         q = Rotation.from_matrix(tile_frames(x, self.geometry)).as_quat()  # xyzw
         return (sapien.Pose(p, [w[3], w[0], w[1], w[2]]) for p, w in zip(x, q))
 
@@ -95,9 +96,6 @@ class FoldClothEnv(CoupledObjectEnv):
         self._reset_coupling(self.hidden.points)
 
     # ---- interfaces -----------------------------------------------------------------------
-    def _particles(self) -> np.ndarray:
-        return self.cloth.positions().astype(np.float64)
-
     def cloth_positions(self) -> np.ndarray:
         """(N,3) the towel's particles [m], row-major on its grid (``geometry.grid_index()``)."""
         return self._particles()

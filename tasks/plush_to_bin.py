@@ -37,7 +37,7 @@ from .coupled_env import CoupledObjectEnv
 from .gripper_coupling import GripperCoupling
 from .plush import BIN_COLOUR, PLUSH_COLOUR, Bin, HiddenPlush, PlushGeometry, bin_metrics, bin_success, draw_hidden_plush, plush_local_points
 from .rope_coupling import REACH_REGION
-from .rope_sensors import BoxOccluder, sensor_clouds
+from .rope_sensors import BoxOccluder
 from .spec import Box, DeformableGoal
 from .textures import speckle_texture, textured_material
 
@@ -84,8 +84,8 @@ class PlushToBinEnv(CoupledObjectEnv):
         b.initial_pose = sapien.Pose([*BIN_CENTRE, 0.0])
         self.bin_actor = b.build_kinematic(name="bin")
 
-    def _bead_poses(self):
-        return (sapien.Pose(p) for p in self._particles())
+    def _bead_poses(self, points=None):
+        return (sapien.Pose(p) for p in (self._particles() if points is None else points))
 
     def _place_objects(self, rng, options):
         low, high = np.asarray(REACH_REGION)
@@ -107,9 +107,6 @@ class PlushToBinEnv(CoupledObjectEnv):
         self._reset_coupling(hidden.points)
 
     # ---- interfaces -----------------------------------------------------------------------
-    def _particles(self) -> np.ndarray:
-        return self.plush.positions().astype(np.float64)
-
     def plush_positions(self) -> np.ndarray:
         """(N,3) the toy's particles [m]."""
         return self._particles()
@@ -138,22 +135,8 @@ class PlushToBinEnv(CoupledObjectEnv):
         self.plush.state.set_velocities(vel)
         self._update_beads()
 
-    def set_object_particles(self, points) -> None:
-        """Draw the toy's beads at ``points`` (N,3) [m] (an imagined frame); the toy's state is untouched."""
-        pts = np.asarray(points, float)
-        if pts.shape != (len(self.beads), 3) or not np.isfinite(pts).all():
-            raise ValueError(f"set_object_particles: need finite ({len(self.beads)}, 3) points, got {pts.shape}")
-        for bead, p in zip(self.beads, pts):
-            bead._objs[0].set_pose(sapien.Pose(p))
-
-    def object_clouds(self, sensors, *, rng: np.random.Generator, occluders=()) -> list[np.ndarray]:
-        """What the depth ``sensors`` (``rope_sensors.DepthSensor``) see of the toy now: one
-        segmented, noisy, occluded world-frame cloud (N_i,3) [m] each (``sensor_clouds`` of its
-        particles as spheres), the bin's walls hiding what lies behind them besides
-        ``occluders``. A sensor's render, like the camera's image."""
-        walls = [BoxOccluder(c, h) for c, h in self.bin_box.walls()]
-        return sensor_clouds(self._particles(), sensors, particle_radius=self.geometry.particle_radius, rng=rng,
-                             occluders=[*occluders, *walls])
+    def _sensor_occluders(self) -> list:
+        return [BoxOccluder(c, h) for c, h in self.bin_box.walls()]  # the bin's walls
 
     def _goal(self) -> DeformableGoal:
         return DeformableGoal(start_particles=self._particles(), goal_particles=self.hidden.in_bin_points())
