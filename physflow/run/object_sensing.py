@@ -13,9 +13,13 @@ Velocities: the estimate's change over the elapsed time.
 ``TWIN_PITCH`` inside the convex hull of the three fused clouds (the sensors see the object's
 top and sides; the hull closes it down to the table), joined by PhysTwin's radius springs and
 registered once to the clouds; the registered positions are its rest shape (the object lies at
-rest in the shape it is seen in). PhysTwin's default parameters (``TWIN_VALUES``), not the
-plant's draws. Nothing here reads the
-plant's particles. Units: m, s.
+rest in the shape it is seen in). A thin sheet (the towel, ``sheet=True``) is no volume: its
+particles are one layer (``sheet_lattice``: a grid of ``SHEET_PITCH`` along the sides of the
+fused cloud's smallest enclosing rectangle, inside its 2-D convex hull grown by a particle
+radius, half the seen thickness over the table), joined as PhysTwin joins a cloth
+(``sheet_twin``: every neighbour within ``SHEET_REACH`` pitches: structural, shear and bending
+springs, the bending ones ``SHEET_BEND`` as stiff). PhysTwin's default parameters (``TWIN_VALUES``), not the plant's
+draws. Nothing here reads the plant's particles. Units: m, s.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["TWIN_VALUES", "TWIN_PITCH", "RELAX", "GRIPPER_RADIUS", "SensedTwin", "hull_lattice", "object_twin",
-           "PerceivedObject"]
+           "bounding_rectangle", "sheet_lattice", "sheet_twin", "PerceivedObject"]
 
 # PhysTwin's configs/real.yaml defaults (spring Y, dashpot, drag, ground friction and
 # elasticity, object radius and neighbours) and its unit particle mass: the twin before
@@ -35,6 +39,11 @@ RELAX = 0.005  # s of the twin at rest after each registration (``SensedTwin._re
 TWIN_PITCH = 0.015  # m: the perceived object twin's lattice (the plush: ~90 particles against the plant's 259)
 SPRING_REACH = 1.8  # lattice pitches: the twin's spring radius (the diagonal neighbours, as the plant's)
 TWIN_DT = 5e-5  # s: the twin's substep (the plants')
+SHEET_PITCH = 0.02  # m: a perceived sheet's grid (the towel: 13 x 13 as the plant's)
+SHEET_REACH = 2.05  # pitches: a sheet's spring radius (structural 1, shear 1.41, bending 2: tasks/cloth.py's rule)
+# a sheet's bending springs over its stretch ones: a towel folds flat under its own weight, so it
+# bends far more easily than it stretches (tasks/cloth.py: stiff bending springs open a fold flat)
+SHEET_BEND = 1e-3
 
 
 class SensedTwin:
@@ -133,6 +142,73 @@ def object_twin(points: np.ndarray, pitch: float, values: dict = TWIN_VALUES):
     return builder, springs
 
 
+def bounding_rectangle(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centre (2,), axes (2,2): rows the long side's then the short side's unit direction, half
+    sizes (2,)) [m] of the smallest-area rectangle around the points ``xy`` (M,2) [m] (a side
+    along one of their convex hull's edges)."""
+    from scipy.spatial import ConvexHull
+
+    pts = np.asarray(xy, float)
+    hull = pts[ConvexHull(pts).vertices]
+    best = None
+    for edge in np.diff(np.r_[hull, hull[:1]], axis=0):
+        u = edge / max(np.linalg.norm(edge), 1e-12)
+        axes = np.array([u, [-u[1], u[0]]])
+        local = hull @ axes.T
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        if best is None or np.prod(hi - lo) < best[0]:
+            best = (np.prod(hi - lo), axes, lo, hi)
+    _, axes, lo, hi = best
+    if hi[1] - lo[1] > hi[0] - lo[0]:
+        axes, lo, hi = axes[::-1], lo[::-1], hi[::-1]
+    return ((lo + hi) / 2) @ axes, axes, (hi - lo) / 2
+
+
+def sheet_lattice(cloud: np.ndarray, pitch: float, height: float, grow: float = 0.0) -> np.ndarray:
+    """(N,3) [m] one layer of a grid of ``pitch`` [m] at z = ``height`` [m], along the sides of the
+    smallest rectangle around ``cloud`` (M,3)'s xy and through its centre: the grid points inside
+    the cloud's 2-D convex hull grown by ``grow`` [m] (a particle radius: the sensors see the
+    outermost particles' near sides, not their centres), row-major along the rectangle's first axis."""
+    from scipy.spatial import ConvexHull
+
+    pts = np.asarray(cloud, float)
+    if len(pts) < 8:
+        raise ValueError(f"sheet_lattice: {len(pts)} cloud points are too few for a hull")
+    centre, axes, half = bounding_rectangle(pts[:, :2])
+    ticks = [np.arange(-np.ceil(h / pitch), np.ceil(h / pitch) + 1) * pitch for h in half]
+    b, a = np.meshgrid(ticks[1], ticks[0], indexing="ij")
+    grid = centre + np.c_[a.ravel(), b.ravel()] @ axes
+    hull = ConvexHull(pts[:, :2])
+    inside = (grid @ hull.equations[:, :2].T + hull.equations[:, 2] <= float(grow) + 1e-9).all(axis=1)
+    if inside.sum() < 4:
+        raise ValueError(f"sheet_lattice: only {int(inside.sum())} grid points of pitch {pitch} m lie inside the hull")
+    return np.c_[grid[inside], np.full(int(inside.sum()), float(height))]
+
+
+def sheet_twin(points: np.ndarray, pitch: float, values: dict = TWIN_VALUES):
+    """(builder, springs (S,2), stiffness (S,) Y [N]) of a sheet's twin on ``points`` (N,3) [m] at
+    rest: springs to the neighbours within ``SHEET_REACH`` pitches (at most
+    ``values['max_neighbours']``), those longer than 1.5 pitches (the bending ones) of
+    ``values['spring_Y'] * SHEET_BEND``, the rest of ``values['spring_Y']``."""
+    from physflow.sim.objects import connect_springs
+    from physflow.tasks.volumetric_rope import spring_builder
+
+    pts = np.asarray(points, float)
+    springs = connect_springs(pts, SHEET_REACH * pitch, int(values["max_neighbours"]))
+    rest = np.linalg.norm(pts[springs[:, 1]] - pts[springs[:, 0]], axis=1)
+    stiffness = float(values["spring_Y"]) * np.where(rest > 1.5 * pitch, SHEET_BEND, 1.0)
+    return spring_builder(pts, springs, stiffness, float(values["particle_mass"])), springs, stiffness
+
+
+def twin_springs(points: np.ndarray, pitch: float, values: dict, sheet: bool = False):
+    """(builder, springs (S,2), stiffness (S,) Y [N]) of an object's twin on ``points`` (N,3) [m]:
+    ``sheet_twin``, or ``object_twin`` (every spring of ``values['spring_Y']``)."""
+    if sheet:
+        return sheet_twin(points, pitch, values)
+    builder, springs = object_twin(points, pitch, values)
+    return builder, springs, np.full(len(springs), float(values["spring_Y"]))
+
+
 def twin_params(values: dict, ground: float):
     """The twin's ``SimParams`` for ``values`` over a ground at ``ground`` [m]."""
     from physflow.sim import SimParams
@@ -143,7 +219,7 @@ def twin_params(values: dict, ground: float):
 
 
 class PerceivedObject(SensedTwin):
-    """A coupled task's object (the plush toy) from the env's three depth sensors through its
+    """A coupled task's object (the plush toy, the towel) from the env's three depth sensors through its
     twin (see the module docstring).
 
     Args:
@@ -152,27 +228,36 @@ class PerceivedObject(SensedTwin):
         table_height: the table top [m] (the twin's ground and the estimator's floor are a
             particle radius above it).
         seed: seeds the sensors' noise.
+        pitch: the lattice's [m] (default ``SHEET_PITCH`` for a sheet, else ``TWIN_PITCH``).
+        sheet: the object is a thin sheet (the towel): one layer, ``sheet_lattice`` and ``sheet_twin``.
         estimator: ``EstimatorSettings`` keywords beyond the particle radius and the floor.
     """
 
-    def __init__(self, env, *, table_height: float, seed: int = 0, pitch: float = TWIN_PITCH, **estimator) -> None:
+    def __init__(self, env, *, table_height: float, seed: int = 0, pitch: float | None = None, sheet: bool = False,
+                 **estimator) -> None:
         from physflow.plan.deformable.state_estimate import CloudStateEstimator, EstimatorSettings
         from physflow.tasks.gripper_coupling import GripperCoupling
         from physflow.tasks.rope_sensors import sensors_around
 
-        self.env, self.pitch = env, float(pitch)
+        self.env, self.sheet = env, bool(sheet)
+        self.pitch = float(pitch if pitch is not None else SHEET_PITCH if sheet else TWIN_PITCH)
         self.table = float(table_height)
-        self.radius = self.pitch / 2
-        floor = self.table + self.radius
         self.sensors = sensors_around((0.0, 0.0, self.table))
         self.eyes = [s.position for s in self.sensors]
         self.rng = np.random.default_rng([int(seed), 37])
-        self.settings = EstimatorSettings(particle_radius=self.radius, floor=floor, **estimator)
         grip = env.grip_matrix()
         clouds = self._clouds(grip)
-        lattice = hull_lattice(np.concatenate(clouds), self.pitch, floor)
+        cloud = np.concatenate(clouds)
+        if self.sheet:  # one layer, half its seen thickness over the table, in the hull grown by that radius
+            self.radius = float(np.clip(np.median(cloud[:, 2] - self.table) / 2, 0.001, self.pitch / 2))
+            lattice = sheet_lattice(cloud, self.pitch, self.table + self.radius, grow=self.radius)
+        else:
+            self.radius = self.pitch / 2
+            lattice = hull_lattice(cloud, self.pitch, self.table + self.radius)
+        floor = self.table + self.radius
+        self.settings = EstimatorSettings(particle_radius=self.radius, floor=floor, **estimator)
         self.values = dict(TWIN_VALUES)
-        _, self.springs = object_twin(lattice, self.pitch, self.values)
+        _, self.springs, self.stiffness = twin_springs(lattice, self.pitch, self.values, self.sheet)
         look = CloudStateEstimator(lattice, self.springs, frame_dt=1.0, settings=self.settings)
         # the object lies at rest in the shape it is seen in: the registered lattice is the twin's rest shape
         self.rest, _, self.residual = look.register(lattice, clouds, self.eyes)
@@ -195,5 +280,4 @@ class PerceivedObject(SensedTwin):
         their rest lengths from the registered positions)."""
         from physflow.tasks.volumetric_rope import spring_builder
 
-        return spring_builder(self.rest, self.springs, np.full(len(self.springs), float(self.values["spring_Y"])),
-                              float(self.values["particle_mass"]))
+        return spring_builder(self.rest, self.springs, self.stiffness, float(self.values["particle_mass"]))
