@@ -7,10 +7,11 @@ env with ManiSkill::
     >>> env = gym.make("PhysflowOpenDrawer-v1", robot_uids="panda", obs_mode="rgb+depth+segmentation")
     >>> obs, _ = env.reset(seed=0); spec = env.unwrapped.task_spec()
 
-``TASK_IDS`` lists NovaFlow's six tasks, RopeToShape and PlushToBin, ``CUSTOM_TASK_ID`` the custom-object scene (it needs a
-``custom_object``, so it runs from Python: ``physflow.run.custom.run_custom_rigid``).
-``ENV_ONLY_TASK_IDS``: envs ``gym.make`` builds that ``physflow run`` cannot run yet (FoldCloth:
-no flow or executor for a cloth), so no config may name them; ``PLUSH_TASK_ID`` is PlushToBin's. Each env accepts
+``TASK_IDS`` lists NovaFlow's six tasks, RopeToShape, FoldCloth and PlushToBin, ``CUSTOM_TASK_ID`` the custom-object
+scene (it needs a ``custom_object``, so it runs from Python: ``physflow.run.custom.run_custom_rigid``).
+``ENV_ONLY_TASK_IDS``: envs ``gym.make`` builds that ``physflow run`` cannot run yet, so no config may
+name them (none now); ``PLUSH_TASK_ID`` is PlushToBin's, ``CLOTH_TASK_ID`` FoldCloth's, ``OBJECT_TASK_IDS``
+both (a coupled object sensed by three depth sensors). Each env accepts
 ``robot_uids="panda"`` or ``"spot_arm"``; see ``physflow.tasks.spec`` for the ``TaskSpec`` every
 env exposes and ``physflow.tasks.camera.read_camera`` for RGB / depth / segmentation / K / pose.
 
@@ -35,10 +36,13 @@ TASK_MODULES = {
 }
 CUSTOM_TASK_ID = "PhysflowCustomRigid-v1"
 # envs without a ``physflow run`` path yet (no executor, flow or config): gym.make only
-ENV_ONLY_TASK_IDS = ("PhysflowFoldCloth-v1",)
+ENV_ONLY_TASK_IDS: tuple[str, ...] = ()
 TASK_IDS = tuple(t for t in TASK_MODULES if t != CUSTOM_TASK_ID and t not in ENV_ONLY_TASK_IDS)
 ROPE_TASK_ID = "PhysflowStraightenRope-v1"
 PLUSH_TASK_ID = "PhysflowPlushToBin-v1"  # a coupled soft toy: its run path is physflow.run.plush
+CLOTH_TASK_ID = "PhysflowFoldCloth-v1"  # a coupled towel: physflow.run.plush's path, its fold from physflow.run.cloth
+# the coupled spring-mass objects (not the rope) the run senses through three depth sensors
+OBJECT_TASK_IDS = (PLUSH_TASK_ID, CLOTH_TASK_ID)
 SHAPE_TASK_ID = "PhysflowRopeToShape-v1"  # the one task whose goal is a stated shape (goal.shape)
 # the tasks of StraightenRope's rope (its plants, its runner path): RopeToShape subclasses it
 ROPE_TASK_IDS = (ROPE_TASK_ID, SHAPE_TASK_ID)

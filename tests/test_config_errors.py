@@ -66,8 +66,14 @@ def test_unknown_task(tmp_path):
         load_config(_write(tmp_path, "task: PhysflowTieKnot-v1\n"))
 
 
-@pytest.mark.parametrize("task", ENV_ONLY_TASK_IDS)
-def test_a_config_naming_an_env_only_task_is_refused_until_it_has_a_run_path(tmp_path, task):
+def test_a_config_naming_an_env_only_task_is_refused_until_it_has_a_run_path(tmp_path, monkeypatch):
+    """Every env has a run path now (``ENV_ONLY_TASK_IDS`` is empty): the refusal is checked on
+    one marked env-only for the test."""
+    import physflow.run.config as config
+
+    assert ENV_ONLY_TASK_IDS == ()
+    task = "PhysflowFoldCloth-v1"
+    monkeypatch.setattr(config, "ENV_ONLY_TASK_IDS", (task,))
     with pytest.raises(ConfigError, match=f"{task} has no run path yet"):
         load_config(_write(tmp_path, f"task: {task}\n"))
 

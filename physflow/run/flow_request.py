@@ -5,7 +5,8 @@ its grounded mask, the calibration's reference is the observed depth without the
 pixels. The target region (where the selector wants the object to end up) is the observed
 object moved to the goal the task states relative to its perceived target
 (``physflow.run.goal_rules``; the plush toy: its seen points moved over the perceived bin's
-centre), for the rope its perceived shape straightened (RopeToShape: the
+centre; the towel: its seen points folded about its perceived midline,
+``physflow.run.cloth.folded_target``), for the rope its perceived shape straightened (RopeToShape: the
 shape the task states, ``RopeToShapeEnv.placed_shape``); with the
 ``selector_goal`` oracle, moved to the true goal (rigid: goal pose; drawer: goal opening) or
 the rope's goal particles.
@@ -29,12 +30,16 @@ def perceived_target(view, perception, points: np.ndarray):
     from physflow.flow.select import TargetRegion
     from physflow.flow.types import FlowFormatError
     from physflow.run.goal_rules import perceived_pose
-    from physflow.tasks import PLUSH_TASK_ID
+    from physflow.tasks import CLOTH_TASK_ID, PLUSH_TASK_ID
 
     parsed = perception.parse(view)
     k = perception.object_cluster(view)
     if k is None:
         raise FlowFormatError(f"no cluster above the table to be the {perception.object_name}")
+    if perception.u.TASK_ID == CLOTH_TASK_ID:  # the towel as seen, folded about its perceived midline
+        from physflow.run.cloth import folded_target
+
+        return folded_target(view, perception, points)
     if perception.u.TASK_ID == PLUSH_TASK_ID:  # the toy as seen, in the perceived bin
         bin_centre = np.asarray(perception.target_cluster(view).footprint_centre, float)
         return TargetRegion(points + np.r_[bin_centre - points[:, :2].mean(axis=0), 0.0], radius=0.02)

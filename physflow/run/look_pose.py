@@ -150,14 +150,14 @@ def take_look_pose(env) -> LookPose:
 def first_look(env, cfg, truths) -> dict | None:
     """Move the arm out of the camera's view before the run's first look, where ``cfg`` (its
     ``Truths``: ``truths``) wants it: the look pose (``look_pose_wanted``, ``take_look_pose``)
-    or, for PlushToBin with the robot in view, the gripper up and back
+    or, for PlushToBin and FoldCloth with the robot in view, the gripper up and back
     (``physflow.run.plush.take_look_position``). Returns the ``results.json`` ``look_pose``
     record, or None where the arm stays."""
-    from physflow.tasks import PLUSH_TASK_ID
+    from physflow.tasks import OBJECT_TASK_IDS
 
     if look_pose_wanted(cfg, truths):
         return take_look_pose(env).record()
-    if cfg.task == PLUSH_TASK_ID and not truths.switches["robot_hidden"]:
+    if cfg.task in OBJECT_TASK_IDS and not truths.switches["robot_hidden"]:
         from physflow.run.plush import take_look_position
 
         return take_look_position(env)

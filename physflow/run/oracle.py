@@ -36,8 +36,8 @@ TRUTHS = {
     "table_height": "the table's height is the task's, not the observed plane's",
     "handle_pose": "the ee executor grasps the drawer handle at its true position",
     "rope_particles": "the rope's true particles: planning model, imagined pulls, MPC observation",
-    "object_particles": "a coupled task's object's true particles (the plush toy): planning twin, imagined "
-                        "motion, MPC observation",
+    "object_particles": "a coupled task's object's true particles (the plush toy, the towel): planning twin, "
+                        "imagined motion, MPC observation",
     "object_at_rest": "the final settle lasts until the simulator says the object is at rest",
 }
 
@@ -101,14 +101,15 @@ def _perceived_paths() -> dict:
     RIGID = (set(TASK_OBJECTS) - set(ROPE_TASK_IDS)) | {"PhysflowCustomRigid-v1"}
 
     drawer = "PhysflowOpenDrawer-v1"
-    PLUSH = "PhysflowPlushToBin-v1"  # the perceived bin: the goal of its video and its selector
+    # the perceived bin, the towel's perceived midline: the goal of their video and their selector
+    OBJECTS = ("PhysflowPlushToBin-v1", "PhysflowFoldCloth-v1")
     return {
         "grounding": lambda cfg: cfg.task in TASK_OBJECTS,  # the task states its object's size and colour
         "table_height": lambda cfg: True,  # the observed plane (of the run's first view)
         "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
         # the volumetric plant's state from three depth sensors (physflow.run.rope_sensing)
         "rope_particles": lambda cfg: cfg.task not in ROPE_TASK_IDS or cfg.deformable.plant == "volumetric",
-        # the toy's state from three depth sensors (physflow.run.object_sensing); no other task reads it
+        # the toy's, the towel's state from three depth sensors (physflow.run.object_sensing); no other task reads it
         "object_particles": lambda cfg: True,
         "object_at_rest": lambda cfg: True,  # the released object is given the whole settle time
         "robot_hidden": lambda cfg: True,  # the robot in view, its pixels from its kinematics
@@ -117,9 +118,9 @@ def _perceived_paths() -> dict:
         "video_depth": lambda cfg: True,  # MonocularDepthModel (flow.calibration: affine removes its errors)
         # the rope's one-end pulls start from its particles (rope_particles: true or perceived), to no goal
         "video_goal": lambda cfg: cfg.task in RULES or (cfg.task in RIGID and cfg.goal.keyframes is not None)
-        or (cfg.task in ROPE_TASK_IDS and cfg.flow.rope_motion == "one_end") or cfg.task == PLUSH,
+        or (cfg.task in ROPE_TASK_IDS and cfg.flow.rope_motion == "one_end") or cfg.task in OBJECTS,
         # the goal relative to the perceived target; the rope's: its perceived shape straightened
-        "selector_goal": lambda cfg: cfg.task in RULES or cfg.task in ROPE_TASK_IDS or cfg.task == PLUSH,
+        "selector_goal": lambda cfg: cfg.task in RULES or cfg.task in ROPE_TASK_IDS or cfg.task in OBJECTS,
         "obstacles": lambda cfg: cfg.task in TASK_OBJECTS or cfg.task in ROPE_TASK_IDS,  # observed clusters
     }
 
@@ -129,16 +130,18 @@ def _perceived_paths() -> dict:
 # left out is on.
 _ALL_RIGID = ("grounding", "robot_hidden", "sensor_depth", "video_depth", "video_goal", "selector_goal",
               "obstacles", "table_height", "object_at_rest")
-_ALL_PLUSH = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
-              "selector_goal", "table_height", "object_particles", "object_at_rest")
+_ALL_OBJECT = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
+               "selector_goal", "table_height", "object_particles", "object_at_rest")
 PERCEIVED_BY_DEFAULT = {
     ("PhysflowPlaceCup-v1", "panda"): _ALL_RIGID,
     ("PhysflowPlaceCup-v1", "spot_arm"): _ALL_RIGID,
     # 5/5 on seeds 100-104 with the first look's pose (benchmarks/results/eval_lookpose_perceived_summary.json)
     ("PhysflowInsertBlock-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
     # perceived from its first runs: a task added after the oracles were named
-    ("PhysflowPlushToBin-v1", "panda"): _ALL_PLUSH,
-    ("PhysflowPlushToBin-v1", "spot_arm"): _ALL_PLUSH,
+    ("PhysflowPlushToBin-v1", "panda"): _ALL_OBJECT,
+    ("PhysflowPlushToBin-v1", "spot_arm"): _ALL_OBJECT,
+    ("PhysflowFoldCloth-v1", "panda"): _ALL_OBJECT,
+    ("PhysflowFoldCloth-v1", "spot_arm"): _ALL_OBJECT,
 }
 
 

@@ -76,9 +76,19 @@ class Perception:
             v, u = np.nonzero(valid)
             points = view.pixels_to_world(np.stack([u, v], axis=1), view.depth[v, u])
             plane = table_plane(points, seed=self.cfg.seed)
-            self._parsed = (view, SceneParse(plane, object_clusters(points, view.rgb[valid], plane),
+            low = self.cluster_floor()
+            self._parsed = (view, SceneParse(plane, object_clusters(points, view.rgb[valid], plane, min_height=low),
                                              np.stack([u, v], axis=1), points))
         return self._parsed[1]
+
+    def cluster_floor(self, default: float = 0.008) -> float:
+        """[m] over the table where clusters begin: ``default``, or two thirds of the task's object's
+        stated height where it is thinner (the towel: 4 mm; the table's points lie within ~3 mm)."""
+        from physflow.run.targets import TASK_OBJECTS
+
+        if self.u.TASK_ID not in TASK_OBJECTS:
+            return default
+        return min(default, 2 / 3 * float(self.descriptions()[0].size[2]))
 
     def object_cluster(self, view, near: np.ndarray | None = None, reach: float = 0.08) -> int | None:
         """Index into ``parse(view).clusters`` of the task's object, or None if there is none.

@@ -1,12 +1,14 @@
-"""PlushToBin in the runner: the toy's twin, its imagined carries, the closed-loop MPC in the env.
+"""PlushToBin and FoldCloth in the runner: the object's twin, the look position, the closed-loop MPC in the env.
 
-The toy as the planner knows it: without ``oracle.object_particles``, the twin of its first
-look through the env's three depth sensors (``physflow.run.object_sensing.PerceivedObject``),
-re-estimated from their clouds at every MPC step; with it, the plant's true particles. The
+The object (the plush toy, the towel) as the planner knows it: without ``oracle.object_particles``,
+the twin of its first look through the env's three depth sensors
+(``physflow.run.object_sensing.PerceivedObject``; the towel: a sheet), re-estimated from their
+clouds at every MPC step; with it, the plant's true particles. The
 planning model is a spring-mass twin on those particles (PhysTwin's radius springs of the
 config's ``model_stiffness``, PhysTwin's default damping and friction, substep ``model_dt``);
-the imagined carries are ``physflow.run.plush_video``'s. The MPC holds the toy at its top from
-the flow's first frame to its last (the toy set down just above the bin's floor), then the
+the imagined carries are ``physflow.run.plush_video``'s, the imagined folds
+``physflow.run.cloth``'s. The MPC holds the toy at its top (the towel: where its fold grasps,
+``physflow.run.cloth.fold_grasp_particle``) from the flow's first frame to its last, then the
 gripper opens, rises and waits ``SETTLE_STEPS`` control steps (with ``oracle.object_at_rest``:
 until the plant's fastest particle is below the task's rest speed, at most as long).
 Units: m, s.
@@ -19,7 +21,8 @@ import numpy as np
 from physflow.robots import CONTROL_DT
 from physflow.run.plants import GripperPlant
 
-TRUE_PITCH = 0.01  # m: the lattice of the plant's particles (the task's stated toy), for the oracle's twin
+# m: the lattice of the plant's particles (the task's stated toy, towel), for the oracle's twin
+TRUE_PITCH = {"PhysflowPlushToBin-v1": 0.01, "PhysflowFoldCloth-v1": 0.02}
 GRIP_FLOOR = 0.012  # m: the pinch point stays this far above the table
 LIFT_MARGIN = 0.03  # m the pinch point may rise above the flow's highest point
 SETTLE_STEPS = 40  # control steps (2 s) the released toy is given to come to rest
@@ -33,7 +36,7 @@ def take_look_position(env) -> dict:
     """Move the gripper up and back, toward the robot (``LOOK_SHIFT`` in the robot's frame from
     where the gripper stands: the robot's own state, nothing of the scene) before the first look:
     at home both robots' hands stand over the middle of the table, by the bin, and the imagined
-    carry would pass behind them. Returns the ``results.json`` ``look_pose`` record."""
+    carry would pass behind them (the towel's fold likewise). Returns the ``results.json`` ``look_pose`` record."""
     from physflow.plan.rigid.ee import top_down_rotation
     from physflow.run.plants import TcpDriver
 
@@ -47,16 +50,24 @@ def take_look_position(env) -> dict:
             "position_error_m": round(float(error), 4)}
 
 
-def planning_model(points: np.ndarray, cfg, ground: float, pitch: float):
-    """(builder, SimParams) of the planning twin on ``points`` (N,3) [m] (a lattice of ``pitch``)
-    for ``DeformableConfig`` ``cfg``, over a ground at ``ground`` [m]."""
-    from physflow.run.object_sensing import TWIN_VALUES, object_twin, twin_params
+def planning_model(points: np.ndarray, cfg, ground: float, pitch: float, sheet: bool = False):
+    """(builder, SimParams) of the planning twin on ``points`` (N,3) [m] (a lattice of ``pitch``;
+    ``sheet``: one layer, ``sheet_twin``'s springs) for ``DeformableConfig`` ``cfg``, over a
+    ground at ``ground`` [m]."""
+    from physflow.run.object_sensing import TWIN_VALUES, twin_params, twin_springs
 
     values = dict(TWIN_VALUES, spring_Y=cfg.model_stiffness)
-    builder, _ = object_twin(points, pitch, values)
+    builder, _, _ = twin_springs(points, pitch, values, sheet)
     substeps = max(1, int(round(CONTROL_DT / cfg.model_dt)))
     params = twin_params(values, ground).replace(dt=CONTROL_DT / substeps, substeps=substeps, controller_Y=1e3)
     return builder, params
+
+
+def is_sheet(perception) -> bool:
+    """Whether the run's object is a thin sheet (FoldCloth's towel)."""
+    from physflow.tasks import CLOTH_TASK_ID
+
+    return perception.u.TASK_ID == CLOTH_TASK_ID
 
 
 def object_sensing(perception):
@@ -66,15 +77,15 @@ def object_sensing(perception):
 
     if perception.object_sensing is None:
         perception.object_sensing = PerceivedObject(perception.u, table_height=perception.table_top(),
-                                                    seed=perception.cfg.seed)
+                                                    seed=perception.cfg.seed, sheet=is_sheet(perception))
     return perception.object_sensing
 
 
-def known_toy(perception):
-    """(points (N,3) [m], lattice pitch [m], PerceivedObject or None): the toy's particles as the
-    run may know them: the sensors' estimate, or the plant's (``oracle.object_particles``)."""
+def known_object(perception):
+    """(points (N,3) [m], lattice pitch [m], PerceivedObject or None): the object's particles as
+    the run may know them: the sensors' estimate, or the plant's (``oracle.object_particles``)."""
     if perception.truths.use("object_particles"):
-        return perception.u.plush_positions(), TRUE_PITCH, None
+        return perception.u.object_positions(), TRUE_PITCH[perception.u.TASK_ID], None
     sensed = object_sensing(perception)
     return sensed.positions.copy(), sensed.pitch, sensed
 
@@ -98,17 +109,17 @@ def plush_video_motions(cfg, perception, view) -> list:
     """The embedded imaginer's ``CandidateMotion`` list for PlushToBin (``physflow.run.plush_video``)."""
     from physflow.run.plush_video import plush_motions
 
-    points, pitch, _ = known_toy(perception)
+    points, pitch, _ = known_object(perception)
     table = perception.table_top()
     builder, params = planning_model(points, cfg.deformable, float(points[:, 2].min()), pitch)
     centre, wall_top, perception.conditioning = bin_goal(perception, view)
-    anchor = perception.u.plush_positions()  # the renderer's one read: where its beads are drawn now
+    anchor = perception.u.object_positions()  # the renderer's one read: where its beads are drawn now
     return plush_motions(points, builder, params, centre, wall_top=wall_top, floor=table, anchor=anchor,
                          grasp_radius=perception.u.grasp_radius, cfg_flow=cfg.flow, seed=cfg.seed)
 
 
 class ManiSkillObjectPlant(GripperPlant):
-    """A coupled task's robot and object (the plush toy) as a ``RopePlant``: ``observe`` reads
+    """A coupled task's robot and object (the plush toy, the towel) as a ``RopePlant``: ``observe`` reads
     the sensors' estimate (``perceived``, a ``PerceivedObject``) or the env's particles;
     ``grasp_at`` comes down from above onto the given point, top-down, and closes."""
 
@@ -120,7 +131,7 @@ class ManiSkillObjectPlant(GripperPlant):
 
     def _points(self) -> tuple[np.ndarray, np.ndarray]:
         if self.perceived is None:
-            return self.u.plush_positions(), self.u.plush_velocities()
+            return self.u.object_positions(), self.u.object_velocities()
         self.perceived.update(self.driver.closed)
         return self.perceived.positions.copy(), self.perceived.velocities.copy()
 
@@ -144,7 +155,7 @@ class ManiSkillObjectPlant(GripperPlant):
         if self.perceived is not None:  # what the twin holds: the planner's belief
             self.perceived.update(True)
             return self.perceived.held()
-        return self.u.plush_held()
+        return self.u.object_held()
 
     def settle(self, steps: int, at_rest=None) -> int:
         """Wait up to ``steps`` control steps (``at_rest``: a callable that ends the wait when
@@ -157,7 +168,7 @@ class ManiSkillObjectPlant(GripperPlant):
 
 
 def mpc_config(cfg, table_height: float, flow_points: np.ndarray, grasp_radius: float):
-    """The ``DeformableMPCConfig`` of a PlushToBin run: the config's ``deformable`` keys, the
+    """The ``DeformableMPCConfig`` of a PlushToBin or FoldCloth run: the config's ``deformable`` keys, the
     pinch point's box over the table (within both arms' reach) up to ``LIFT_MARGIN`` over the
     flow's highest seen point (``flow_points`` (M,3) [m])."""
     from physflow.plan.deformable.gripper import GripperSpec
@@ -174,8 +185,9 @@ def mpc_config(cfg, table_height: float, flow_points: np.ndarray, grasp_radius: 
         release_at_end=False, seed=cfg.seed)
 
 
-def execute_plush(env, flow, cfg, perception, *, on_step=None, progress=None):
-    """Closed-loop MPC of the env's toy toward ``flow``, then the release; returns (ExecutionLog, plant)."""
+def execute_object(env, flow, cfg, perception, *, on_step=None, progress=None):
+    """Closed-loop MPC of the env's object (the toy, the towel) toward ``flow``, then the release;
+    returns (ExecutionLog, plant)."""
     from physflow.plan.deformable.correspondence import flow_arrays
     from physflow.plan.deformable.executor import DeformableExecutor
     from physflow.run.plush_video import grasp_particle
@@ -183,23 +195,28 @@ def execute_plush(env, flow, cfg, perception, *, on_step=None, progress=None):
 
     u = env.unwrapped
     d = cfg.deformable
-    points, pitch, sensed = known_toy(perception)
+    points, pitch, sensed = known_object(perception)
     table = perception.table_top()
     plant = ManiSkillObjectPlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step, perceived=sensed,
                                  table_height=table)
-    builder, params = planning_model(points, d, float(points[:, 2].min()), pitch)
+    builder, params = planning_model(points, d, float(points[:, 2].min()), pitch, is_sheet(perception))
     seen, visible, _ = flow_arrays(flow)
     mpc = mpc_config(cfg, table, seen[visible], u.grasp_radius)
     executor = DeformableExecutor(builder, flow, config=mpc, params=params)
-    executor.start(plant.observe())  # the flow matched to the toy: its length in MPC steps
-    log = executor.run(plant, steps=min(executor.total_steps, d.max_steps), grasp_particle=grasp_particle(points),
-                       progress=progress)
+    executor.start(plant.observe())  # the flow matched to the object: its length in MPC steps
+    if is_sheet(perception):
+        from physflow.run.cloth import fold_grasp_particle
+
+        grasp = fold_grasp_particle(perception, points)
+    else:
+        grasp = grasp_particle(points)
+    log = executor.run(plant, steps=min(executor.total_steps, d.max_steps), grasp_particle=grasp, progress=progress)
     if log.particles_held == 0:
         return log, plant
     plant.release()
     at_rest = None
     if perception.truths.use("object_at_rest"):
         def at_rest():
-            return float(np.linalg.norm(u.plush_velocities(), axis=1).max()) < REST_SPEED
+            return float(np.linalg.norm(u.object_velocities(), axis=1).max()) < REST_SPEED
     plant.settled_steps = plant.settle(SETTLE_STEPS, at_rest)
     return log, plant

@@ -53,8 +53,20 @@ def carry_path(start: np.ndarray, goal_xy, *, wall_top: float, floor: float, cle
     low = floor + ABOVE_FLOOR + hang
     up = grip[:2] + RISE_SHARE * (np.asarray(goal_xy, float) - grip[:2])
     corners = np.array([grip, [up[0], up[1], high], [goal_xy[0], goal_xy[1], high], [goal_xy[0], goal_xy[1], low]])
+    return profiled(corners, frames)
+
+
+def moving_frames(frames: int) -> int:
+    """How many of ``frames`` move before the let-go (the last ``SETTLE`` share is still)."""
+    return max(2, int(round(frames * (1.0 - SETTLE))))
+
+
+def profiled(corners: np.ndarray, frames: int) -> np.ndarray:
+    """(frames, 3) [m] along the polyline ``corners`` (K,3) [m] with a cosine speed profile over
+    its length in the first ``moving_frames(frames)``, then still at its end."""
+    corners = np.asarray(corners, float)
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(corners, axis=0), axis=1))]
-    moving = max(2, int(round(frames * (1.0 - SETTLE))))
+    moving = moving_frames(frames)
     tau = np.linspace(0.0, 1.0, moving)
     s = (0.5 - 0.5 * np.cos(np.pi * tau)) * arc[-1]
     path = np.stack([np.interp(s, arc, corners[:, k]) for k in range(3)], axis=1)
@@ -94,25 +106,37 @@ def skinned(anchor: np.ndarray, twin: np.ndarray, k: int = SKIN_NEIGHBOURS) -> n
     return anchor[None] + np.einsum("bk,tbkd->tbd", w, moved[:, idx])
 
 
-def plush_motions(start: np.ndarray, builder, params, goal_xy, *, wall_top: float, floor: float, anchor: np.ndarray,
-                  grasp_radius: float, cfg_flow, seed: int) -> list:
-    """``CandidateMotion`` list: ``cfg_flow.candidates`` natural carries of the twin (``builder``
-    at ``start`` (N,3) [m], ``params`` its planning ``SimParams``) into the bin at ``goal_xy``
-    (2,) [m] whose wall stands up to ``wall_top`` [m] on the floor ``floor`` [m], drawn with the
-    beads at ``anchor`` (B,3) (``skinned``); then ``cfg_flow.implausible`` kinds made from the first
-    (``physflow.run.rope_video.implausible_motions``)."""
+def carry_motions(builder, params, make_path, *, anchor: np.ndarray, grasp_radius: float, cfg_flow,
+                  rng: np.random.Generator) -> list:
+    """``CandidateMotion`` list: ``cfg_flow.candidates`` natural motions of the twin (``builder``,
+    ``params`` its planning ``SimParams``) held along ``make_path(frames)`` ((frames, 3) [m], one
+    model frame each, drawing its variation from ``rng``), let go after ``moving_frames(frames)``,
+    drawn with the beads at ``anchor`` (B,3) (``skinned``); then ``cfg_flow.implausible`` kinds
+    made from the first (``physflow.run.rope_video.implausible_motions``)."""
     from physflow.flow.candidates import CandidateMotion
     from physflow.run.rope_video import implausible_motions
 
-    rng = np.random.default_rng([int(seed), 53])
     duration = (cfg_flow.frame_count - 1) / cfg_flow.fps
     frames = max(2, int(round(duration / params.frame_dt))) + 1
     idx = np.round(np.linspace(0, frames - 1, cfg_flow.frame_count)).astype(int)
     motions = []
     for i in range(cfg_flow.candidates):
-        goal = np.asarray(goal_xy, float) + rng.uniform(-SET_DOWN_SPREAD, SET_DOWN_SPREAD, 2)
-        path = carry_path(start, goal, wall_top=wall_top, floor=floor, clearance=float(rng.uniform(*CLEARANCE)),
-                          frames=frames)
-        twin = carried(builder, params, path, int(round(frames * (1.0 - SETTLE))), grasp_radius)
+        twin = carried(builder, params, make_path(frames), moving_frames(frames), grasp_radius)
         motions.append(CandidateMotion(f"natural-{i}", True, particles=skinned(anchor, twin[idx])))
     return motions + implausible_motions(motions[0].particles, cfg_flow.implausible, rng)
+
+
+def plush_motions(start: np.ndarray, builder, params, goal_xy, *, wall_top: float, floor: float, anchor: np.ndarray,
+                  grasp_radius: float, cfg_flow, seed: int) -> list:
+    """``carry_motions``' natural carries of the twin (``builder`` at ``start`` (N,3) [m],
+    ``params`` its planning ``SimParams``) into the bin at ``goal_xy`` (2,) [m] whose wall stands
+    up to ``wall_top`` [m] on the floor ``floor`` [m], drawn with the beads at ``anchor`` (B,3)."""
+    rng = np.random.default_rng([int(seed), 53])
+
+    def make_path(frames: int) -> np.ndarray:
+        goal = np.asarray(goal_xy, float) + rng.uniform(-SET_DOWN_SPREAD, SET_DOWN_SPREAD, 2)
+        return carry_path(start, goal, wall_top=wall_top, floor=floor, clearance=float(rng.uniform(*CLEARANCE)),
+                          frames=frames)
+
+    return carry_motions(builder, params, make_path, anchor=anchor, grasp_radius=grasp_radius, cfg_flow=cfg_flow,
+                         rng=rng)

@@ -107,20 +107,23 @@ def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=No
     ``physflow.run.oracle.Truths`` (default: the config's switches)."""
     from physflow.flow.task_video import ImaginedTaskVideoSource
     from physflow.run.oracle import Truths
-    from physflow.tasks import PLUSH_TASK_ID
+    from physflow.tasks import CLOTH_TASK_ID, OBJECT_TASK_IDS
 
     truths = Truths.from_config(cfg) if truths is None else truths
     spec = env.unwrapped.task_spec()
     show_robot = not truths.use("video_robot_hidden")
     motions, note = None, None
-    if env.unwrapped.TASK_ID == PLUSH_TASK_ID:
+    if env.unwrapped.TASK_ID in OBJECT_TASK_IDS:
+        from physflow.run.cloth import cloth_video_motions
         from physflow.run.plush import plush_video_motions
 
         if perception is None or view is None:
-            raise ValueError("video_source: PlushToBin's carries need the perception and first view")
+            raise ValueError("video_source: PlushToBin's carries and FoldCloth's folds need the perception and "
+                             "first view")
+        imagine = cloth_video_motions if env.unwrapped.TASK_ID == CLOTH_TASK_ID else plush_video_motions
 
         def motions():
-            return plush_video_motions(cfg, perception, view)
+            return imagine(cfg, perception, view)
     elif spec.object_kind == "rigid" and not truths.use("video_goal"):
         from physflow.run.goal_rules import perceived_rigid_motions
 

@@ -51,13 +51,13 @@ def make_env(cfg, **env_kwargs):
 
     import physflow.tasks.envs  # noqa: F401  (registers the envs)
     from physflow.run.rigid import control_mode_for
-    from physflow.tasks import PLUSH_TASK_ID, ROPE_TASK_IDS, SHAPE_TASK_ID
+    from physflow.tasks import OBJECT_TASK_IDS, ROPE_TASK_IDS, SHAPE_TASK_ID
 
     w, h = cfg.camera.width, cfg.camera.height
     if cfg.scene_variation:
         env_kwargs = dict(env_kwargs, scene_variation=True)
     rope = cfg.task in ROPE_TASK_IDS
-    mode = "pd_ee_delta_pose" if rope or cfg.task == PLUSH_TASK_ID else control_mode_for(cfg)
+    mode = "pd_ee_delta_pose" if rope or cfg.task in OBJECT_TASK_IDS else control_mode_for(cfg)
     if rope:
         env_kwargs = dict(env_kwargs, rope_plant=cfg.deformable.plant)
     if cfg.task == SHAPE_TASK_ID:
@@ -235,12 +235,12 @@ def _execute(env, flow, cfg, perception, recorder, timer, show):
     """(execution details dict, plot series dict, failure class or None, message)."""
     kind = perception.object_kind
     if kind == "deformable":
-        from physflow.run.plush import execute_plush
+        from physflow.run.plush import execute_object
         from physflow.run.rope import execute_rope
-        from physflow.tasks import PLUSH_TASK_ID
+        from physflow.tasks import OBJECT_TASK_IDS
 
         bar = _bar(show, cfg.deformable.max_steps, "MPC steps")
-        execute = execute_plush if cfg.task == PLUSH_TASK_ID else execute_rope
+        execute = execute_object if cfg.task in OBJECT_TASK_IDS else execute_rope
         with timer("execute"):
             log, plant = execute(env, flow, cfg, perception, on_step=recorder,
                                  progress=lambda k, n: (setattr(bar, "total", n), bar.update(1)))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from physflow.flow.object_choice import ObjectDescription
+from physflow.tasks.cloth import HALF_COLOURS, ClothGeometry
 from physflow.tasks.objects import BLOCK_HALF, BOARD, CUP, MUG, POT, RACK, SAUCER
 from physflow.tasks.plush import BIN_COLOUR, PLUSH_COLOUR, Bin, PlushGeometry
 from physflow.tasks.rope_coupling import BAND_COLOURS
@@ -40,6 +41,13 @@ def _plush() -> tuple[ObjectDescription, ObjectDescription]:
             ObjectDescription("bin", (side, side, b.height), BIN_COLOUR))
 
 
+def _towel() -> ObjectDescription:
+    """The towel: its side twice, two tiles' thickness (particle radii) tall, the mean of its halves' colours."""
+    g = ClothGeometry()
+    return ObjectDescription("towel", (g.size[0], g.size[1], 2 * g.particle_radius),
+                             tuple(float(c) for c in np.mean(HALF_COLOURS, axis=0)))
+
+
 # task id -> (the object to move, the target it is moved relative to, or None)
 TASK_OBJECTS = {
     "PhysflowPlaceCup-v1": (_cup((0.15, 0.45, 0.85)),
@@ -58,6 +66,7 @@ TASK_OBJECTS = {
     "PhysflowStraightenRope-v1": (_rope(), None),
     "PhysflowRopeToShape-v1": (_rope(), None),
     "PhysflowPlushToBin-v1": _plush(),
+    "PhysflowFoldCloth-v1": (_towel(), None),
 }
 
 
