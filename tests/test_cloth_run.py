@@ -37,6 +37,8 @@ def test_sheet_lattice_of_a_flat_square_cloud_is_its_grid():
     np.fill_diagonal(d, np.inf)
     np.testing.assert_allclose(d.min(axis=1), 0.02, atol=1e-9)
     assert (np.sum(np.abs(d - 0.02) < 1e-9, axis=1) >= 2).all()  # every particle has grid neighbours
+    stray = np.r_[cloud, [[0.1 + 0.14 * np.cos(0.4), -0.05 + 0.14 * np.sin(0.4), 0.006]]]  # 1.7 cm past an edge
+    assert len(sheet_lattice(stray, 0.02, 0.003, grow=0.003)) == 169
     with pytest.raises(ValueError, match="too few"):
         sheet_lattice(cloud[:5], 0.02, 0.0)
 
@@ -107,7 +109,10 @@ def test_fold_cloth_configs_load_and_perceive_every_truth_they_switch_off(robot)
 def test_perceived_towel_lies_within_a_centimetre_of_the_plant_at_rest():
     """Seed 0, Panda, at the look position: the sheet twin of the sensors' first look has the
     plant's 169 particles, each within 1 cm of the plant's nearest; the perceived fold is the
-    task's (its axis within 2 degrees, its edge middle within 1 cm)."""
+    task's (its axis within 2 degrees, its edge middle within 1 cm). Measured on seeds 0 / 1 / 2:
+    169 particles each, at most 1.3 / 1.2 / 1.5 mm off (mean 0.6-0.7 mm), the axis 0.04 / 0.03 /
+    0.12 degrees off, the edge middle 0.3 / 0.9 / 0.1 mm (without the outlier filter seed 2 grew
+    a 14th row; with the hull grown by a particle radius alone seed 0 lost a corner)."""
     import gymnasium as gym
 
     import physflow.tasks.envs  # noqa: F401

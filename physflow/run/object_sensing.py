@@ -16,7 +16,7 @@ registered once to the clouds; the registered positions are its rest shape (the 
 rest in the shape it is seen in). A thin sheet (the towel, ``sheet=True``) is no volume: its
 particles are one layer (``sheet_lattice``: a grid of ``SHEET_PITCH`` along the sides of the
 fused cloud's smallest enclosing rectangle, inside its 2-D convex hull grown by a particle
-radius, half the seen thickness over the table), joined as PhysTwin joins a cloth
+radius and ``SHEET_SLACK``, half the seen thickness over the table), joined as PhysTwin joins a cloth
 (``sheet_twin``: every neighbour within ``SHEET_REACH`` pitches: structural, shear and bending
 springs, the bending ones ``SHEET_BEND`` as stiff). PhysTwin's default parameters (``TWIN_VALUES``), not the plant's
 draws. Nothing here reads the plant's particles. Units: m, s.
@@ -44,6 +44,9 @@ SHEET_REACH = 2.05  # pitches: a sheet's spring radius (structural 1, shear 1.41
 # a sheet's bending springs over its stretch ones: a towel folds flat under its own weight, so it
 # bends far more easily than it stretches (tasks/cloth.py: stiff bending springs open a fold flat)
 SHEET_BEND = 1e-3
+# m the sheet's hull is grown by beyond a particle radius: the sensors' noise and sampling gaps
+# leave a corner particle's near side unseen (seed 0: one of 169 was lost at a radius alone)
+SHEET_SLACK = 0.005
 
 
 class SensedTwin:
@@ -164,14 +167,20 @@ def bounding_rectangle(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return ((lo + hi) / 2) @ axes, axes, (hi - lo) / 2
 
 
-def sheet_lattice(cloud: np.ndarray, pitch: float, height: float, grow: float = 0.0) -> np.ndarray:
+def sheet_lattice(cloud: np.ndarray, pitch: float, height: float, grow: float = 0.0, *, outlier: float = 0.01,
+                  neighbours: int = 8) -> np.ndarray:
     """(N,3) [m] one layer of a grid of ``pitch`` [m] at z = ``height`` [m], along the sides of the
     smallest rectangle around ``cloud`` (M,3)'s xy and through its centre: the grid points inside
     the cloud's 2-D convex hull grown by ``grow`` [m] (a particle radius: the sensors see the
-    outermost particles' near sides, not their centres), row-major along the rectangle's first axis."""
-    from scipy.spatial import ConvexHull
+    outermost particles' near sides, not their centres), row-major along the rectangle's first axis.
+    Cloud points with fewer than ``neighbours`` others within ``outlier`` [m] in xy (the sensors'
+    stray returns) are left out first."""
+    from scipy.spatial import ConvexHull, cKDTree
 
     pts = np.asarray(cloud, float)
+    if len(pts) > neighbours:
+        dist, _ = cKDTree(pts[:, :2]).query(pts[:, :2], k=neighbours + 1)
+        pts = pts[dist[:, -1] <= outlier]
     if len(pts) < 8:
         raise ValueError(f"sheet_lattice: {len(pts)} cloud points are too few for a hull")
     centre, axes, half = bounding_rectangle(pts[:, :2])
@@ -250,7 +259,7 @@ class PerceivedObject(SensedTwin):
         cloud = np.concatenate(clouds)
         if self.sheet:  # one layer, half its seen thickness over the table, in the hull grown by that radius
             self.radius = float(np.clip(np.median(cloud[:, 2] - self.table) / 2, 0.001, self.pitch / 2))
-            lattice = sheet_lattice(cloud, self.pitch, self.table + self.radius, grow=self.radius)
+            lattice = sheet_lattice(cloud, self.pitch, self.table + self.radius, grow=self.radius + SHEET_SLACK)
         else:
             self.radius = self.pitch / 2
             lattice = hull_lattice(cloud, self.pitch, self.table + self.radius)
