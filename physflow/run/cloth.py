@@ -24,7 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 LIFT = (0.12, 0.16)  # m: the arc's top over the grasp height (uniform per candidate; the scripted fold: 0.14)
-UNDERSHOOT = 0.035  # m short of the opposite edge's middle the grasped edge is laid down (tuned on seed 0)
+# m short of the opposite edge's middle the grasped edge is laid down: the scripted fold's (tuned on
+# seed 0). Through the MPC on seed 0 (Panda) the corners ended 4.6 / 4.2 cm apart with it; with
+# 7.5 cm the towel opened again (24 / 22 cm)
+UNDERSHOOT = 0.035
 LAY = 0.004  # m over the grasp height the grasped edge is laid down
 ARC_POINTS = 33  # points of the half ellipse the path's speed profile runs along
 

@@ -9,6 +9,7 @@ flow:
   frame_count: 65  # a 4 s fold: the edge lifted over the fold line along an arc, laid down, let go, at rest
   fps: 16.0
   track_grid: 48
+  min_visible: 0.2  # the moving half turns its back to the camera halfway: its tracks end there
 deformable:
   planner: mppi
   cost: correspondence
