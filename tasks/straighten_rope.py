@@ -100,8 +100,8 @@ class StraightenRopeEnv(CoupledObjectEnv):
     def _coupling(self):
         return self.rope
 
-    def _bead_poses(self):
-        return (sapien.Pose(p) for p in self._rope_points())
+    def _bead_poses(self, points=None):
+        return (sapien.Pose(p) for p in (self._rope_points() if points is None else points))
 
     def _start_points(self, rng) -> np.ndarray:
         """(count, 3) [m] the episode's start curve for the episode ``rng`` (its z is replaced
