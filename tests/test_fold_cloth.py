@@ -183,7 +183,10 @@ def test_camera_sees_both_halves_flat_and_only_the_top_one_folded():
         top, bottom = seen(frame)
         assert top > 100 and bottom > 100, (top, bottom)
         pts = frame.backproject(np.isin(frame.segmentation, ids))
-        assert np.linalg.norm(np.median(pts, 0) - spec.goal.start_particles.mean(0)) < 0.05
+        from scipy.spatial import cKDTree
+
+        # every seen pixel lies on a tile: within a tile's half diagonal (1.4 cm) of a particle
+        assert cKDTree(spec.goal.start_particles).query(pts)[0].max() < 0.02
         assert np.abs(pts[:, 2]).max() < 0.02  # a thin sheet on the table
         u.set_cloth_particles(spec.goal.goal_particles)
         top_folded, bottom_folded = seen(read_camera(env, "base_camera"))
