@@ -173,14 +173,15 @@ def execute_object(env, flow, cfg, perception, *, on_step=None, progress=None):
     table = perception.table_top()
     plant = ManiSkillObjectPlant(env, env_steps=d.env_steps_per_mpc_step, on_step=on_step, perceived=sensed,
                                  table_height=table)
-    builder, params = planning_model(points, d, float(points[:, 2].min()), pitch, is_sheet(perception))
+    sheet = is_sheet(perception)
+    builder, params = planning_model(points, d, float(points[:, 2].min()), pitch, sheet)
     seen, visible, _ = flow_arrays(flow)
     # the toy is carried up over the wall at the flow's pace: no tighter vertical bound
     mpc = mpc_config(cfg, table, seen[visible], u.grasp_radius, grip_floor=GRIP_FLOOR, lift_margin=LIFT_MARGIN,
                      min_top=0.05, max_step_z=None)
     executor = DeformableExecutor(builder, flow, config=mpc, params=params)
     executor.start(plant.observe())  # the flow matched to the object: its length in MPC steps
-    if is_sheet(perception):
+    if sheet:
         from physflow.run.cloth import fold_grasp_particle
 
         grasp = fold_grasp_particle(perception, points)
