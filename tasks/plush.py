@@ -31,7 +31,7 @@ import numpy as np
 
 from .volumetric_rope import DrawnPlant, draw_hidden_values, spring_builder
 
-__all__ = ["RANGES", "REST_SPEED", "PLUSH_COLOUR", "BIN_COLOUR", "bead_colours", "PlushGeometry", "Bin", "HiddenPlush", "plush_mesh", "plush_local_points",
+__all__ = ["RANGES", "REST_SPEED", "PLUSH_COLOUR", "BIN_COLOUR", "bead_colours", "patterned_colours", "PlushGeometry", "Bin", "HiddenPlush", "plush_mesh", "plush_local_points",
            "build_hidden_plush", "draw_hidden_plush", "bin_metrics", "bin_success"]
 
 # name -> (low, high, log-uniform)
@@ -193,18 +193,25 @@ def draw_hidden_plush(seed: int, bin: Bin, *, centre=(0.0, 0.0), yaw: float = 0.
                               geometry=geometry)
 
 
-def bead_colours(geometry: PlushGeometry = PlushGeometry(), seed: int = 70, spots: int = 10) -> np.ndarray:
-    """(N,3) RGB in [0, 1] of the toy's beads, one per particle of ``plush_local_points``: the
-    toy's colour with a brightness of its own per bead (0.8-1.2) and darker spots (``spots``
-    patches of 1.2 cm radius at 0.6): a plush's pattern, which the camera's tracks can hold
-    on to (beads of one colour look alike, and the tracks slip from one to the next)."""
-    local = plush_local_points(geometry)
+def patterned_colours(points: np.ndarray, colour, *, seed: int = 70, spots: int = 10, patch: float = 0.012,
+                      shade: float = 0.6) -> np.ndarray:
+    """(N,3) RGB in [0, 1], one per particle of ``points`` (N,3) [m]: ``colour`` with a brightness of
+    its own per particle (0.8-1.2) and ``spots`` darker patches (``patch`` [m] radius, at
+    ``shade``): a pattern the camera's tracks can hold on to (beads of one colour look alike, and
+    the tracks slip from one to the next)."""
+    local = np.asarray(points, float)
     rng = np.random.default_rng(seed)
-    shade = rng.uniform(0.8, 1.2, len(local))
-    centres = local[rng.choice(len(local), spots, replace=False)]
-    near = np.linalg.norm(local[:, None] - centres[None], axis=2).min(axis=1) < 0.012
-    shade[near] *= 0.6
-    return np.clip(np.asarray(PLUSH_COLOUR)[None] * shade[:, None], 0.0, 1.0)
+    brightness = rng.uniform(0.8, 1.2, len(local))
+    centres = local[rng.choice(len(local), min(spots, len(local)), replace=False)]
+    near = np.linalg.norm(local[:, None] - centres[None], axis=2).min(axis=1) < patch
+    brightness[near] *= shade
+    return np.clip(np.asarray(colour)[None] * brightness[:, None], 0.0, 1.0)
+
+
+def bead_colours(geometry: PlushGeometry = PlushGeometry(), seed: int = 70, spots: int = 10) -> np.ndarray:
+    """(N,3) RGB in [0, 1] of the toy's beads, one per particle of ``plush_local_points``
+    (``patterned_colours`` of the toy's colour: 1.2 cm spots)."""
+    return patterned_colours(plush_local_points(geometry), PLUSH_COLOUR, seed=seed, spots=spots)
 
 
 def bin_metrics(points: np.ndarray, velocities: np.ndarray, bin: Bin) -> dict:

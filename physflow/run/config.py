@@ -24,7 +24,7 @@ from physflow.plan.deformable.settings import DeformableMPCConfig
 from physflow.run.config_checks import flow_file_problems, inapplicable_keys, keyframes_problems
 from physflow.run.config_sections import NovaFlowConfig, OracleConfig, VideoFlawsConfig, VLMConfig, StrictSection
 from physflow.robots import ROBOT_UIDS
-from physflow.tasks import CUSTOM_TASK_ID, ENV_ONLY_TASK_IDS, TASK_IDS
+from physflow.tasks import CUSTOM_TASK_IDS, ENV_ONLY_TASK_IDS, TASK_IDS
 
 _MPC = DeformableMPCConfig()  # the deformable section's MPC defaults are the executor's
 
@@ -260,7 +260,7 @@ class TaskConfig(StrictSection):
     def _known_task(cls, value: str) -> str:
         if value in ENV_ONLY_TASK_IDS:
             raise ValueError(f"{value} has no run path yet (an env for gym.make only); runnable: {', '.join(TASK_IDS)}")
-        if value not in TASK_IDS + (CUSTOM_TASK_ID,):
+        if value not in TASK_IDS + CUSTOM_TASK_IDS:
             raise ValueError(f"unknown task {value!r}; known: {', '.join(TASK_IDS)}")
         return value
 
@@ -394,7 +394,8 @@ def load_config(path) -> TaskConfig:
         raise ConfigError(f"{path}: the file is empty; a config needs at least a task: key")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level, got {type(data).__name__}")
-    if data.get("task") == CUSTOM_TASK_ID:
-        raise ConfigError(f"{path}: task: {CUSTOM_TASK_ID} needs a Python object; run it with "
-                          "physflow.run.custom.run_custom_rigid(obj, start=..., goal=...)")
+    if data.get("task") in CUSTOM_TASK_IDS:
+        runner = "run_custom_rigid" if data["task"] == CUSTOM_TASK_IDS[0] else "run_custom_deformable"
+        raise ConfigError(f"{path}: task: {data['task']} needs a Python object; run it with "
+                          f"physflow.run.custom.{runner}(obj, start=..., goal=...)")
     return validate_config(data, path)

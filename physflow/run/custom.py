@@ -1,11 +1,17 @@
-"""Run the physflow pipeline on your own rigid object in ``PhysflowCustomRigid-v1``.
+"""Run the physflow pipeline on your own object: rigid in ``PhysflowCustomRigid-v1``, spring-mass in
+``PhysflowCustomDeformable-v1``.
 
 The scene is the shared physflow scene (table, cameras, Panda or Spot) with one
 ``physflow.sim.objects.RigidObject`` standing on the table at ``start`` = (x, y, yaw) and a goal
-pose ``goal`` = (x, y, z, yaw) [m, rad] for its base frame (``physflow.tasks.custom_rigid``).
+pose ``goal`` = (x, y, z, yaw) [m, rad] for its base frame (``physflow.tasks.custom_rigid``), or
+one ``DeformableObject`` resting at ``start`` = (x, y, yaw) to be moved so its centroid is over
+``goal`` = (x, y) [m] (``physflow.tasks.custom_deformable``: PlushToBin's run path, perceived by
+default).
 
 >>> obj = rigid_from_mesh("bracket.obj")
 >>> results, folder = run_custom_rigid(obj, start=(-0.05, -0.12, 0.3), goal=(0.05, 0.12, 0.0, 0.3))
+>>> soft = deformable_from_mesh("sponge.obj", spacing=0.01, stiffness=5e3)
+>>> results, folder = run_custom_deformable(soft, start=(-0.10, -0.15, 0.3), goal=(-0.02, 0.10))
 """
 
 from __future__ import annotations
@@ -14,7 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-from physflow.tasks import CUSTOM_TASK_ID
+from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID, CUSTOM_TASK_ID
+
+# a custom spring-mass object's run: PlushToBin's settings (tasks/configs/plush_to_bin_panda.yaml)
+DEFORMABLE_DEFAULTS = {
+    "camera": {"width": 640, "height": 480},
+    "flow": {"candidates": 2, "frame_count": 65, "fps": 16.0, "track_grid": 48},
+    "deformable": {"planner": "mppi", "cost": "correspondence", "num_samples": 32, "iterations": 3, "horizon": 4,
+                   "max_step": 0.05, "env_steps_per_mpc_step": 2, "extra_steps": 4, "max_steps": 44,
+                   "model_stiffness": 3000.0, "model_dt": 0.00025},
+}
 
 
 def run_custom_rigid(obj, *, start, goal, keyframes=None, flow_file=None, robot: str = "panda", seed: int = 0,
@@ -39,3 +54,32 @@ def run_custom_rigid(obj, *, start, goal, keyframes=None, flow_file=None, robot:
     env_kwargs = dict(env_kwargs, custom_object=obj, start=start, goal=goal)
     return run_task(cfg, out_dir=None if out_dir is None else Path(out_dir), show_progress=show_progress,
                     env_kwargs=env_kwargs, keyframes=kf)
+
+
+def _merged(base: dict, over: dict) -> dict:
+    """``base`` with ``over``'s keys, sections (dicts) merged key by key."""
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = {**out[key], **value} if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def run_custom_deformable(obj, *, start, goal, physics: dict | None = None, robot: str = "panda", seed: int = 0,
+                          out_dir=None, config: dict | None = None, show_progress: bool = True, **env_kwargs):
+    """Run the physflow pipeline on ``obj`` (a ``DeformableObject``); returns (results, run folder).
+
+    start = (x, y, yaw) [m, rad] where it rests, goal = (x, y) [m] for its centroid; physics: the
+    object's ``SimParams`` values (``dashpot_damping``, ``drag_damping``, ``ground_friction``,
+    ``ground_elasticity``; PhysTwin's defaults where left out). config: ``TaskConfig`` keys over
+    ``DEFORMABLE_DEFAULTS`` (e.g. ``{"oracle": {"object_particles": True}}`` for an ablation);
+    env_kwargs: more ``CustomDeformableEnv`` arguments (``tolerance``, ``colour``, ``jitter``).
+    """
+    from physflow.run.config import validate_config
+    from physflow.run.runner import run_task
+
+    data = _merged(DEFORMABLE_DEFAULTS, dict(config or {}))
+    data.update(task=CUSTOM_DEFORMABLE_TASK_ID, robot=robot, seed=seed)
+    cfg = validate_config(data)
+    env_kwargs = dict(env_kwargs, custom_object=obj, start=start, goal=goal, physics=physics)
+    return run_task(cfg, out_dir=None if out_dir is None else Path(out_dir), show_progress=show_progress,
+                    env_kwargs=env_kwargs)

@@ -5,7 +5,7 @@ its grounded mask, the calibration's reference is the observed depth without the
 pixels. The target region (where the selector wants the object to end up) is the observed
 object moved to the goal the task states relative to its perceived target
 (``physflow.run.goal_rules``; the plush toy: its seen points moved over the perceived bin's
-centre; the towel: its seen points folded about its perceived midline,
+centre; a custom object: at the user's goal position; the towel: its seen points folded about its perceived midline,
 ``physflow.run.cloth.folded_target``), for the rope its perceived shape straightened (RopeToShape: the
 shape the task states, ``RopeToShapeEnv.placed_shape``); with the
 ``selector_goal`` oracle, moved to the true goal (rigid: goal pose; drawer: goal opening) or
@@ -30,7 +30,7 @@ def perceived_target(view, perception, points: np.ndarray):
     from physflow.flow.select import TargetRegion
     from physflow.flow.types import FlowFormatError
     from physflow.run.goal_rules import perceived_pose
-    from physflow.tasks import CLOTH_TASK_ID, PLUSH_TASK_ID
+    from physflow.tasks import CLOTH_TASK_ID, CUSTOM_DEFORMABLE_TASK_ID, PLUSH_TASK_ID
 
     parsed = perception.parse(view)
     k = perception.object_cluster(view)
@@ -43,6 +43,9 @@ def perceived_target(view, perception, points: np.ndarray):
     if perception.u.TASK_ID == PLUSH_TASK_ID:  # the toy as seen, in the perceived bin
         bin_centre = np.asarray(perception.target_cluster(view).footprint_centre, float)
         return TargetRegion(points + np.r_[bin_centre - points[:, :2].mean(axis=0), 0.0], radius=0.02)
+    if perception.u.TASK_ID == CUSTOM_DEFORMABLE_TASK_ID:  # the object as seen, at the user's goal position
+        goal = np.asarray(perception.u.goal_xy, float)
+        return TargetRegion(points + np.r_[goal - points[:, :2].mean(axis=0), 0.0], radius=0.02)
     if perception.object_kind == "deformable":  # the shape the task states, or the rope's own straightened
         shape = perception.u.placed_shape
         goal = (perceived_rope_goal(parsed.clusters[k], perception.descriptions()[0], parsed.plane.z)

@@ -96,15 +96,17 @@ def _perceived_paths() -> dict:
     replacement for it (or never reads it)."""
     from physflow.run.goal_rules import RULES
     from physflow.run.targets import TASK_OBJECTS
-    from physflow.tasks import ROPE_TASK_IDS
+    from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID, OBJECT_TASK_IDS, ROPE_TASK_IDS
 
+    STATED = set(TASK_OBJECTS) | {CUSTOM_DEFORMABLE_TASK_ID}  # the env or the user states the object
     RIGID = (set(TASK_OBJECTS) - set(ROPE_TASK_IDS)) | {"PhysflowCustomRigid-v1"}
 
     drawer = "PhysflowOpenDrawer-v1"
-    # the perceived bin, the towel's perceived midline: the goal of their video and their selector
-    OBJECTS = ("PhysflowPlushToBin-v1", "PhysflowFoldCloth-v1")
+    # the perceived bin, the towel's perceived midline, the user's goal position: the goal of their
+    # video and their selector
+    OBJECTS = OBJECT_TASK_IDS
     return {
-        "grounding": lambda cfg: cfg.task in TASK_OBJECTS,  # the task states its object's size and colour
+        "grounding": lambda cfg: cfg.task in STATED,  # the task states its object's size and colour
         "table_height": lambda cfg: True,  # the observed plane (of the run's first view)
         "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
         # the volumetric plant's state from three depth sensors (physflow.run.rope_sensing)
@@ -121,7 +123,7 @@ def _perceived_paths() -> dict:
         or (cfg.task in ROPE_TASK_IDS and cfg.flow.rope_motion == "one_end") or cfg.task in OBJECTS,
         # the goal relative to the perceived target; the rope's: its perceived shape straightened
         "selector_goal": lambda cfg: cfg.task in RULES or cfg.task in ROPE_TASK_IDS or cfg.task in OBJECTS,
-        "obstacles": lambda cfg: cfg.task in TASK_OBJECTS or cfg.task in ROPE_TASK_IDS,  # observed clusters
+        "obstacles": lambda cfg: cfg.task in STATED or cfg.task in ROPE_TASK_IDS,  # observed clusters
     }
 
 
@@ -142,6 +144,8 @@ PERCEIVED_BY_DEFAULT = {
     ("PhysflowPlushToBin-v1", "spot_arm"): _ALL_OBJECT,
     ("PhysflowFoldCloth-v1", "panda"): _ALL_OBJECT,
     ("PhysflowFoldCloth-v1", "spot_arm"): _ALL_OBJECT,
+    ("PhysflowCustomDeformable-v1", "panda"): _ALL_OBJECT,
+    ("PhysflowCustomDeformable-v1", "spot_arm"): _ALL_OBJECT,
 }
 
 

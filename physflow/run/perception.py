@@ -62,9 +62,13 @@ class Perception:
         return view
 
     def descriptions(self):
-        """(object, target or None) ``ObjectDescription`` of the task (``physflow.run.targets``)."""
-        from physflow.run.targets import task_objects
+        """(object, target or None) ``ObjectDescription`` of the task (``physflow.run.targets``), or
+        what the user states of their own spring-mass object (``targets.custom_objects``)."""
+        from physflow.run.targets import custom_objects, task_objects
+        from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID
 
+        if self.u.TASK_ID == CUSTOM_DEFORMABLE_TASK_ID:
+            return custom_objects(self.u)
         return task_objects(self.u.TASK_ID)
 
     def parse(self, view) -> SceneParse:
@@ -86,7 +90,9 @@ class Perception:
         stated height where it is thinner (the towel: 4 mm; the table's points lie within ~3 mm)."""
         from physflow.run.targets import TASK_OBJECTS
 
-        if self.u.TASK_ID not in TASK_OBJECTS:
+        from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID
+
+        if self.u.TASK_ID not in TASK_OBJECTS and self.u.TASK_ID != CUSTOM_DEFORMABLE_TASK_ID:
             return default
         return min(default, 2 / 3 * float(self.descriptions()[0].size[2]))
 

@@ -1,4 +1,4 @@
-"""PlushToBin and FoldCloth in the runner: the object's twin, the look position, the closed-loop MPC in the env.
+"""PlushToBin, FoldCloth and a custom spring-mass object in the runner: the object's twin, the look position, the closed-loop MPC in the env.
 
 The object (the plush toy, the towel) as the planner knows it: without ``oracle.object_particles``,
 the twin of its first look through the env's three depth sensors
@@ -29,6 +29,7 @@ SETTLE_STEPS = 40  # control steps (2 s) the released toy is given to come to re
 APPROACH = 0.08  # m above the grasp the gripper comes down from
 
 
+CUSTOM_LIFT = 0.04  # m over the table a custom object's carry clears (plus plush_video.CLEARANCE)
 LOOK_SHIFT = (-0.35, 0.0, 0.28)  # m: the gripper's look position from where it stands at the start: up and back
 
 
@@ -85,7 +86,8 @@ def known_object(perception):
     """(points (N,3) [m], lattice pitch [m], PerceivedObject or None): the object's particles as
     the run may know them: the sensors' estimate, or the plant's (``oracle.object_particles``)."""
     if perception.truths.use("object_particles"):
-        return perception.u.object_positions(), TRUE_PITCH[perception.u.TASK_ID], None
+        u = perception.u
+        return u.object_positions(), TRUE_PITCH.get(u.TASK_ID) or u.particle_pitch, None
     sensed = object_sensing(perception)
     return sensed.positions.copy(), sensed.pitch, sensed
 
@@ -105,14 +107,32 @@ def bin_goal(perception, view) -> tuple[np.ndarray, float, dict]:
                         "top_m": round(float(target.top), 4)}})
 
 
+def user_goal(perception, points: np.ndarray) -> tuple[np.ndarray, float, dict]:
+    """(the pinch point's goal (2,) [m], the height its carry clears [m], the ``conditioning``
+    record) of a custom object (``points`` (N,3) [m] as the run knows it): the goal position the
+    user gave (the env's ``goal_xy``, an input, not a state) under the object's xy centroid,
+    carried ``CUSTOM_LIFT`` over the table."""
+    from physflow.run.plush_video import grasp_particle
+
+    goal = np.asarray(perception.u.goal_xy, float)
+    grip = points[grasp_particle(points), :2]
+    return (goal + grip - points[:, :2].mean(axis=0), perception.table_top() + CUSTOM_LIFT,
+            {"frame": "observed", "goal": "the user's goal position", "goal_xy_m": np.round(goal, 4).tolist()})
+
+
 def plush_video_motions(cfg, perception, view) -> list:
-    """The embedded imaginer's ``CandidateMotion`` list for PlushToBin (``physflow.run.plush_video``)."""
+    """The embedded imaginer's ``CandidateMotion`` list for PlushToBin and a custom object
+    (``physflow.run.plush_video``)."""
     from physflow.run.plush_video import plush_motions
+    from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID
 
     points, pitch, _ = known_object(perception)
     table = perception.table_top()
     builder, params = planning_model(points, cfg.deformable, float(points[:, 2].min()), pitch)
-    centre, wall_top, perception.conditioning = bin_goal(perception, view)
+    if perception.u.TASK_ID == CUSTOM_DEFORMABLE_TASK_ID:
+        centre, wall_top, perception.conditioning = user_goal(perception, points)
+    else:
+        centre, wall_top, perception.conditioning = bin_goal(perception, view)
     anchor = perception.u.object_positions()  # the renderer's one read: where its beads are drawn now
     return plush_motions(points, builder, params, centre, wall_top=wall_top, floor=table, anchor=anchor,
                          grasp_radius=perception.u.grasp_radius, cfg_flow=cfg.flow, seed=cfg.seed)

@@ -70,6 +70,18 @@ TASK_OBJECTS = {
 }
 
 
+def custom_objects(env) -> tuple[ObjectDescription, None]:
+    """(object, None) of a custom spring-mass object's scene (``CustomDeformableEnv``): what its
+    user states, from the object they built: its name, its footprint's long and short side and its
+    height at rest (the particles' span and a particle's diameter) [m], its colour; no target."""
+    from physflow.run.object_sensing import bounding_rectangle
+
+    pts, radius = env.custom.particles, env.geometry.particle_radius
+    _, _, half = bounding_rectangle(pts[:, :2])
+    size = (*(2 * half + 2 * radius), np.ptp(pts[:, 2]) + 2 * radius)
+    return ObjectDescription(env.custom.name, tuple(float(v) for v in size), tuple(env.colour)), None
+
+
 def task_objects(task_id: str) -> tuple[ObjectDescription, ObjectDescription | None]:
     """(object, target or None) descriptions of ``task_id``; KeyError for a task that states none."""
     if task_id not in TASK_OBJECTS:
