@@ -69,6 +69,21 @@ def test_deformable_from_points_builds_the_spring_mass_model():
                                spring_radius=0.02)
 
 
+def test_deformable_from_mesh_is_the_same_object_each_time(tmp_path):
+    """One mesh and seed give one object (the volume's samples are seeded too); its particles fill
+    the watertight block, the thinned spacing about the one asked for."""
+    from physflow.sim.objects import deformable_from_mesh
+
+    path = tmp_path / "block.obj"
+    trimesh.creation.box([0.09, 0.06, 0.035]).export(path)
+    a, b = (deformable_from_mesh(path, spacing=0.01, spring_radius=0.018) for _ in range(2))
+    np.testing.assert_array_equal(a.particles, b.particles)
+    np.testing.assert_array_equal(a.springs, b.springs)
+    assert (np.abs(a.particles) <= np.array([0.045, 0.03, 0.0175]) + 1e-9).all()
+    inner = (np.abs(a.particles) < np.array([0.035, 0.02, 0.0075])).all(axis=1)
+    assert inner.sum() >= 10  # the interior is filled, not only the surface
+
+
 def test_rigid_primitives_recover_the_boxes():
     a = trimesh.creation.box([0.06, 0.02, 0.04])
     b = trimesh.creation.box([0.02, 0.02, 0.04])

@@ -156,8 +156,9 @@ def deformable_from_mesh(path, *, name: str | None = None, scale: float = 1.0, s
     count = int(max(200, 20 * mesh.area / spacing**2))
     surface, _ = trimesh.sample.sample_surface_even(mesh, count, seed=seed)
     pts = [np.asarray(surface)]
-    if volume and mesh.is_watertight:
-        pts.append(trimesh.sample.volume_mesh(mesh, count))
+    if volume and mesh.is_watertight:  # uniform in the bounds, kept inside: seeded, so one mesh gives one object
+        box = np.random.default_rng(seed).uniform(*mesh.bounds, size=(count, 3))
+        pts.append(box[mesh.contains(box)])
     return deformable_from_points(np.concatenate(pts), name=name or Path(path).stem, spacing=spacing,
                                   spring_radius=spring_radius, max_neighbours=max_neighbours, stiffness=stiffness)
 
