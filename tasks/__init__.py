@@ -1,4 +1,4 @@
-"""physflow's ManiSkill3 task envs: NovaFlow's six tasks, RopeToShape, FoldCloth, PlushToBin and a scene for your own rigid object.
+"""physflow's ManiSkill3 task envs: NovaFlow's six tasks, RopeToShape, FoldCloth, PlushToBin and scenes for your own rigid or soft object.
 
 Importing this package is cheap (no ManiSkill); ``import physflow.tasks.envs`` registers every
 env with ManiSkill::
