@@ -86,12 +86,15 @@ class DeformableExecutor:
         config: MPC settings.
         params: ``SimParams`` of the rollouts (default: the model's, else PhysTwin's).
         device: Warp device of the rollouts.
+        complete: optional callable ``CorrespondenceTargets -> CorrespondenceTargets`` applied to
+            the matched targets at each ``start`` (a task's own targets where the flow has none).
     """
 
     def __init__(self, model, flow, *, config: DeformableMPCConfig = DeformableMPCConfig(), params=None,
-                 device: str = "cpu") -> None:
+                 device: str = "cpu", complete=None) -> None:
         self.config = config
         self.flow = flow
+        self.complete = complete
         self.rope = GrippedRope(model, worlds=config.num_samples, params=params, device=device,
                                 gripper=config.gripper, frames_per_step=config.frames_per_step)
         self.step_seconds = config.frames_per_step * self.rope.frame_dt
@@ -128,6 +131,8 @@ class DeformableExecutor:
         self.targets = build_targets(self.flow, observation.positions, step_seconds=self.step_seconds,
                                      association=c.association, max_distance=c.max_distance,
                                      offset_correct=c.offset_correct, grasp_particle=grasp_particle)
+        if self.complete is not None:
+            self.targets = self.complete(self.targets)
         if c.cost == "correspondence":
             self.cost = CorrespondenceCost(self.targets.particle_index, device=str(self.rope.model.device))
         else:
