@@ -81,6 +81,27 @@ def test_goal_is_the_mirrored_half_one_layer_up():
     np.testing.assert_allclose(local[flat[:, 0] < -1e-9], flat[flat[:, 0] < -1e-9], atol=1e-12)
 
 
+def test_fold_targets_lay_the_grasped_edge_short_of_the_far_edge():
+    """Three particles on a line across the fold line x = 0, the grasped one at x = 0.1: its own
+    pair follows the imagined fold's path, over the line, laid ``UNDERSHOOT`` short of the far
+    edge's middle (x = -0.1), ``LAY`` up; the flow's pairs are kept as they were."""
+    from physflow.plan.deformable.correspondence import build_targets
+    from physflow.run.cloth import LAY, UNDERSHOOT, Fold, fold_targets
+
+    pts = np.array([[-0.1, 0.0, 0.003], [0.0, 0.0, 0.003], [0.1, 0.0, 0.003]])
+    visible = np.ones((11, 3), bool)
+    visible[4:, 2] = False
+    targets = build_targets((np.repeat(pts[None], 11, axis=0), visible, 10.0), pts, step_seconds=0.1)
+    done = fold_targets(targets, pts, Fold(np.zeros(2), np.array([1.0, 0.0]), 0.1, 0.1), 2, grip_height=0.012)
+    np.testing.assert_array_equal(done.particle_index, [0, 1, 2, 2])
+    np.testing.assert_array_equal(done.targets[:, :3], targets.targets)
+    np.testing.assert_array_equal(done.weights[:, :3], targets.weights)
+    np.testing.assert_allclose(done.weights[:, 3], 3.0)  # as the flow's three pairs together
+    np.testing.assert_allclose(done.targets[0, 3], pts[2], atol=1e-6)
+    np.testing.assert_allclose(done.targets[-1, 3], [-0.1 + UNDERSHOOT, 0.0, 0.003 + LAY], atol=1e-6)
+    assert done.targets[5, 3, 2] > 0.1 and abs(done.targets[5, 3, 0]) < 0.05  # over the fold line, up the arc
+
+
 @pytest.fixture(scope="module")
 def env():
     yield from panda_env("PhysflowFoldCloth-v1")

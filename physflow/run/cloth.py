@@ -12,7 +12,8 @@ The imagined fold (:func:`fold_path`, :func:`fold_motions`): the planning twin h
 gripper at the middle of the moving edge (where the scripted fold of ``tests/test_fold_cloth.py``
 grasps), carried along a half ellipse over the fold line, ``LIFT`` high, and laid down
 ``UNDERSHOOT`` short of the opposite edge's middle (on release the fold's bending springs push
-the top layer that much further out: measured on seed 0 with the scripted fold), then let go.
+the top layer further out), then let go. The flow loses the moving half where it turns its back
+to the camera, so the MPC holds the grasped particle on that path too (:func:`fold_targets`).
 The selector's target (:func:`folded_target`): the camera's towel points folded about the
 perceived line, the moving half one seen thickness up. Units: m, s.
 """
@@ -24,10 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 LIFT = (0.12, 0.16)  # m: the arc's top over the grasp height (uniform per candidate; the scripted fold: 0.14)
-# m short of the opposite edge's middle the grasped edge is laid down: the scripted fold's (tuned on
-# seed 0). Through the MPC on seed 0 (Panda) the corners ended 4.6 / 4.2 cm apart with it; with
-# 7.5 cm the towel opened again (24 / 22 cm)
-UNDERSHOOT = 0.035
+# m short of the opposite edge's middle the grasped edge is laid down (the fold springs back on
+# release). This path followed exactly (LIFT's middle, the MPC's clock), seeds 0-4: 2.5 cm folds
+# all 5 (corners 1.0-1.8 cm apart), 1.5, 2 and 3 cm 3 each, 0 cm 2
+UNDERSHOOT = 0.025
 LAY = 0.004  # m over the grasp height the grasped edge is laid down
 ARC_POINTS = 33  # points of the half ellipse the path's speed profile runs along
 
@@ -120,10 +121,11 @@ def grasp_index(points: np.ndarray, fold: Fold) -> int:
     return int(np.argmin(np.linalg.norm(np.asarray(points, float)[:, :2] - fold.edge_middle(1), axis=1)))
 
 
-def fold_grasp_particle(perception, points: np.ndarray) -> int:
-    """The particle of ``points`` the MPC holds: where the imagined fold grasps (its first view's fold)."""
+def fold_grasp(perception, points: np.ndarray) -> tuple[int, Fold]:
+    """(the particle of ``points`` the MPC holds, the fold): where the imagined fold grasps (its
+    first view's fold)."""
     fold, _ = video_fold(perception, perception.first_view, points)
-    return grasp_index(points, fold)
+    return grasp_index(points, fold), fold
 
 
 def fold_path(grip: np.ndarray, goal: np.ndarray, *, lift: float, frames: int) -> np.ndarray:
@@ -162,6 +164,27 @@ def fold_motions(points: np.ndarray, builder, params, fold: Fold, *, grip_height
 
     return carry_motions(builder, params, make_path, anchor=anchor, grasp_radius=grasp_radius, cfg_flow=cfg_flow,
                          rng=rng)
+
+
+def fold_targets(targets, points: np.ndarray, fold: Fold, grasp: int, *, grip_height: float):
+    """The MPC's ``CorrespondenceTargets`` ``targets`` with one pair more: particle ``grasp`` of
+    ``points`` (N,3) [m] (the observed particles at t = 0) on the imagined fold's own path
+    (``fold_path`` of ``fold_ends`` at ``LIFT``'s middle, on the MPC's steps), weighted as all the
+    flow's pairs together. The moving half's tracks end where it turns its back to the camera and
+    the half under it is then covered, so the flow alone leaves the set-down free: the MPC carried
+    the edge past the far edge and let it go 11 cm up (seed 0). Weighted as one particle's pairs
+    (~8), it lagged the path 3 MPC steps and overshot its end by 1 cm."""
+    from dataclasses import replace
+
+    pts = np.asarray(points, float)
+    steps = targets.targets.shape[0]
+    grip, goal = fold_ends(pts, fold, grip_height)
+    path = fold_path(grip, goal, lift=float(np.mean(LIFT)), frames=steps) + (pts[grasp] - grip)
+    weight = float(len(targets.particle_index))
+    return replace(targets, particle_index=np.r_[targets.particle_index, grasp].astype(np.int32),
+                   keypoint_index=np.r_[targets.keypoint_index, -1].astype(np.int64),
+                   targets=np.concatenate([targets.targets, path[:, None]], axis=1).astype(np.float32),
+                   weights=np.c_[targets.weights, np.full(steps, weight)].astype(np.float32))
 
 
 def cloth_video_motions(cfg, perception, view) -> list:

@@ -8,9 +8,10 @@ planning model is a spring-mass twin on those particles (PhysTwin's radius sprin
 config's ``model_stiffness``, PhysTwin's default damping and friction, substep ``model_dt``);
 the imagined carries are ``physflow.run.plush_video``'s, the imagined folds
 ``physflow.run.cloth``'s. The MPC holds the toy at its top (the towel: where its fold grasps,
-``physflow.run.cloth.fold_grasp_particle``) from the flow's first frame to its last, then the
-gripper opens, rises and waits ``SETTLE_STEPS`` control steps (with ``oracle.object_at_rest``:
-until the plant's fastest particle is below the task's rest speed, at most as long).
+``physflow.run.cloth.fold_grasp``, that particle also held to the fold's path: ``fold_targets``)
+from the flow's first frame to its last, then the gripper opens, rises and waits ``SETTLE_STEPS``
+control steps (with ``oracle.object_at_rest``: until the plant's fastest particle is below the
+task's rest speed, at most as long).
 Units: m, s.
 """
 
@@ -179,14 +180,18 @@ def execute_object(env, flow, cfg, perception, *, on_step=None, progress=None):
     # the toy is carried up over the wall at the flow's pace: no tighter vertical bound
     mpc = mpc_config(cfg, table, seen[visible], u.grasp_radius, grip_floor=GRIP_FLOOR, lift_margin=LIFT_MARGIN,
                      min_top=0.05, max_step_z=None)
-    executor = DeformableExecutor(builder, flow, config=mpc, params=params)
-    executor.start(plant.observe())  # the flow matched to the object: its length in MPC steps
+    complete = None
     if sheet:
-        from physflow.run.cloth import fold_grasp_particle
+        from physflow.run.cloth import fold_grasp, fold_targets
 
-        grasp = fold_grasp_particle(perception, points)
+        grasp, fold = fold_grasp(perception, points)
+
+        def complete(targets):  # the flow loses the folded towel: the fold's own targets there
+            return fold_targets(targets, points, fold, grasp, grip_height=table + GRIP_FLOOR)
     else:
         grasp = grasp_particle(points)
+    executor = DeformableExecutor(builder, flow, config=mpc, params=params, complete=complete)
+    executor.start(plant.observe())  # the flow matched to the object: its length in MPC steps
     log = executor.run(plant, steps=min(executor.total_steps, d.max_steps), grasp_particle=grasp, progress=progress)
     if log.particles_held == 0:
         return log, plant
