@@ -30,7 +30,7 @@ class CoupledObjectEnv(PhysflowTaskEnv):
     """Subclasses give ``_coupling()`` (the ``GripperCoupling``, or None when the object is not
     physflow's), ``_bead_poses(points=None)`` (one ``sapien.Pose`` per actor in ``self.beads``,
     for the object's particles or the (N,3) ``points`` given), ``geometry`` (its
-    ``particle_radius``) and
+    ``particle_radius`` and ``spacing``) and
     ``STATE_GROUP`` (the state dict's key for the coupling's arrays)."""
 
     STATE_GROUP = ""
@@ -99,6 +99,11 @@ class CoupledObjectEnv(PhysflowTaskEnv):
     def object_velocities(self) -> np.ndarray:
         """(N,3) the object's particle velocities [m/s]."""
         return self._coupling().state.velocities()[0].astype(np.float64)
+
+    @property
+    def particle_pitch(self) -> float:
+        """[m] the spacing of the object's particles (its geometry's)."""
+        return float(self.geometry.spacing)
 
     def object_held(self) -> int:
         """How many controller springs hold the object."""

@@ -46,8 +46,10 @@ DEFAULT_PHYSICS = dict(dashpot_damping=100.0, drag_damping=3.0, ground_friction=
 
 @dataclass(frozen=True)
 class CustomGeometry:
-    """particle_radius [m]: the sphere each particle stands for (the beads, the sensors' surface)."""
+    """spacing [m]: the particles' median spacing (``lattice_pitch``); particle_radius [m]: the
+    sphere each particle stands for (the beads, the sensors' surface)."""
 
+    spacing: float
     particle_radius: float
 
 
@@ -108,9 +110,9 @@ class CustomDeformableEnv(CoupledObjectEnv):
         self.physics = dict(DEFAULT_PHYSICS, **(physics or {}))
         self.tolerance, self.jitter, self.colour = float(tolerance), float(jitter), tuple(colour)
         self.grasp_radius = float(grasp_radius)
-        self.particle_pitch = lattice_pitch(custom_object.particles)
+        spacing = lattice_pitch(custom_object.particles)
         # a mesh's thinned samples lie irregularly: beads of 0.6 of their spacing close the gaps between them
-        self.geometry = CustomGeometry(BEAD_SHARE * self.particle_pitch)
+        self.geometry = CustomGeometry(spacing, BEAD_SHARE * spacing)
         self.OBJECT_NAME = custom_object.name
         self.coupling: GripperCoupling | None = None
         self.rest_points: np.ndarray | None = None
@@ -134,7 +136,7 @@ class CustomDeformableEnv(CoupledObjectEnv):
 
     def _build_objects(self):
         self.beads = []
-        colours = patterned_colours(self.custom.particles, self.colour, seed=70, patch=2 * self.particle_pitch)
+        colours = patterned_colours(self.custom.particles, self.colour, seed=70, patch=2 * self.geometry.spacing)
         for i, colour in enumerate(colours):
             b = self.scene.create_actor_builder()
             mat = sapien.render.RenderMaterial(base_color=[*colour, 1.0], roughness=0.9)

@@ -22,14 +22,18 @@ import numpy as np
 
 from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID, CUSTOM_TASK_ID
 
-# a custom spring-mass object's run: PlushToBin's settings (tasks/configs/plush_to_bin_panda.yaml)
-DEFORMABLE_DEFAULTS = {
-    "camera": {"width": 640, "height": 480},
-    "flow": {"candidates": 2, "frame_count": 65, "fps": 16.0, "track_grid": 48},
-    "deformable": {"planner": "mppi", "cost": "correspondence", "num_samples": 32, "iterations": 3, "horizon": 4,
-                   "max_step": 0.05, "env_steps_per_mpc_step": 2, "extra_steps": 4, "max_steps": 44,
-                   "model_stiffness": 3000.0, "model_dt": 0.00025},
-}
+# a custom spring-mass object's run: PlushToBin's shipped settings (its run path), the object's own keys aside
+PLUSH_CONFIG = "configs/plush_to_bin_panda.yaml"
+
+
+def deformable_defaults() -> dict:
+    """The sections of PlushToBin's shipped config (``PLUSH_CONFIG``), without its task, robot and seed."""
+    from importlib.resources import files
+
+    import yaml
+
+    data = yaml.safe_load(files("physflow.tasks").joinpath(PLUSH_CONFIG).read_text())
+    return {k: v for k, v in data.items() if k not in ("task", "robot", "seed")}
 
 
 def run_custom_rigid(obj, *, start, goal, keyframes=None, flow_file=None, robot: str = "panda", seed: int = 0,
@@ -71,13 +75,13 @@ def run_custom_deformable(obj, *, start, goal, physics: dict | None = None, robo
     start = (x, y, yaw) [m, rad] where it rests, goal = (x, y) [m] for its centroid; physics: the
     object's ``SimParams`` values (``dashpot_damping``, ``drag_damping``, ``ground_friction``,
     ``ground_elasticity``; PhysTwin's defaults where left out). config: ``TaskConfig`` keys over
-    ``DEFORMABLE_DEFAULTS`` (e.g. ``{"oracle": {"object_particles": True}}`` for an ablation);
+    ``deformable_defaults()`` (e.g. ``{"oracle": {"object_particles": True}}`` for an ablation);
     env_kwargs: more ``CustomDeformableEnv`` arguments (``tolerance``, ``colour``, ``jitter``).
     """
     from physflow.run.config import validate_config
     from physflow.run.runner import run_task
 
-    data = _merged(DEFORMABLE_DEFAULTS, dict(config or {}))
+    data = _merged(deformable_defaults(), dict(config or {}))
     data.update(task=CUSTOM_DEFORMABLE_TASK_ID, robot=robot, seed=seed)
     cfg = validate_config(data)
     env_kwargs = dict(env_kwargs, custom_object=obj, start=start, goal=goal, physics=physics)

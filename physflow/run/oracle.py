@@ -95,10 +95,9 @@ def _perceived_paths() -> dict:
     """truth -> predicate(cfg): whether a run of ``cfg`` with the switch off has a perceived
     replacement for it (or never reads it)."""
     from physflow.run.goal_rules import RULES
-    from physflow.run.targets import TASK_OBJECTS
-    from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID, OBJECT_TASK_IDS, ROPE_TASK_IDS
+    from physflow.run.targets import TASK_OBJECTS, states_objects
+    from physflow.tasks import OBJECT_TASK_IDS, ROPE_TASK_IDS
 
-    STATED = set(TASK_OBJECTS) | {CUSTOM_DEFORMABLE_TASK_ID}  # the env or the user states the object
     RIGID = (set(TASK_OBJECTS) - set(ROPE_TASK_IDS)) | {"PhysflowCustomRigid-v1"}
 
     drawer = "PhysflowOpenDrawer-v1"
@@ -106,7 +105,7 @@ def _perceived_paths() -> dict:
     # video and their selector
     OBJECTS = OBJECT_TASK_IDS
     return {
-        "grounding": lambda cfg: cfg.task in STATED,  # the task states its object's size and colour
+        "grounding": lambda cfg: states_objects(cfg.task),  # the task (or user) states its object's size and colour
         "table_height": lambda cfg: True,  # the observed plane (of the run's first view)
         "handle_pose": lambda cfg: not (cfg.task == drawer and cfg.rigid.executor == "ee"),
         # the volumetric plant's state from three depth sensors (physflow.run.rope_sensing)
@@ -123,7 +122,7 @@ def _perceived_paths() -> dict:
         or (cfg.task in ROPE_TASK_IDS and cfg.flow.rope_motion == "one_end") or cfg.task in OBJECTS,
         # the goal relative to the perceived target; the rope's: its perceived shape straightened
         "selector_goal": lambda cfg: cfg.task in RULES or cfg.task in ROPE_TASK_IDS or cfg.task in OBJECTS,
-        "obstacles": lambda cfg: cfg.task in STATED or cfg.task in ROPE_TASK_IDS,  # observed clusters
+        "obstacles": lambda cfg: states_objects(cfg.task) or cfg.task in ROPE_TASK_IDS,  # observed clusters
     }
 
 

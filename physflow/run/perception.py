@@ -63,13 +63,10 @@ class Perception:
 
     def descriptions(self):
         """(object, target or None) ``ObjectDescription`` of the task (``physflow.run.targets``), or
-        what the user states of their own spring-mass object (``targets.custom_objects``)."""
-        from physflow.run.targets import custom_objects, task_objects
-        from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID
+        what the user states of their own spring-mass object (``targets.stated_objects``)."""
+        from physflow.run.targets import stated_objects
 
-        if self.u.TASK_ID == CUSTOM_DEFORMABLE_TASK_ID:
-            return custom_objects(self.u)
-        return task_objects(self.u.TASK_ID)
+        return stated_objects(self.u)
 
     def parse(self, view) -> SceneParse:
         """The table plane and the object clusters of ``view`` (computed once per view)."""
@@ -88,11 +85,9 @@ class Perception:
     def cluster_floor(self, default: float = 0.008) -> float:
         """[m] over the table where clusters begin: ``default``, or two thirds of the task's object's
         stated height where it is thinner (the towel: 4 mm; the table's points lie within ~3 mm)."""
-        from physflow.run.targets import TASK_OBJECTS
+        from physflow.run.targets import states_objects
 
-        from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID
-
-        if self.u.TASK_ID not in TASK_OBJECTS and self.u.TASK_ID != CUSTOM_DEFORMABLE_TASK_ID:
+        if not states_objects(self.u.TASK_ID):
             return default
         return min(default, 2 / 3 * float(self.descriptions()[0].size[2]))
 

@@ -22,8 +22,6 @@ import numpy as np
 from physflow.robots import CONTROL_DT
 from physflow.run.plants import GripperPlant
 
-# m: the lattice of the plant's particles (the task's stated toy, towel), for the oracle's twin
-TRUE_PITCH = {"PhysflowPlushToBin-v1": 0.01, "PhysflowFoldCloth-v1": 0.02}
 GRIP_FLOOR = 0.012  # m: the pinch point stays this far above the table
 LIFT_MARGIN = 0.03  # m the pinch point may rise above the flow's highest point
 SETTLE_STEPS = 40  # control steps (2 s) the released toy is given to come to rest
@@ -88,7 +86,7 @@ def known_object(perception):
     the run may know them: the sensors' estimate, or the plant's (``oracle.object_particles``)."""
     if perception.truths.use("object_particles"):
         u = perception.u
-        return u.object_positions(), TRUE_PITCH.get(u.TASK_ID) or u.particle_pitch, None
+        return u.object_positions(), u.particle_pitch, None
     sensed = object_sensing(perception)
     return sensed.positions.copy(), sensed.pitch, sensed
 

@@ -82,6 +82,22 @@ def custom_objects(env) -> tuple[ObjectDescription, None]:
     return ObjectDescription(env.custom.name, tuple(float(v) for v in size), tuple(env.colour)), None
 
 
+def states_objects(task_id: str) -> bool:
+    """Whether a run of ``task_id`` knows what its object looks like: the task states it, or the
+    user states their own spring-mass object (``custom_objects``)."""
+    from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID
+
+    return task_id in TASK_OBJECTS or task_id == CUSTOM_DEFORMABLE_TASK_ID
+
+
+def stated_objects(env) -> tuple[ObjectDescription, ObjectDescription | None]:
+    """(object, target or None) of ``env``'s scene (the unwrapped task env): ``custom_objects``
+    for a custom spring-mass object, else ``task_objects``."""
+    from physflow.tasks import CUSTOM_DEFORMABLE_TASK_ID
+
+    return custom_objects(env) if env.TASK_ID == CUSTOM_DEFORMABLE_TASK_ID else task_objects(env.TASK_ID)
+
+
 def task_objects(task_id: str) -> tuple[ObjectDescription, ObjectDescription | None]:
     """(object, target or None) descriptions of ``task_id``; KeyError for a task that states none."""
     if task_id not in TASK_OBJECTS:
