@@ -7,6 +7,7 @@ import pytest
 from sim_helpers import volumetric_rope_env
 from scipy.spatial import cKDTree
 
+from physflow.run import rope_sensing
 from physflow.run.config import validate_config
 from physflow.run.oracle import unreplaced
 from physflow.run.plants import ManiSkillRopePlant
@@ -113,3 +114,41 @@ def test_estimate_follows_a_pull_with_an_adopted_high_friction_twin(env, monkeyp
     errors = [_errors(even_weights(rope.weights, est) @ est, true)[0] for est, true in zip(record.estimates, record.truth)]
     for point in errors:
         assert point.mean() < 20e-3 and point.max() < 40e-3, (point.mean(), point.max())
+
+
+def _lay_hook(env, seed: int) -> list:
+    """Grasp end 0, lift it 1 cm, swing it round a half-circle of 5 cm radius back along the rope
+    and lower it: a fold like RopeToShape's. Returns each step's off-the-curve error [m] (mean)."""
+    u = env.unwrapped
+    env.reset(seed=seed)
+    rope = PerceivedRope(u, table_height=0.0, seed=seed)
+    plant = ManiSkillRopePlant(env, perceived=rope, table_height=0.0)
+    truth = u.rope_positions
+    obs = plant.observe()
+    assert plant.grasp_at(obs.positions[0]) > 5
+    out = obs.positions[0] - obs.positions[5]
+    out = np.r_[out[:2] / np.linalg.norm(out[:2]), 0.0]
+    side = np.r_[-out[1], out[0], 0.0]
+    angles = np.linspace(0.0, np.pi, 13)
+    arc = 0.05 * (np.sin(angles)[:, None] * out + (1.0 - np.cos(angles))[:, None] * side)
+    moves = [np.array([0.0, 0.0, 0.01])] + list(np.diff(arc, axis=0)) + [np.array([0.0, 0.0, -0.008])]
+    errors = []
+    for move in moves:
+        plant.apply(move)
+        obs = plant.observe()
+        errors.append(_errors(obs.positions, truth())[1].mean())
+    return errors
+
+
+@pytest.mark.slow
+def test_estimate_keeps_the_fold_the_gripper_lays(env, monkeypatch):
+    """The plant's rope stays in the hook the gripper swings it into; so does the twin that yields
+    in bending (``ROPE_YIELD``), while an elastic one (PhysTwin's springs) unrolls it between
+    looks faster than the clouds pull it back. Measured (seed 4): off the true curve at most 4.1 mm
+    a step with the yield, 13.4 mm without."""
+    plastic = _lay_hook(env, seed=4)
+    monkeypatch.setattr(rope_sensing, "ROPE_TWIN_VALUES", rope_sensing.TWIN_VALUES)
+    elastic = _lay_hook(env, seed=4)
+    print("plastic", np.round(np.array(plastic) * 1e3, 1), "elastic", np.round(np.array(elastic) * 1e3, 1))
+    assert max(plastic) < 6e-3
+    assert max(elastic) > 2 * max(plastic)

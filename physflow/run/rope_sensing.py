@@ -6,7 +6,9 @@ the plant's particles. Three depth sensors around the rope's region see it
 image: z-buffered sphere clouds, depth noise, flying pixels, the gripper as an occluder). The
 planner's twin is a volumetric rope of the task's nominal geometry (length and thickness, as a
 task states its object's size) with PhysTwin's default parameters (``TWIN_VALUES``, not the
-plant's draws) on a regular lattice.
+plant's draws) on a regular lattice, its springs yielding in bending (``ROPE_YIELD``,
+``physflow.tasks.volumetric_rope.yielded_rest_lengths``): a rope stays in the shape it is laid
+in, where PhysTwin's elastic springs remember the first look's shape and unroll every fold.
 
 1. First look (rope at rest, gripper away): the fused cloud's centreline (``cloud_centreline``),
    the twin laid on it and registered once to the clouds; the twin is then built at rest on the
@@ -25,7 +27,7 @@ import numpy as np
 
 from physflow.run.object_sensing import GRIPPER_RADIUS, TWIN_VALUES, SensedTwin
 
-__all__ = ["TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "even_weights", "PerceivedRope", "rope_sensing"]
+__all__ = ["TWIN_VALUES", "ROPE_YIELD", "ROPE_TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "even_weights", "PerceivedRope", "rope_sensing"]
 
 CELL = 0.01  # m: the table-plane cells of the first look's centreline
 # m: the twin's lattice pitch. Coarser than the plant's 4 mm: 205 particles and 1.7k springs
@@ -33,6 +35,13 @@ CELL = 0.01  # m: the table-plane cells of the first look's centreline
 # rollouts) needs on a CPU.
 TWIN_SPACING = 0.005
 PLACEMENT_MARGIN = 5e-4  # m above the table the twin's lattice is laid (as the plant's)
+# The twin's bending yield: past a strain of 2e-4 a spring's rest length creeps to its length
+# within 0.01 s, so the twin keeps the shape the gripper and the clouds leave it in (stretch
+# stays elastic). Chosen by replaying RopeToShape's recorded clouds of tuning seeds 0-3 through
+# the estimator: the estimate's mean distance off the true rope over the laying 0.19-0.25 cm
+# (elastic twin: 2.3-2.9 cm, its folds unrolling between looks); 5e-4 and 0.02 s: 0.20-0.59 cm.
+ROPE_YIELD = dict(yield_strain=2e-4, plastic_time=0.01)
+ROPE_TWIN_VALUES = {**TWIN_VALUES, **ROPE_YIELD}
 
 
 def _exact_length(points: np.ndarray, length: float) -> np.ndarray:
@@ -140,7 +149,7 @@ class PerceivedRope(SensedTwin):
         height = self.table + self.geometry.radius + PLACEMENT_MARGIN
 
         self.settings, self.height = settings, height
-        self.twin = build_hidden_rope(TWIN_VALUES, centreline=self._look(clouds), geometry=self.geometry,
+        self.twin = build_hidden_rope(ROPE_TWIN_VALUES, centreline=self._look(clouds), geometry=self.geometry,
                                       ground_height=floor)
         self.weights = self.twin.centreline_weights(self.count)
         self.sim = RopeCoupling(cfg, hidden=self.twin)
