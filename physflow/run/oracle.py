@@ -133,6 +133,8 @@ _ALL_RIGID = ("grounding", "robot_hidden", "sensor_depth", "video_depth", "video
               "obstacles", "table_height", "object_at_rest")
 _ALL_OBJECT = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
                "selector_goal", "table_height", "object_particles", "object_at_rest")
+_ALL_ROPE = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
+             "selector_goal", "obstacles", "table_height", "object_at_rest", "rope_particles")
 PERCEIVED_BY_DEFAULT = {
     ("PhysflowPlaceCup-v1", "panda"): _ALL_RIGID,
     ("PhysflowPlaceCup-v1", "spot_arm"): _ALL_RIGID,
@@ -145,13 +147,19 @@ PERCEIVED_BY_DEFAULT = {
     ("PhysflowFoldCloth-v1", "spot_arm"): _ALL_OBJECT,
     ("PhysflowCustomDeformable-v1", "panda"): _ALL_OBJECT,
     ("PhysflowCustomDeformable-v1", "spot_arm"): _ALL_OBJECT,
+    # the volumetric plant's rope from three depth sensors, its twin yielding in bending (the
+    # configs' plant): Panda 10/10, Spot 8/10 on seeds 100-109 (eval_deformables_summary.json)
+    ("PhysflowRopeToShape-v1", "panda"): _ALL_ROPE,
+    ("PhysflowRopeToShape-v1", "spot_arm"): _ALL_ROPE,
 }
 
 
 def resolved_switches(cfg) -> dict:
     """{truth: allowed} of ``cfg``: its ``oracle`` section's values, the left-out (None) ones
-    from ``PERCEIVED_BY_DEFAULT``."""
-    perceived = PERCEIVED_BY_DEFAULT.get((cfg.task, cfg.robot), ())
+    from ``PERCEIVED_BY_DEFAULT``, where ``cfg``'s path has a perceived replacement (RopeToShape
+    on the chain plant reads the chain's particles: no sensor sees that rope)."""
+    paths = _perceived_paths()
+    perceived = [k for k in PERCEIVED_BY_DEFAULT.get((cfg.task, cfg.robot), ()) if paths.get(k, lambda c: False)(cfg)]
     return {k: (k not in perceived) if v is None else bool(v) for k, v in cfg.oracle.model_dump().items()}
 
 
