@@ -37,9 +37,10 @@ TWIN_SPACING = 0.005
 PLACEMENT_MARGIN = 5e-4  # m above the table the twin's lattice is laid (as the plant's)
 # The twin's bending yield: past a strain of 2e-4 a spring's rest length creeps to its length
 # within 0.01 s, so the twin keeps the shape the gripper and the clouds leave it in (stretch
-# stays elastic). Chosen by replaying RopeToShape's recorded clouds of tuning seeds 0-3 through
-# the estimator: the estimate's mean distance off the true rope over the laying 0.19-0.25 cm
-# (elastic twin: 2.3-2.9 cm, its folds unrolling between looks); 5e-4 and 0.02 s: 0.20-0.59 cm.
+# stays elastic). Chosen on RopeToShape's tuning seeds 0-3 by replaying their recorded clouds
+# through the estimator (benchmarks/rope_estimate_replay.py): off the true rope 0.23-0.49 cm on
+# average over the laying, against 2.7-3.7 cm for the elastic twin, whose folds unroll between
+# looks; a yield of 5e-4 in 0.02 s: 0.20-0.59 cm.
 ROPE_YIELD = dict(yield_strain=2e-4, plastic_time=0.01)
 ROPE_TWIN_VALUES = {**TWIN_VALUES, **ROPE_YIELD}
 
