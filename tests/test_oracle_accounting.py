@@ -105,14 +105,15 @@ def test_left_out_switches_take_the_measured_default_of_the_task_and_robot(tmp_p
 
 def test_rope_to_shape_perceives_its_rope_by_default_only_where_a_sensor_sees_it(tmp_path):
     """On the volumetric plant every switch left out is perceived; on the chain plant, which no
-    depth sensor renders, the rope's particles stay the oracle's (and the config still loads)."""
+    depth sensor renders, the measured set does not apply: every switch stays on (and the config
+    still loads)."""
     path = tmp_path / "cfg.yaml"
     path.write_text("task: PhysflowRopeToShape-v1\nrobot: spot_arm\ndeformable: {plant: volumetric}\n")
     perceived = set(PERCEIVED_BY_DEFAULT[("PhysflowRopeToShape-v1", "spot_arm")])
     assert "rope_particles" in perceived
     assert {k for k, v in resolved_switches(load_config(path)).items() if not v} == perceived
     path.write_text("task: PhysflowRopeToShape-v1\nrobot: spot_arm\ndeformable: {plant: chain}\n")
-    assert {k for k, v in resolved_switches(load_config(path)).items() if not v} == perceived - {"rope_particles"}
+    assert all(resolved_switches(load_config(path)).values())
     for robot in ("panda", "spot"):
         shipped = load_config(Path(__file__).parent.parent / "tasks" / "configs" / f"rope_to_shape_{robot}.yaml")
         assert shipped.deformable.plant == "volumetric" and not any(

@@ -136,6 +136,17 @@ def test_deformable_mask_follows_a_bending_strand():
     assert iou(propagate_mask(rgb, true[0], depth))[-1] < 0.3
 
 
+
+def test_deformable_mask_of_a_strand_thinner_than_its_lattice_is_kept_not_tracked():
+    """A one-pixel strand off every third row and column seeds no lattice point: the first mask
+    is kept through the video (before: OpenCV's tracker raised on no points)."""
+    rgb, _, depth = _strand_video()
+    first = np.zeros(rgb.shape[1:3], bool)
+    first[10, 1::3] = True
+    masks = propagate_deformable_mask(rgb, first, depth)
+    assert masks.shape == (len(rgb),) + first.shape
+    assert all((m == first).all() for m in masks)
+
 # seed 2: seed 1's imagined pull from the evenly resampled perceived centreline keeps none of
 # its 39 rope tracks through grounding (a 'tracking' failure, which the evaluations count)
 SHORT_RUN = """

@@ -224,7 +224,9 @@ deformable: {num_samples: 6, iterations: 1, horizon: 2, max_steps: 5, extra_step
 execution: {video: false}
 """
 # the volumetric plant seen by three depth sensors: the laying starts from the estimated centreline
-PERCEIVED = (", plant: volumetric}\noracle: {rope_particles: false", "from its centreline estimated from three depth")
+# (the renderer's labels ground this tiny video: a 160x120, 13-frame rope keeps no perceived track)
+PERCEIVED = (", plant: volumetric}\noracle: {rope_particles: false, grounding: true",
+             "from its centreline estimated from three depth")
 
 
 @pytest.mark.slow

@@ -174,6 +174,9 @@ def propagate_deformable_mask(rgb: np.ndarray, first_mask: np.ndarray, depth: np
     masks = np.zeros((t_count, h, w), bool)
     masks[0] = first
     for t in range(1, t_count):
+        if len(points) == 0:  # a first mask too thin for the lattice: nothing to carry it by
+            masks[t] = masks[t - 1]
+            continue
         src, dst = _track_pairs(gray[t - 1], gray[t], points, window, levels, fb_threshold)
         inside = (dst[:, 0] >= 0) & (dst[:, 0] <= w - 1) & (dst[:, 1] >= 0) & (dst[:, 1] <= h - 1)
         src, dst = src[inside], dst[inside]

@@ -156,10 +156,13 @@ PERCEIVED_BY_DEFAULT = {
 
 def resolved_switches(cfg) -> dict:
     """{truth: allowed} of ``cfg``: its ``oracle`` section's values, the left-out (None) ones
-    from ``PERCEIVED_BY_DEFAULT``, where ``cfg``'s path has a perceived replacement (RopeToShape
-    on the chain plant reads the chain's particles: no sensor sees that rope)."""
+    from ``PERCEIVED_BY_DEFAULT`` where ``cfg``'s path has a perceived replacement for every
+    switch of that measured set, else on (RopeToShape on the chain plant: no sensor renders
+    that rope, and the set was measured on the volumetric one)."""
     paths = _perceived_paths()
-    perceived = [k for k in PERCEIVED_BY_DEFAULT.get((cfg.task, cfg.robot), ()) if paths.get(k, lambda c: False)(cfg)]
+    perceived = PERCEIVED_BY_DEFAULT.get((cfg.task, cfg.robot), ())
+    if not all(paths.get(k, lambda c: False)(cfg) for k in perceived):
+        perceived = ()
     return {k: (k not in perceived) if v is None else bool(v) for k, v in cfg.oracle.model_dump().items()}
 
 
