@@ -27,7 +27,8 @@ import numpy as np
 
 from physflow.run.object_sensing import GRIPPER_RADIUS, TWIN_VALUES, SensedTwin
 
-__all__ = ["TWIN_VALUES", "ROPE_YIELD", "ROPE_TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "even_weights", "PerceivedRope", "rope_sensing"]
+__all__ = ["TWIN_VALUES", "ROPE_YIELD", "ROPE_TWIN_VALUES", "GRIPPER_RADIUS", "cloud_centreline", "even_weights",
+           "PerceivedRope", "rope_sensing"]
 
 CELL = 0.01  # m: the table-plane cells of the first look's centreline
 # m: the twin's lattice pitch. Coarser than the plant's 4 mm: 205 particles and 1.7k springs
