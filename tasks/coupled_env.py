@@ -89,6 +89,10 @@ class CoupledObjectEnv(PhysflowTaskEnv):
             bead._objs[0].set_pose(pose)  # raw entity pose: ~us per bead, no tensor round-trip
 
     # ---- the object as the run reads it ---------------------------------------------------
+    def _object_seg_ids(self):
+        """The segmentation ids of the beads that draw the object."""
+        return [i for b in self.beads for i in self.actor_seg_ids(b)]
+
     def _particles(self) -> np.ndarray:
         return self._coupling().positions().astype(np.float64)
 

@@ -39,8 +39,8 @@ from .rope_coupling import REACH_REGION
 from .spec import DeformableGoal
 
 DT = 5e-5  # s: the object's substep (the other coupled objects')
-# PhysTwin's configs/real.yaml defaults, where ``physics`` leaves a value out
 BEAD_SHARE = 0.6  # of the particles' median spacing: the radius each particle stands for
+# PhysTwin's configs/real.yaml defaults, where ``physics`` leaves a value out
 DEFAULT_PHYSICS = dict(dashpot_damping=100.0, drag_damping=3.0, ground_friction=0.5, ground_elasticity=0.1)
 
 
@@ -164,9 +164,6 @@ class CustomDeformableEnv(CoupledObjectEnv):
     def _goal(self) -> DeformableGoal:
         shift = self.goal_xy - self.rest_points[:, :2].mean(0)
         return DeformableGoal(start_particles=self._particles(), goal_particles=self.rest_points + np.r_[shift, 0.0])
-
-    def _object_seg_ids(self):
-        return [i for b in self.beads for i in self.actor_seg_ids(b)]
 
     def _metrics(self) -> dict:
         return goal_metrics(self._particles(), self.object_velocities(), self.goal_xy)

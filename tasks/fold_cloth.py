@@ -124,9 +124,6 @@ class FoldClothEnv(CoupledObjectEnv):
     def _goal(self) -> DeformableGoal:
         return DeformableGoal(start_particles=self._particles(), goal_particles=self.hidden.folded_points())
 
-    def _object_seg_ids(self):
-        return [i for b in self.beads for i in self.actor_seg_ids(b)]
-
     def _evaluate(self):
         m = fold_metrics(self._particles(), self.geometry)
         d = torch.tensor(m["corner_distances"], dtype=torch.float32)

@@ -31,8 +31,9 @@ import numpy as np
 
 from .volumetric_rope import DrawnPlant, draw_hidden_values, spring_builder
 
-__all__ = ["RANGES", "REST_SPEED", "PLUSH_COLOUR", "BIN_COLOUR", "bead_colours", "patterned_colours", "PlushGeometry", "Bin", "HiddenPlush", "plush_mesh", "plush_local_points",
-           "build_hidden_plush", "draw_hidden_plush", "bin_metrics", "bin_success"]
+__all__ = ["RANGES", "REST_SPEED", "PLUSH_COLOUR", "BIN_COLOUR", "bead_colours", "patterned_colours", "PlushGeometry",
+           "Bin", "HiddenPlush", "plush_mesh", "plush_local_points", "build_hidden_plush", "draw_hidden_plush",
+           "bin_metrics", "bin_success"]
 
 # name -> (low, high, log-uniform)
 RANGES: dict[str, tuple[float, float, bool]] = {

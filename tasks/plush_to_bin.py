@@ -148,9 +148,6 @@ class PlushToBinEnv(CoupledObjectEnv):
     def _task_obstacles(self) -> list[Box]:
         return [Box(f"bin_wall_{k}", c, h) for k, (c, h) in enumerate(self.bin_box.walls())]
 
-    def _object_seg_ids(self):
-        return [i for b in self.beads for i in self.actor_seg_ids(b)]
-
     def _metrics(self) -> dict:
         return bin_metrics(self._particles(), self.plush_velocities(), self.bin_box)
 

@@ -226,7 +226,7 @@ class StraightenRopeEnv(CoupledObjectEnv):
     def _object_seg_ids(self):
         if self.chain is not None:
             return self.chain.seg_ids()
-        return [i for b in self.beads for i in self.actor_seg_ids(b)]
+        return super()._object_seg_ids()
 
     def _metrics(self):
         e2e, dev = straightness(self._rope_points())

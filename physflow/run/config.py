@@ -395,7 +395,7 @@ def load_config(path) -> TaskConfig:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level, got {type(data).__name__}")
     if data.get("task") in CUSTOM_TASK_IDS:
-        runner = "run_custom_rigid" if data["task"] == CUSTOM_TASK_IDS[0] else "run_custom_deformable"
+        runner = dict(zip(CUSTOM_TASK_IDS, ("run_custom_rigid", "run_custom_deformable")))[data["task"]]
         raise ConfigError(f"{path}: task: {data['task']} needs a Python object; run it with "
                           f"physflow.run.custom.{runner}(obj, start=..., goal=...)")
     return validate_config(data, path)

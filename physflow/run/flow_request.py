@@ -40,12 +40,11 @@ def perceived_target(view, perception, points: np.ndarray):
         from physflow.run.cloth import folded_target
 
         return folded_target(view, perception, points)
-    if perception.u.TASK_ID == PLUSH_TASK_ID:  # the toy as seen, in the perceived bin
-        bin_centre = np.asarray(perception.target_cluster(view).footprint_centre, float)
-        return TargetRegion(points + np.r_[bin_centre - points[:, :2].mean(axis=0), 0.0], radius=0.02)
-    if perception.u.TASK_ID == CUSTOM_DEFORMABLE_TASK_ID:  # the object as seen, at the user's goal position
-        goal = np.asarray(perception.u.goal_xy, float)
-        return TargetRegion(points + np.r_[goal - points[:, :2].mean(axis=0), 0.0], radius=0.02)
+    if perception.u.TASK_ID in (PLUSH_TASK_ID, CUSTOM_DEFORMABLE_TASK_ID):
+        # the object as seen, over the perceived bin's centre or the user's goal position
+        centre = np.asarray(perception.target_cluster(view).footprint_centre if perception.u.TASK_ID == PLUSH_TASK_ID
+                            else perception.u.goal_xy, float)
+        return TargetRegion(points + np.r_[centre - points[:, :2].mean(axis=0), 0.0], radius=0.02)
     if perception.object_kind == "deformable":  # the shape the task states, or the rope's own straightened
         shape = perception.u.placed_shape
         goal = (perceived_rope_goal(parsed.clusters[k], perception.descriptions()[0], parsed.plane.z)
