@@ -17,7 +17,7 @@ from mani_skill.utils.registration import register_env
 from .scene_assets import add_disk_collision, add_revolved_visual, disk_profile
 from .scene_base import PhysflowTaskEnv, _to_np
 from .spec import ArticulatedGoal, Box
-from .textures import speckle_texture, textured_material, wood_texture
+from .textures import WOOD_DARK, WOOD_LIGHT, speckle_texture, textured_material, wood_texture
 
 CAB = dict(depth=0.30, width=0.36, height=0.13, wall=0.015)
 DRAWER = dict(depth=0.27, width=0.32, z0=0.025, z1=0.11, wall=0.01)
@@ -25,6 +25,8 @@ DRAWER = dict(depth=0.27, width=0.32, z0=0.025, z1=0.11, wall=0.01)
 HANDLE = dict(radius=0.008, length=0.12, standoff=0.06, z=0.07)
 LIMIT, GOAL_OPENING, SUCCESS_OPENING = 0.22, 0.15, 0.12
 CAB_REGION = ((0.16, 0.0), (0.03, 0.06))
+DRAWER_COLOUR = (0.25, 0.5, 0.6)  # the drawer's paint
+CABINET_COLOUR = tuple(float(a + b) / 2 for a, b in zip(WOOD_LIGHT, WOOD_DARK))  # its wood, on average
 
 
 def _box(builder, centre, half, mat):
@@ -61,7 +63,7 @@ class OpenDrawerEnv(PhysflowTaskEnv):
         drawer = ab.create_link_builder(body)
         drawer.set_name("drawer")
         drawer.set_joint_name("drawer_joint")
-        paint = textured_material(speckle_texture((0.25, 0.5, 0.6), seed=62))
+        paint = textured_material(speckle_texture(DRAWER_COLOUR, seed=62))
         dh, dd, dw, dz = (d["z1"] - d["z0"]), d["depth"] / 2, d["width"] / 2, d["wall"]
         # drawer frame: origin at its front face's bottom centre, box extends to +x
         _box(drawer, [dd, 0, dz / 2], [dd, dw, dz / 2], paint)                   # floor

@@ -75,6 +75,9 @@ def checker_texture(rgb_a, rgb_b, seed: int, size: int = 256, squares: int = 8) 
     return _rgba(np.clip(img, 0, 1))
 
 
+WOOD_LIGHT, WOOD_DARK = (0.72, 0.52, 0.32), (0.45, 0.29, 0.15)  # the rings' two colours
+
+
 @_cached
 def wood_texture(seed: int, size: int = 256, rings: int = 14) -> np.ndarray:
     """Wood-like rings with grain noise and knots, for the table and the cabinet."""
@@ -83,7 +86,7 @@ def wood_texture(seed: int, size: int = 256, rings: int = 14) -> np.ndarray:
     warp = _smooth_noise(rng, size, 6)
     band = 0.5 + 0.5 * np.sin(2 * np.pi * (rings * yy + 3 * warp))
     grain = _smooth_noise(rng, size, 64)
-    light, dark = np.array([0.72, 0.52, 0.32]), np.array([0.45, 0.29, 0.15])
+    light, dark = np.array(WOOD_LIGHT), np.array(WOOD_DARK)
     img = dark + (light - dark) * (0.7 * band + 0.3 * grain)[..., None]
     for _ in range(size // 4):  # knots and scratches: corners for a tracker
         cx, cy = rng.integers(0, size, 2)

@@ -45,7 +45,21 @@ def _refuse(name):
     return refuse
 
 
-def test_perceived_run_reads_no_simulator_state_after_observe(tmp_path, monkeypatch):
+PERCEIVED_DRAWER = """
+task: PhysflowOpenDrawer-v1
+robot: spot_arm
+seed: 0
+camera: {width: 240, height: 180}
+flow: {candidates: 2, implausible: [wrong_way], frame_count: 21, fps: 8.0, track_grid: 16, calibration: affine}
+execution: {video: false}
+oracle: {grounding: false, robot_hidden: false, video_robot_hidden: false, sensor_depth: false, video_depth: false,
+         video_goal: false, selector_goal: false, obstacles: false, table_height: false, object_at_rest: false}
+"""
+
+
+def _guarded_run(tmp_path, monkeypatch, config: str) -> dict:
+    """results.json of a run of ``config`` whose env refuses every simulator read after the
+    Perception is built (what the observation and the embedded renderer's anchor need)."""
     from physflow.run import perception as perception_module
 
     original = perception_module.Perception.__init__
@@ -62,11 +76,27 @@ def test_perceived_run_reads_no_simulator_state_after_observe(tmp_path, monkeypa
 
     monkeypatch.setattr(perception_module.Perception, "__init__", init_then_guard)
     cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(PERCEIVED_CUP)
+    cfg.write_text(config)
     out = tmp_path / "run"
     assert main(["run", str(cfg), "--out", str(out), "--no-progress"]) == 0
-    results = json.loads((out / "results.json").read_text())
-    assert guarded and results["privileged"] == ["video_robot_hidden"]
+    assert guarded
+    return json.loads((out / "results.json").read_text())
+
+
+def test_perceived_run_reads_no_simulator_state_after_observe(tmp_path, monkeypatch):
+    results = _guarded_run(tmp_path, monkeypatch, PERCEIVED_CUP)
+    assert results["privileged"] == ["video_robot_hidden"]
     assert [c["label"] for c in results["candidates"]] == ["natural-0", "natural-1", "wrong_way"]
     assert results["execution"], results["message"]  # the executor ran on the perceived observation
     assert results["failure_class"] != "video"  # the wrong-way candidate was not chosen
+
+
+def test_perceived_drawer_run_reads_no_simulator_state_after_observe(tmp_path, monkeypatch):
+    """The drawer found as its cabinet's front, the video's opening and the selector's target
+    out of that front, the cabinet an observed obstacle: nothing read after the observation."""
+    results = _guarded_run(tmp_path, monkeypatch, PERCEIVED_DRAWER)
+    assert results["privileged"] == []
+    assert results["conditioning"]["goal"].startswith("the stated opening")
+    assert [c["label"] for c in results["candidates"]] == ["natural-0", "natural-1", "wrong_way"]
+    assert results["execution"], results["message"]
+    assert results["failure_class"] != "video"

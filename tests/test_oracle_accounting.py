@@ -1,11 +1,12 @@
 """The ``oracle:`` section and the ``privileged`` record: which simulator truths a run read."""
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
 from physflow.run.config import ConfigError, OracleConfig, load_config
-from physflow.run.oracle import PERCEIVED_BY_DEFAULT, TRUTHS, OracleRequired, Truths, resolved_switches
+from physflow.run.oracle import PERCEIVED_BY_DEFAULT, TRUTHS, OracleRequired, Truths, _perceived_paths, resolved_switches
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "tasks" / "configs"
 
@@ -63,13 +64,15 @@ def test_shipped_configs_load_with_their_oracles():
         assert isinstance(load_config(f).oracle, OracleConfig)
 
 
-def test_grounding_without_labels_needs_a_described_object(tmp_path):
+def test_grounding_without_labels_needs_a_described_object_or_its_cabinet(tmp_path):
     path = tmp_path / "cfg.yaml"
     path.write_text("task: PhysflowPlaceCup-v1\noracle: {grounding: false, table_height: false}\n")
     assert load_config(path).oracle.grounding is False
+    # the drawer: the front of its cabinet's cluster (physflow.flow.front_part)
     path.write_text("task: PhysflowOpenDrawer-v1\noracle: {grounding: false}\n")
-    with pytest.raises(ConfigError, match=r"oracle.grounding: cannot be off for PhysflowOpenDrawer-v1"):
-        load_config(path)
+    assert load_config(path).oracle.grounding is False
+    # a task that states nothing of its object (your own rigid object, given in Python) has none
+    assert not _perceived_paths()["grounding"](SimpleNamespace(task="PhysflowCustomRigid-v1"))
 
 
 def test_goal_oracles_off_need_a_goal_stated_relative_to_a_target(tmp_path):
@@ -78,9 +81,11 @@ def test_goal_oracles_off_need_a_goal_stated_relative_to_a_target(tmp_path):
     assert not load_config(path).oracle.video_goal
     path.write_text("task: PhysflowHangMug-v1\noracle: {video_goal: false, selector_goal: false}\n")
     assert not load_config(path).oracle.selector_goal  # the goal on the perceived rack's peg
-    path.write_text("task: PhysflowOpenDrawer-v1\noracle: {selector_goal: false}\n")
-    with pytest.raises(ConfigError, match=r"oracle.selector_goal: cannot be off for PhysflowOpenDrawer-v1"):
-        load_config(path)
+    path.write_text("task: PhysflowOpenDrawer-v1\noracle: {video_goal: false, selector_goal: false}\n")
+    assert not load_config(path).oracle.selector_goal  # the stated opening out of the perceived front
+    rigid = SimpleNamespace(task="PhysflowCustomRigid-v1", goal=SimpleNamespace(keyframes=None))
+    assert not _perceived_paths()["video_goal"](rigid)  # a goal pose, no target to state it against
+    assert not _perceived_paths()["selector_goal"](rigid)
 
 
 def test_left_out_switches_take_the_measured_default_of_the_task_and_robot(tmp_path):

@@ -10,7 +10,8 @@ OpenAI-compatible endpoint: ``vlm``.
 
 Perception without the simulator's labels: ``sensor_depth`` (a stereo camera's depth errors and
 its spatial filter), ``scene_clusters`` (table plane and object clusters of a point cloud),
-``object_choice`` (the named object among them, lifted to a mask), ``mask_propagation`` (that
+``object_choice`` (the named object among them, lifted to a mask), ``front_part`` (a drawer:
+the front of its cabinet's cluster a handle stands out of), ``mask_propagation`` (that
 mask through a video), ``depth.MonocularDepthModel`` and ``calibrate.AffineDepthCalibrator``
 (a monocular model's errors and the calibration that removes them), ``select_perceived`` (the
 selector against a perceived target), ``video_flaws`` (a generated video's flaws).

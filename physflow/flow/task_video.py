@@ -107,11 +107,14 @@ class ImaginedTaskVideoSource:
                 env.set_object_pose(poses[t][:3, 3], pose_quat_wxyz(poses[t]))
         elif motion.joint_values is not None:
             q = motion.joint_values
-            direction = np.asarray(spec.goal.open_direction, dtype=np.float64)
-            poses = np.stack([translation((v - q[0]) * direction) for v in q])
+            poses = np.tile(np.eye(4), (len(q), 1, 1))
+            first = []
 
-            def set_frame(t):
+            def set_frame(t):  # the drawer's motion as drawn: its handle's shift from the first frame
                 env.set_drawer_opening(float(q[t]))
+                if t == 0:
+                    first.append(env.handle_position())
+                poses[t] = translation(env.handle_position() - first[0])
         else:
             particles = motion.particles
             draw = getattr(env, "set_object_particles", None) or env.set_rope_particles  # the beads only, or the rope

@@ -5,11 +5,12 @@ its grounded mask, the calibration's reference is the observed depth without the
 pixels. The target region (where the selector wants the object to end up) is the observed
 object moved to the goal the task states relative to its perceived target
 (``physflow.run.goal_rules``; the plush toy: its seen points moved over the perceived bin's
-centre; a custom object: at the user's goal position; the towel: its seen points folded about its perceived midline,
-``physflow.run.cloth.folded_target``), for the rope its perceived shape straightened (RopeToShape: the
-shape the task states, ``RopeToShapeEnv.placed_shape``); with the
-``selector_goal`` oracle, moved to the true goal (rigid: goal pose; drawer: goal opening) or
-the rope's goal particles.
+centre; a custom object: at the user's goal position; the towel: its seen points folded about
+its perceived midline, ``physflow.run.cloth.folded_target``; the drawer: its seen points pulled
+out along its cabinet's perceived front, ``goal_rules.drawer_pull``), for the rope its perceived
+shape straightened (RopeToShape: the shape the task states, ``RopeToShapeEnv.placed_shape``);
+with the ``selector_goal`` oracle, moved to the true goal (rigid: goal pose; drawer: goal
+opening) or the rope's goal particles.
 """
 
 from __future__ import annotations
@@ -50,6 +51,10 @@ def perceived_target(view, perception, points: np.ndarray):
         goal = (perceived_rope_goal(parsed.clusters[k], perception.descriptions()[0], parsed.plane.z)
                 if shape is None else shape.curve(perception.u.rope_config.count))
         return TargetRegion(goal, radius=0.02)
+    if perception.is_part:  # the drawer as seen, pulled out by the stated opening
+        from physflow.run.goal_rules import drawer_pull
+
+        return TargetRegion(points + drawer_pull(perception.object_part(view)), radius=0.02)
     start = perceived_pose(parsed.clusters[k], parsed.plane.z)
     move = perception.goal_plan(view, start).goal @ np.linalg.inv(start)
     return TargetRegion(points @ move[:3, :3].T + move[:3, 3], radius=0.02)

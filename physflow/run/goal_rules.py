@@ -149,6 +149,15 @@ def _hang_mug(start, target, table_z):
     return RigidGoalPlan(goal, [lift, above_tip, before_tip], insertion=True)
 
 
+def drawer_pull(front) -> np.ndarray:
+    """(3,) [m] "open the drawer": the task's stated opening (``physflow.tasks.open_drawer.
+    GOAL_OPENING``) along the perceived cabinet front's outward normal (``front``: a
+    ``physflow.flow.front_part.FrontPart``)."""
+    from physflow.tasks.open_drawer import GOAL_OPENING
+
+    return GOAL_OPENING * np.asarray(front.normal, float)
+
+
 RULES = {"PhysflowPlaceCup-v1": _place_cup, "PhysflowInsertBlock-v1": _insert_block,
          "PhysflowWaterPlant-v1": _water_plant, "PhysflowHangMug-v1": _hang_mug}
 
@@ -203,3 +212,22 @@ def perceived_rigid_motions(cfg, perception, view, keyframes=None) -> list:
     return rigid_candidates(start, goal, via, f.frame_count, count=f.candidates, implausible=tuple(f.implausible),
                             table_height=perception.table_height(view), keyframes=keyframes,
                             insertion=insertion, seed=cfg.seed)
+
+
+def perceived_drawer_motions(cfg, perception, view) -> list:
+    """The embedded imaginer's drawer openings conditioned on the observed frame and the task's
+    statement: from ``perception.render_opening`` (where the renderer draws the drawer in the
+    first frame, its one read of the scene) out by the stated opening; the way it slides is the
+    renderer's, what the run records of it is the perceived front (``drawer_pull``)."""
+    from physflow.flow.candidates import joint_candidates
+
+    front = perception.object_part(view)
+    pull = drawer_pull(front)
+    perception.conditioning = {
+        "frame": "observed", "goal": "the stated opening, out of the perceived cabinet's front",
+        "front_centre_m": np.round(front.centre, 4).tolist(), "open_direction": np.round(front.normal, 4).tolist(),
+        "opening_m": round(float(np.linalg.norm(pull)), 4)}
+    start = perception.render_opening
+    f = cfg.flow
+    return joint_candidates(start, start + float(np.linalg.norm(pull)), f.frame_count, count=f.candidates,
+                            implausible=tuple(f.implausible), seed=cfg.seed)

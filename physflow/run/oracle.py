@@ -119,9 +119,11 @@ def _perceived_paths() -> dict:
         "video_depth": lambda cfg: True,  # MonocularDepthModel (flow.calibration: affine removes its errors)
         # the rope's one-end pulls start from its particles (rope_particles: true or perceived), to no goal
         "video_goal": lambda cfg: cfg.task in RULES or (cfg.task in RIGID and cfg.goal.keyframes is not None)
-        or (cfg.task in ROPE_TASK_IDS and cfg.flow.rope_motion == "one_end") or cfg.task in OBJECTS,
+        or (cfg.task in ROPE_TASK_IDS and cfg.flow.rope_motion == "one_end") or cfg.task in OBJECTS
+        or cfg.task == drawer,  # the stated opening out of the perceived cabinet's front
         # the goal relative to the perceived target; the rope's: its perceived shape straightened
-        "selector_goal": lambda cfg: cfg.task in RULES or cfg.task in ROPE_TASK_IDS or cfg.task in OBJECTS,
+        "selector_goal": lambda cfg: cfg.task in RULES or cfg.task in ROPE_TASK_IDS or cfg.task in OBJECTS
+        or cfg.task == drawer,
         "obstacles": lambda cfg: states_objects(cfg.task) or cfg.task in ROPE_TASK_IDS,  # observed clusters
     }
 

@@ -46,6 +46,8 @@ class Perception:
         # the first frame is where the object is (what the first frame shows). Nothing else reads it.
         pose = getattr(self.u, "object_pose_np", None)
         self.render_anchor = pose().matrix() if spec.object_kind == "rigid" and pose is not None else None
+        opening = getattr(self.u, "opening", None)  # the drawer's, likewise: where the video starts it
+        self.render_opening = float(opening()[0]) if spec.object_kind == "articulated" and opening else None
         self._parsed: tuple | None = None
         self.first_view = None  # the run's first RobotView (its first look)
         self._table_top: float | None = None
@@ -91,13 +93,23 @@ class Perception:
             return default
         return min(default, 2 / 3 * float(self.descriptions()[0].size[2]))
 
+    @property
+    def is_part(self) -> bool:
+        """Whether the task's object is a part of its target's cluster (the drawer of its cabinet)."""
+        from physflow.run.targets import PART_OF_TARGET
+
+        return self.u.TASK_ID in PART_OF_TARGET
+
     def object_cluster(self, view, near: np.ndarray | None = None, reach: float = 0.08) -> int | None:
         """Index into ``parse(view).clusters`` of the task's object, or None if there is none.
         ``near`` (3,) [m]: where it is expected (a re-observation): only clusters within
-        ``reach`` [m] of it count (a held object hidden by the hand is not the board below)."""
+        ``reach`` [m] of it count (a held object hidden by the hand is not the board below).
+        A part (``is_part``): the cluster of its target it is part of."""
         from physflow.flow.object_choice import choose_cluster
 
         clusters = self.parse(view).clusters
+        if self.is_part:
+            return self._target_index(view) if clusters else None
         index = list(range(len(clusters)))
         if near is not None:
             index = [i for i in index if np.linalg.norm(clusters[i].points.mean(axis=0) - near) <= reach]
@@ -114,14 +126,30 @@ class Perception:
             from physflow.flow.types import FlowFormatError
 
             raise FlowFormatError(f"{self.u.TASK_ID} states no target object besides the {self.object_name}")
-        clusters = self.parse(view).clusters
-        skip = self.object_cluster(view)
-        others = [c for i, c in enumerate(clusters) if i != skip]
-        if not others:
-            from physflow.flow.types import FlowFormatError
+        return self.parse(view).clusters[self._target_index(view)]
 
+    def _target_index(self, view) -> int:
+        from physflow.flow.object_choice import choose_cluster
+        from physflow.flow.types import FlowFormatError
+
+        clusters = self.parse(view).clusters
+        skip = None if self.is_part else self.object_cluster(view)
+        index = [i for i in range(len(clusters)) if i != skip]
+        if not index:
             raise FlowFormatError(f"no cluster besides the {self.object_name} to be the {self.descriptions()[1].name}")
-        return others[choose_cluster(others, self.descriptions()[1])[0]]
+        return index[choose_cluster([clusters[i] for i in index], self.descriptions()[1])[0]]
+
+    def object_part(self, view):
+        """``physflow.flow.front_part.FrontPart`` of the drawer in its perceived cabinet's cluster
+        of ``view`` (``is_part``), its indices into that cluster's points."""
+        from physflow.flow.front_part import front_part
+
+        parsed = self.parse(view)
+        cabinet = parsed.clusters[self._target_index(view)]
+        pixels = parsed.pixels[cabinet.index]
+        part, body = self.descriptions()
+        return front_part(cabinet.points, view.rgb[pixels[:, 1], pixels[:, 0]] / 255.0, parsed.plane.z,
+                          part_colour=part.colour, body_colour=body.colour)
 
     def goal_plan(self, view, start: np.ndarray):
         """``physflow.run.goal_rules.RigidGoalPlan`` of the object from ``start`` (4, 4): the
@@ -140,6 +168,15 @@ class Perception:
         k = self.object_cluster(view, near)
         if k is None:  # nothing there: the stages after say what that breaks
             return np.zeros(view.shape, bool)
+        if self.is_part:  # the drawer: the cabinet's front (near: it is where the cabinet is)
+            from dataclasses import replace
+
+            try:
+                part = self.object_part(view)
+            except ValueError:  # no handle seen (the hand over it)
+                return np.zeros(view.shape, bool)
+            return cluster_mask(replace(parsed.clusters[k], index=parsed.clusters[k].index[part.index]),
+                                parsed.pixels, view.shape)
         return cluster_mask(parsed.clusters[k], parsed.pixels, view.shape)
 
     def table_height(self, view) -> float:
@@ -167,6 +204,7 @@ class Perception:
         lo, hi = table_pts[:, :2].min(axis=0) - 0.02, table_pts[:, :2].max(axis=0) + 0.02
         z = parsed.plane.z
         boxes = [(np.r_[(lo + hi) / 2, z - table_thickness / 2], np.r_[(hi - lo) / 2, table_thickness / 2])]
-        skip = self.object_cluster(view)
+        # the drawer's cabinet stays, as the task's box does (the phases drop the box around the grasp)
+        skip = None if self.is_part else self.object_cluster(view)
         boxes += [c.box(margin) for i, c in enumerate(parsed.clusters) if i != skip]
         return tuple(boxes)

@@ -249,13 +249,28 @@ def _execute_trajopt(env, flow, cfg, perception, *, on_step=None, progress=None)
 def _object_probe(u, perception, seen):
     """(a point (3,) on the object now, ``where_now(expected (3,)) -> (3,)``: that point later)
     for the grasp check (does the object follow the flow?). Without the ``grounding`` oracle
-    the camera finds it: the centre of the object's visible points, seen near ``expected``;
-    with it, the simulator's position (``object_reference``)."""
+    the camera finds it: the centre of the object's visible points, seen near ``expected`` (the
+    drawer: its first look's points slid out along its front's normal onto the cabinet's cluster
+    seen now, ``physflow.flow.front_part.slide_along``: its sides, seen once it is out, would
+    pull a centre back); with it, the simulator's position (``object_reference``)."""
     if perception.truths.switches["grounding"]:
         return object_reference(u.task_spec()), lambda expected: object_reference(u.task_spec())
     from physflow.plan.rigid.grasp import object_points_from_depth
 
-    start = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world).mean(axis=0)
+    first = object_points_from_depth(seen.depth, seen.object_mask, seen.K, seen.cam_to_world)
+    start = first.mean(axis=0)
+    if perception.is_part:  # the drawer: how far its first look has slid out onto the cabinet seen now
+        from physflow.flow.front_part import slide_along
+
+        normal = perception.object_part(perception.first_view).normal
+
+        def slid(expected):
+            view = perception.observe()
+            k = perception.object_cluster(view)
+            now = perception.parse(view).clusters[k].points if k is not None else np.zeros((0, 3))
+            return start + slide_along(first, now, normal) * normal
+
+        return start, slid
 
     def where_now(expected):
         view = perception.observe()

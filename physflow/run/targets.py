@@ -5,7 +5,9 @@ This is the knowledge a user gives with the instruction ("the blue cup, about 7 
 never a pose or anything of an episode. Grounding (``physflow.flow.object_choice``) matches the
 observed clusters against it. Sizes: footprint long side, short side, height [m]; the rope's,
 a ``strand`` (its footprint depends on how it lies): length along it, width, height [m]. The
-rope has no target: its goal is a shape of its own.
+rope has no target: its goal is a shape of its own. The drawer's target is its cabinet, and the
+drawer is found as part of the cabinet's cluster (``PART_OF_TARGET``): the closed drawer and
+the cabinet around it are one cluster to DBSCAN.
 """
 
 from __future__ import annotations
@@ -41,6 +43,16 @@ def _plush() -> tuple[ObjectDescription, ObjectDescription]:
             ObjectDescription("bin", (side, side, b.height), BIN_COLOUR))
 
 
+def _drawer() -> tuple[ObjectDescription, ObjectDescription]:
+    """The drawer (its front: panel width, handle's reach out of it, panel height) and its cabinet
+    (width, depth, height): the drawer is found as the cabinet's front (``PART_OF_TARGET``)."""
+    from physflow.tasks.open_drawer import CAB, CABINET_COLOUR, DRAWER, DRAWER_COLOUR, HANDLE
+
+    reach = HANDLE["standoff"] + HANDLE["radius"] + DRAWER["wall"]
+    return (ObjectDescription("drawer", (DRAWER["width"], reach, DRAWER["z1"] - DRAWER["z0"]), DRAWER_COLOUR),
+            ObjectDescription("cabinet", (CAB["width"], CAB["depth"], CAB["height"]), CABINET_COLOUR))
+
+
 def _towel() -> ObjectDescription:
     """The towel: its side twice, two tiles' thickness (particle radii) tall, the mean of its halves' colours."""
     g = ClothGeometry()
@@ -67,7 +79,11 @@ TASK_OBJECTS = {
     "PhysflowRopeToShape-v1": (_rope(), None),
     "PhysflowPlushToBin-v1": _plush(),
     "PhysflowFoldCloth-v1": (_towel(), None),
+    "PhysflowOpenDrawer-v1": _drawer(),
 }
+# tasks whose object is a part of its target's cluster: the drawer, the cabinet's front
+# (``physflow.flow.front_part``), which DBSCAN joins to the cabinet around it
+PART_OF_TARGET = {"PhysflowOpenDrawer-v1"}
 
 
 def custom_objects(env) -> tuple[ObjectDescription, None]:
