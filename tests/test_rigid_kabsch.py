@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from physflow.plan.rigid.kabsch import DegenerateFlowError, kabsch, poses_from_flow, ransac_kabsch
+from physflow.plan.rigid.kabsch import DegenerateFlowError, kabsch, poses_from_flow, ransac_kabsch, translations_from_flow
 
 
 def _rot_err_deg(a, b):
@@ -201,3 +201,25 @@ def test_hold_rotation_below_translates_frames_that_lost_most_tracks():
     fitted = poses_from_flow(pts, visible)  # off: every frame fitted from its few noisy points
     assert _rot_err_deg(fitted.poses[-1][:3, :3], poses[-1][:3, :3]) > _rot_err_deg(
         held.poses[-1][:3, :3], poses[-1][:3, :3])
+
+
+def test_translations_from_flow_slides_a_drawer_without_turning_it():
+    # A drawer front's 12 tracks (a 10 x 4 cm patch) slide 15 cm along -x with 3 mm noise;
+    # frame 5 shares no track with frame 0 (all lost), the rest see a changing part of them.
+    rng = np.random.default_rng(4)
+    n, k = 11, 12
+    y, z = np.meshgrid(np.linspace(-0.05, 0.05, 4), np.linspace(0.08, 0.12, 3))
+    bar = np.c_[np.full(k, 0.2), y.ravel(), z.ravel()]
+    slide = np.linspace(0.0, 0.15, n)
+    pts = bar[None] - slide[:, None, None] * np.array([1.0, 0.0, 0.0]) + rng.normal(scale=0.003, size=(n, k, 3))
+    visible = rng.random((n, k)) < 0.6
+    visible[0] = True
+    visible[5] = False
+    motion = translations_from_flow(np.where(visible[..., None], pts, np.nan), visible)
+    assert np.allclose(motion[:, :3, :3], np.eye(3))
+    assert np.allclose(motion[5], motion[4])
+    for t in (1, 4, 10):
+        assert np.linalg.norm(motion[t, :3, 3] - [-slide[t], 0.0, 0.0]) < 0.004
+    both = visible[0] & visible[-1]
+    fitted = kabsch(pts[0, both], pts[-1, both])
+    assert _rot_err_deg(fitted.rotation, np.eye(3)) > 0.5  # Kabsch turns it on the noise

@@ -10,4 +10,6 @@ flow:
   frame_count: 31
   fps: 12.0
   track_grid: 24
+# more grasps drawn where none of the first gives a plan: only those from the front across the handle's bar are kept
+rigid: {more_grasps_fallback: true}
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}

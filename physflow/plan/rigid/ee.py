@@ -49,11 +49,10 @@ class EeExecutor:
                                      hold_rotation_below=self.pose_hold_rotation_below, seed=self.seed).poses
         except DegenerateFlowError as err:
             raise PlanningError(str(err), kind="tracking") from err
-        if articulated:  # a drawer translates: mean displacement of the tracked points
-            both = flow.visible & flow.visible[:1]
-            disp = np.where(both[..., None], points - points[:1], 0.0).sum(1) / np.maximum(both.sum(1), 1)[:, None]
-            motion = np.tile(np.eye(4), (len(points), 1, 1))
-            motion[:, :3, 3] = disp
+        if articulated:  # a drawer translates
+            from physflow.plan.rigid.kabsch import translations_from_flow
+
+            motion = translations_from_flow(points, flow.visible)
         return motion
 
     def grasp(self, observation: ExecutorObservation, *, handle=None) -> np.ndarray:

@@ -20,11 +20,11 @@ from physflow.plan.rigid.closed_loop import follow_cut
 from physflow.plan.rigid.collision import Obstacles, RobotSpheres, signed_distances
 from physflow.plan.rigid.grasp import (Grasp, NoGraspError, complete_by_symmetry, estimate_normals,
                                  object_points_from_depth, sample_grasps)
-from physflow.plan.rigid.handle import handle_cloud
+from physflow.plan.rigid.handle import bar_grasps, handle_cloud
 from physflow.plan.rigid.held_object import (cloud_box, held_margins, held_object_points, held_object_spheres,
                                              observed_cloud)
 from physflow.plan.rigid.ik import IKError, IKSolver
-from physflow.plan.rigid.kabsch import DegenerateFlowError, poses_from_flow, resample_poses
+from physflow.plan.rigid.kabsch import DegenerateFlowError, poses_from_flow, resample_poses, translations_from_flow
 from physflow.plan.rigid.path_ik import final_ik, path_initialisation, shifted, solve_keeping_base, straight_line
 from physflow.plan.rigid.phase_obstacles import PhaseObstacles, margin_check
 from physflow.plan.types import ExecutorObservation, Plan, PlanningError, PlanSegment
@@ -92,8 +92,9 @@ class RigidExecutor:
     def propose_grasps(self, obs: ExecutorObservation, motion: np.ndarray, approach: np.ndarray | None = None,
                        *, samples: int | None = None, seed: int | None = None) -> list[Grasp]:
         """Grasps on the observed object, best first (world frame); rigid objects: approaching
-        along ``approach`` (world, default top-down) preferred. ``samples``, ``seed``: contacts
-        drawn and sampling seed (default: the settings')."""
+        along ``approach`` (world, default top-down) preferred; an articulated part: on its
+        handle, from the front across the bar (``handle.bar_grasps``). ``samples``, ``seed``:
+        contacts drawn and sampling seed (default: the settings')."""
         pts = object_points_from_depth(obs.depth, obs.object_mask, obs.K, obs.cam_to_world)
         pts, nrm = estimate_normals(pts, obs.cam_to_world[:3, 3])
         if obs.object_kind == "articulated":
@@ -101,10 +102,10 @@ class RigidExecutor:
             if np.linalg.norm(shift) < 0.01:
                 raise PlanningError("the articulated part's flow moves < 1 cm: no direction to pull in", kind="tracking")
             direction = shift / np.linalg.norm(shift)
-            pts, nrm = handle_cloud(pts, nrm, direction)
+            pts, nrm, bar = handle_cloud(pts, nrm, direction)
             preferred = -direction
         else:
-            pts, nrm, _ = complete_by_symmetry(pts, nrm)
+            bar, (pts, nrm, _) = None, complete_by_symmetry(pts, nrm)
             preferred = np.array([0.0, 0.0, -1.0]) if approach is None else np.asarray(approach, float)
         st = self.settings
         samples = st.grasp_contact_samples if samples is None else int(samples)
@@ -118,6 +119,8 @@ class RigidExecutor:
             except NoGraspError:
                 if attempt == st.grasp_resamples:
                     raise
+        if bar is not None:
+            grasps = bar_grasps(grasps, bar, direction, self.model.gripper.approach_axis)
         if not self.model.gripper_symmetric:
             return grasps
         flipped = []
@@ -144,7 +147,8 @@ class RigidExecutor:
                                  seed=st.seed)
         except DegenerateFlowError as err:
             raise PlanningError(f"object motion cannot be recovered from the flow: {err}", kind="tracking") from err
-        motion = fp.poses
+        # a drawer slides: the mean displacement of its tracks (Kabsch's check of the flow above stays)
+        motion = translations_from_flow(points, flow.visible) if observation.object_kind == "articulated" else fp.poses
         timings["kabsch"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         try:

@@ -7,7 +7,7 @@ import numpy as np
 
 def handle_cloud(points, normals, direction, depth=0.025):
     """The part standing out along ``direction`` (a handle), completed by mirroring it through
-    its axis (a bar's unseen back). Returns (points, normals)."""
+    its axis (a bar's unseen back). Returns (points, normals, the bar's axis (3,) unit)."""
     along = points @ direction
     sel = along >= along.max() - depth
     part, nrm = points[sel], normals[sel]
@@ -19,7 +19,19 @@ def handle_cloud(points, normals, direction, depth=0.025):
     foot = centre + np.outer(rel @ axis, axis)
     mirrored = 2 * foot - part
     m_nrm = 2 * np.outer(nrm @ axis, axis) - nrm
-    return np.vstack([part, mirrored]), np.vstack([nrm, m_nrm])
+    return np.vstack([part, mirrored]), np.vstack([nrm, m_nrm]), axis
+
+
+def bar_grasps(grasps, axis, pull, approach_axis, max_cos=0.5):
+    """The ``grasps`` that come at the bar from the side it is pulled to and across it: their
+    approach (the TCP frame's ``approach_axis``) within 60 deg of against ``pull`` (3,) and at
+    least 60 deg (``max_cos``) off the bar's ``axis`` (3,), in their order; all of them where
+    none does. A hand that comes along the bar holds it between its fingertips, and one that
+    comes from above or behind it pulls on its fingertips' grip: both slip off as they pull."""
+    a = np.asarray(approach_axis, float)
+    kept = [g for g in grasps if abs((g.pose[:3, :3] @ a) @ axis) <= max_cos
+            and -((g.pose[:3, :3] @ a) @ pull) >= max_cos]
+    return kept or list(grasps)
 
 
 def bar_axis_point(part, centre, axis, half_span=0.03):

@@ -318,3 +318,17 @@ def resample_poses(poses: np.ndarray, count: int) -> np.ndarray:
         k = min(int(x), len(poses) - 2)
         out[i] = interpolate_pose(poses[k], poses[k + 1], x - k)
     return out
+
+
+def translations_from_flow(points: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) a sliding part's motion from frame 0 (a drawer on its prismatic joint): pure
+    translations by the mean displacement of the points seen in both frame 0 and frame t;
+    a frame that shares none with frame 0 keeps the frame before's. A Kabsch fit to a drawer
+    front's few tracks turns by several degrees, and a gripper that turns with it fights the
+    joint. ``points`` (T, N, 3) [m], ``visible`` (T, N) bool; NaN entries where not visible."""
+    points, visible = np.asarray(points, float), np.asarray(visible, bool)
+    motion = np.tile(np.eye(4), (len(points), 1, 1))
+    for t in range(1, len(points)):
+        both = visible[t] & visible[0]
+        motion[t, :3, 3] = (points[t, both] - points[0, both]).mean(axis=0) if both.any() else motion[t - 1, :3, 3]
+    return motion
