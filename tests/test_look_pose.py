@@ -124,15 +124,16 @@ def test_which_runs_take_the_look_pose():
         cfg = validate_config(data)
         return look_pose_wanted(cfg, Truths.from_config(cfg))
 
-    drawer = {"task": "PhysflowOpenDrawer-v1", "robot": "panda"}
-    assert not wanted(drawer)  # the robot hidden from the camera (the oracle default): no need
-    assert wanted(drawer | {"oracle": {"robot_hidden": False}})
-    assert not wanted(drawer | {"oracle": {"robot_hidden": False}, "rigid": {"look_pose": False}})
-    assert wanted(drawer | {"rigid": {"look_pose": True}})
+    mug = {"task": "PhysflowHangMug-v1", "robot": "panda"}
+    assert not wanted(mug)  # the robot hidden from the camera (the oracle default): no need
+    assert wanted(mug | {"oracle": {"robot_hidden": False}})
+    assert not wanted(mug | {"oracle": {"robot_hidden": False}, "rigid": {"look_pose": False}})
+    assert wanted(mug | {"rigid": {"look_pose": True}})
     assert wanted({"task": "PhysflowPlaceCup-v1", "robot": "spot_arm"})  # perceived by default
+    assert wanted({"task": "PhysflowOpenDrawer-v1", "robot": "panda"})
     assert not wanted({"task": "PhysflowStraightenRope-v1", "oracle": {"robot_hidden": False}})
     with pytest.raises(ConfigError, match="rigid.look_pose: applies only with rigid.executor: trajopt"):
-        validate_config(drawer | {"rigid": {"executor": "ee", "look_pose": True}})
+        validate_config(mug | {"rigid": {"executor": "ee", "look_pose": True}})
 
 
 @pytest.mark.slow

@@ -104,8 +104,14 @@ def test_left_out_switches_take_the_measured_default_of_the_task_and_robot(tmp_p
     block = load_config(path).with_overrides(task="PhysflowInsertBlock-v1")
     assert {k for k, v in resolved_switches(block).items() if not v} == perceived - {"obstacles"} | {
         "video_robot_hidden"}
-    path.write_text("task: PhysflowOpenDrawer-v1\n")
+    path.write_text("task: PhysflowHangMug-v1\n")
     assert all(resolved_switches(load_config(path)).values())
+    # OpenDrawer: the drawer as its cabinet's front; with the ee executor the handle's pose is still read
+    path.write_text("task: PhysflowOpenDrawer-v1\nrobot: spot_arm\n")
+    off = {k for k, v in resolved_switches(load_config(path)).items() if not v}
+    assert off == set(PERCEIVED_BY_DEFAULT[("PhysflowOpenDrawer-v1", "spot_arm")]) and "grounding" in off
+    path.write_text("task: PhysflowOpenDrawer-v1\nrigid: {executor: ee}\n")
+    assert resolved_switches(load_config(path))["handle_pose"]
 
 
 def test_rope_to_shape_perceives_its_rope_by_default_only_where_a_sensor_sees_it(tmp_path):

@@ -142,6 +142,9 @@ PERCEIVED_BY_DEFAULT = {
     ("PhysflowPlaceCup-v1", "spot_arm"): _ALL_RIGID,
     # 5/5 on seeds 100-104 with the first look's pose (benchmarks/results/eval_lookpose_perceived_summary.json)
     ("PhysflowInsertBlock-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
+    # the drawer as its cabinet's front: Panda 10/10, Spot 9/10 on seeds 100-109 (eval_drawer_perceived_summary.json)
+    ("PhysflowOpenDrawer-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
+    ("PhysflowOpenDrawer-v1", "spot_arm"): _ALL_RIGID + ("video_robot_hidden",),
     # perceived from its first runs: a task added after the oracles were named
     ("PhysflowPlushToBin-v1", "panda"): _ALL_OBJECT,
     ("PhysflowPlushToBin-v1", "spot_arm"): _ALL_OBJECT,
