@@ -45,16 +45,10 @@ def _refuse(name):
     return refuse
 
 
-PERCEIVED_DRAWER = """
-task: PhysflowOpenDrawer-v1
-robot: spot_arm
-seed: 0
-camera: {width: 240, height: 180}
-flow: {candidates: 2, implausible: [wrong_way], frame_count: 21, fps: 8.0, track_grid: 16, calibration: affine}
-execution: {video: false}
-oracle: {grounding: false, robot_hidden: false, video_robot_hidden: false, sensor_depth: false, video_depth: false,
-         video_goal: false, selector_goal: false, obstacles: false, table_height: false, object_at_rest: false}
-"""
+# Spot opening the drawer, its imagined video showing the robot too
+PERCEIVED_DRAWER = PERCEIVED_CUP.replace("task: PhysflowPlaceCup-v1\nrobot: panda",
+                                        "task: PhysflowOpenDrawer-v1\nrobot: spot_arm").replace(
+    "robot_hidden: false, sensor_depth", "robot_hidden: false, video_robot_hidden: false, sensor_depth")
 
 
 def _guarded_run(tmp_path, monkeypatch, config: str) -> dict:
