@@ -22,14 +22,13 @@ class FrontPart:
     """index (K,) int into the cluster's points: the drawer (face and handle); handle (M,) int:
     the points standing out of the front; normal (3,): the front's outward horizontal normal;
     centre (3,): the front face's centre (its middle, at the top rectangle's side, half the
-    top's height); body_centre (2,), body_size (2,) [m] (along the normal, across it) and
-    body_top (z [m]) of the top plate's rectangle."""
+    top's height); body_size (2,) [m] (along the normal, across it) and body_top (z [m]) of the
+    top plate's rectangle."""
 
     index: np.ndarray
     handle: np.ndarray
     normal: np.ndarray
     centre: np.ndarray
-    body_centre: np.ndarray
     body_size: np.ndarray
     body_top: float
 
@@ -88,8 +87,7 @@ def front_part(points: np.ndarray, colours: np.ndarray, table_z: float, *, part_
     index = np.union1d(handle, np.flatnonzero(face))
     normal = np.r_[n, 0.0]
     front_centre = np.r_[centre + along * n, (table_z + top_z) / 2]
-    size_along_normal = np.array([2 * along, 2 * across])
-    return FrontPart(index, handle, normal, front_centre, centre, size_along_normal, top_z)
+    return FrontPart(index, handle, normal, front_centre, np.array([2 * along, 2 * across]), top_z)
 
 
 def slide_along(first: np.ndarray, now: np.ndarray, normal: np.ndarray, *, lo: float = -0.05, hi: float = 0.3,

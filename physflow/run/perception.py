@@ -49,6 +49,7 @@ class Perception:
         opening = getattr(self.u, "opening", None)  # the drawer's, likewise: where the video starts it
         self.render_opening = float(opening()[0]) if spec.object_kind == "articulated" and opening else None
         self._parsed: tuple | None = None
+        self._part: tuple | None = None  # (view, its FrontPart): the last view's, as _parsed
         self.first_view = None  # the run's first RobotView (its first look)
         self._table_top: float | None = None
         self.conditioning: dict | None = None  # what the imagined videos were conditioned on (results.json)
@@ -144,12 +145,14 @@ class Perception:
         of ``view`` (``is_part``), its indices into that cluster's points."""
         from physflow.flow.front_part import front_part
 
-        parsed = self.parse(view)
-        cabinet = parsed.clusters[self._target_index(view)]
-        pixels = parsed.pixels[cabinet.index]
-        part, body = self.descriptions()
-        return front_part(cabinet.points, view.rgb[pixels[:, 1], pixels[:, 0]] / 255.0, parsed.plane.z,
-                          part_colour=part.colour, body_colour=body.colour)
+        if self._part is None or self._part[0] is not view:
+            parsed = self.parse(view)
+            cabinet = parsed.clusters[self._target_index(view)]
+            pixels = parsed.pixels[cabinet.index]
+            part, body = self.descriptions()
+            self._part = (view, front_part(cabinet.points, view.rgb[pixels[:, 1], pixels[:, 0]] / 255.0,
+                                           parsed.plane.z, part_colour=part.colour, body_colour=body.colour))
+        return self._part[1]
 
     def goal_plan(self, view, start: np.ndarray):
         """``physflow.run.goal_rules.RigidGoalPlan`` of the object from ``start`` (4, 4): the

@@ -124,22 +124,16 @@ def video_source(env, cfg, keyframes=None, truths=None, perception=None, view=No
 
         def motions():
             return imagine(cfg, perception, view)
-    elif spec.object_kind == "rigid" and not truths.use("video_goal"):
-        from physflow.run.goal_rules import perceived_rigid_motions
+    elif spec.object_kind in ("rigid", "articulated") and not truths.use("video_goal"):
+        from physflow.run.goal_rules import perceived_drawer_motions, perceived_rigid_motions
 
         if perception is None or view is None:
             raise ValueError("video_source: without the video_goal oracle it needs the perception and first view")
 
         def motions():
+            if spec.object_kind == "articulated":
+                return perceived_drawer_motions(cfg, perception, view)
             return perceived_rigid_motions(cfg, perception, view, keyframes)
-    elif spec.object_kind == "articulated" and not truths.use("video_goal"):
-        from physflow.run.goal_rules import perceived_drawer_motions
-
-        if perception is None or view is None:
-            raise ValueError("video_source: without the video_goal oracle it needs the perception and first view")
-
-        def motions():
-            return perceived_drawer_motions(cfg, perception, view)
     elif spec.object_kind != "deformable" or cfg.flow.rope_motion != "one_end":
         truths.require("video_goal", "the imagined video")
         note = {"frame": "observed", "goal": "the task's true goal (oracle.video_goal)"}

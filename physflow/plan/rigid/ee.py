@@ -41,7 +41,7 @@ class EeExecutor:
 
     def motion(self, flow, articulated: bool) -> np.ndarray:
         """(T,4,4) object motion from frame 0; raises PlanningError(kind="tracking")."""
-        from physflow.plan.rigid.kabsch import DegenerateFlowError, poses_from_flow
+        from physflow.plan.rigid.kabsch import DegenerateFlowError, poses_from_flow, translations_from_flow
 
         points = np.where(flow.visible[..., None], flow.points, 0.0)  # invisible entries may be NaN
         try:
@@ -50,8 +50,6 @@ class EeExecutor:
         except DegenerateFlowError as err:
             raise PlanningError(str(err), kind="tracking") from err
         if articulated:  # a drawer translates
-            from physflow.plan.rigid.kabsch import translations_from_flow
-
             motion = translations_from_flow(points, flow.visible)
         return motion
 

@@ -28,9 +28,8 @@ def bar_grasps(grasps, axis, pull, approach_axis, max_cos=0.5):
     least 60 deg (``max_cos``) off the bar's ``axis`` (3,), in their order; all of them where
     none does. A hand that comes along the bar holds it between its fingertips, and one that
     comes from above or behind it pulls on its fingertips' grip: both slip off as they pull."""
-    a = np.asarray(approach_axis, float)
-    kept = [g for g in grasps if abs((g.pose[:3, :3] @ a) @ axis) <= max_cos
-            and -((g.pose[:3, :3] @ a) @ pull) >= max_cos]
+    approach = [g.pose[:3, :3] @ np.asarray(approach_axis, float) for g in grasps]
+    kept = [g for g, a in zip(grasps, approach) if abs(a @ axis) <= max_cos and -(a @ pull) >= max_cos]
     return kept or list(grasps)
 
 
