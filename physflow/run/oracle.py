@@ -145,6 +145,9 @@ PERCEIVED_BY_DEFAULT = {
     # the drawer as its cabinet's front: Panda 10/10, Spot 9/10 on seeds 100-109 (eval_drawer_perceived_summary.json)
     ("PhysflowOpenDrawer-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
     ("PhysflowOpenDrawer-v1", "spot_arm"): _ALL_RIGID + ("video_robot_hidden",),
+    # the pour to the perceived pot: Panda 9/10, Spot 6/10 on seeds 100-109 (eval_water_plant_perceived_summary.json)
+    ("PhysflowWaterPlant-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
+    ("PhysflowWaterPlant-v1", "spot_arm"): _ALL_RIGID + ("video_robot_hidden",),
     # perceived from its first runs: a task added after the oracles were named
     ("PhysflowPlushToBin-v1", "panda"): _ALL_OBJECT,
     ("PhysflowPlushToBin-v1", "spot_arm"): _ALL_OBJECT,

@@ -11,6 +11,8 @@ flow:
   fps: 24.0
   track_grid: 32
 rigid:
+  side_grasp_fallback: true   # a top grip's 100 deg pour pose can be out of the arm's reach
+  more_grasps_fallback: true  # from the stowed arm's look pose none of the first grasps may give a plan
   settle_steps: 10
   release_at_end: false
 execution: {video: true, video_size: 256, video_every: 2, video_fps: 10.0}
