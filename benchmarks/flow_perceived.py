@@ -1,14 +1,20 @@
 """The selected flow's error against the true object motion: perceived stages vs the oracles.
 
 Per task config and seed, the runner's flow stages run twice on the same episode: with every
-oracle switch off that has a perceived replacement (robot in view, sensor depth, monocular video
-depth + affine calibration, grounding on the point cloud, the goal relative to the perceived
-target, the perceived selector) and with every oracle on. Measured on the selected candidate:
-the error of the object's origin moved by the flow's fitted motion (Kabsch, as the executor
-fits it) against where the imagined video truly moved it, at the middle and the last frame
-(and its horizontal part at the last) [mm]; which candidate was selected; seconds. The truth is the imagined video's own object poses.
+oracle switch off that has a perceived replacement on that task and robot (``eval_ablation``'s
+``perceived``: the robot in view and its look pose taken first, sensor depth, monocular video
+depth with the runner's affine calibration, grounding on the point cloud, the goal relative to
+the perceived target, the perceived selector) and with every oracle on. Measured on the
+selected candidate: the error of the object's origin moved by the flow's motion as the config's
+executor fits it (``RigidExecutor.object_motion``: Kabsch with its settings; a drawer: its
+tracks' mean displacement) against where the imagined
+video truly moved it, at the middle and the last frame (and its horizontal part at the last)
+[mm]; which candidate was selected; seconds. The truth is the imagined video's own object poses.
 
     python benchmarks/flow_perceived.py --json out.json --seeds 100 101 [--configs ...]
+
+The default configs are the rigid and articulated tasks with both robots; the summary gives the
+median and the largest end error per mode, over all and per task.
 """
 
 from __future__ import annotations
@@ -21,64 +27,92 @@ from pathlib import Path
 
 import numpy as np
 
-PERCEIVED = {"grounding": False, "robot_hidden": False, "sensor_depth": False, "video_depth": False,
-             "video_goal": False, "selector_goal": False, "obstacles": False, "table_height": False,
-             "object_at_rest": False}
+CONFIGS = [f"{task}_{robot}.yaml" for task in ("place_cup", "insert_block", "water_plant", "hang_mug", "open_drawer")
+           for robot in ("panda", "spot")]
 
 
-def origin_errors(flow, true_poses: np.ndarray) -> np.ndarray:
-    """(T, 3) [m] offset of the object's origin moved by the flow's fitted motion from its truly
-    moved position (true_poses (T, 4, 4) object-to-world)."""
-    from physflow.plan.rigid.kabsch import poses_from_flow
-
-    pts = np.where(flow.visible[..., None], np.nan_to_num(flow.points), 0.0)
-    fitted = poses_from_flow(pts, flow.visible, bridge=True, chain=True, min_points=6).poses
+def origin_errors(motion: np.ndarray, true_poses: np.ndarray) -> np.ndarray:
+    """(T, 3) [m] offset of the object's origin moved by ``motion`` (T, 4, 4), the executor's
+    fit of the flow (``RigidExecutor.object_motion``), from its truly moved position
+    (``true_poses`` (T, 4, 4) object-to-world; a drawer: its handle's shifts)."""
     rel = true_poses @ np.linalg.inv(true_poses[0])
     o = true_poses[0][:3, 3]
-    est = np.einsum("tij,j->ti", fitted[:, :3, :3], o) + fitted[:, :3, 3]
+    est = np.einsum("tij,j->ti", motion[:, :3, :3], o) + motion[:, :3, 3]
     tru = np.einsum("tij,j->ti", rel[:, :3, :3], o) + rel[:, :3, 3]
     return est - tru
+
+
+def drawer_shifts(env, openings: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) translations: the drawer's handle's shift from the first opening at each of
+    ``openings`` (T,) [m], as the imagined video draws them; the scene is restored."""
+    u = env.unwrapped
+    state = u.get_state_dict()
+    try:
+        handle = []
+        for q in openings:
+            u.set_drawer_opening(float(q))
+            handle.append(u.handle_position())
+    finally:
+        u.set_state_dict(state)
+    out = np.tile(np.eye(4), (len(openings), 1, 1))
+    out[:, :3, 3] = np.asarray(handle) - handle[0]
+    return out
 
 
 def one_flow(env, cfg) -> dict:
     """Run the runner's flow stages for ``cfg`` on ``env`` (reset to cfg.seed); the selected
     candidate's errors."""
+    from physflow.plan.types import PlanningError
     from physflow.run.flow_request import flow_request
+    from physflow.run.look_pose import first_look
+    from physflow.run.oracle import Truths
     from physflow.run.perception import Perception
+    from physflow.run.rigid import rigid_executor
     from physflow.run.rope_video import video_source
-    from physflow.run.runner import flow_generator, flow_selector, reselect
+    from physflow.run.runner import flow_generator
 
     start = time.perf_counter()
     env.reset(seed=cfg.seed)
-    perception = Perception(env, cfg)
+    truths = Truths.from_config(cfg)
+    first_look(env, cfg, truths)  # as the runner: the arm out of the camera's view first
+    perception = Perception(env, cfg, truths)
     view = perception.observe()
     request = flow_request(view, perception)
     mask = None if perception.truths.switches["grounding"] else perception.object_mask(view)
     source = video_source(env, cfg, None, perception.truths, perception, view)
-    poses = {m.label: m.object_poses for m in source.motions()}
+    poses = {m.label: m.object_poses if m.object_poses is not None else drawer_shifts(env, m.joint_values)
+             for m in source.motions()}
     result = flow_generator(cfg, source, None, perception.truths, object_mask=mask).generate(request)
-    if not perception.truths.switches["selector_goal"]:
-        reselect(result, request, flow_selector(cfg))
     chosen = result.candidates[result.selected]
-    offset = origin_errors(result.flow, poses[chosen.label])
+    row = {"seed": cfg.seed, "selected": chosen.label, "privileged": perception.truths.used,
+           "tracks_end": int(result.flow.visible[-1].sum()), "tracks": int(result.flow.point_count)}
+    try:
+        motion = rigid_executor(cfg.robot, cfg).object_motion(result.flow, perception.object_kind)
+    except PlanningError as err:  # no motion from the flow: the run would end with `tracking`
+        return dict(row, failure=str(err), seconds=time.perf_counter() - start)
+    offset = origin_errors(motion, poses[chosen.label])
     err = np.linalg.norm(offset, axis=1)
-    return {"seed": cfg.seed, "selected": chosen.label, "privileged": perception.truths.used,
-            "origin_error_mid_mm": float(err[len(err) // 2] * 1e3), "origin_error_end_mm": float(err[-1] * 1e3),
-            "origin_error_end_xy_mm": float(np.linalg.norm(offset[-1, :2]) * 1e3),
-            "tracks_end": int(result.flow.visible[-1].sum()), "tracks": int(result.flow.point_count),
-            "seconds": time.perf_counter() - start}
+    return dict(row, origin_error_mid_mm=float(err[len(err) // 2] * 1e3), origin_error_end_mm=float(err[-1] * 1e3),
+                origin_error_end_xy_mm=float(np.linalg.norm(offset[-1, :2]) * 1e3), seconds=time.perf_counter() - start)
+
+
+def _stats(rows: list) -> dict:
+    end = [r["origin_error_end_mm"] for r in rows if "origin_error_end_mm" in r]
+    return {"median_end_error_mm": float(np.median(end)) if end else None,
+            "max_end_error_mm": float(np.max(end)) if end else None, "flows": len(end),
+            "no_motion": sum("failure" in r for r in rows)}
 
 
 def main(argv=None) -> None:
     from physflow.run.config import load_config
     from physflow.run.runner import make_env
+    from eval_ablation import oracle_section
     from machine import cpu_name
 
     root = Path(__file__).resolve().parents[1] / "tasks" / "configs"
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", type=Path, required=True)
-    parser.add_argument("--configs", nargs="*", default=[str(root / f) for f in (
-        "place_cup_panda.yaml", "insert_block_spot.yaml", "water_plant_panda.yaml")])
+    parser.add_argument("--configs", nargs="*", default=[str(root / f) for f in CONFIGS])
     parser.add_argument("--seeds", nargs="+", type=int, default=[100, 101])
     args = parser.parse_args(argv)
     rows = []
@@ -87,24 +121,22 @@ def main(argv=None) -> None:
         env = make_env(base)
         try:
             for mode in ("perceived", "oracle"):
-                oracle = PERCEIVED if mode == "perceived" else dict.fromkeys(PERCEIVED, True)
-                data = base.model_dump()
-                data["oracle"] = dict(data["oracle"], **oracle)
-                data["flow"]["calibration"] = "affine" if mode == "perceived" else "median"
+                data = base.model_dump(exclude_unset=True)  # only what the config gives: its key checks stay exact
+                data["oracle"] = oracle_section(base, mode)
                 for seed in args.seeds:
                     from physflow.run.config import validate_config
 
                     cfg = validate_config(dict(data, seed=seed), base.source_file)
-                    row = dict(config=Path(path).name, mode=mode, **one_flow(env, cfg))
+                    row = dict(config=Path(path).name, task=cfg.task, robot=cfg.robot, mode=mode, **one_flow(env, cfg))
                     rows.append(row)
                     print(json.dumps(row), flush=True)
         finally:
             env.close()
     summary = {}
     for mode in ("perceived", "oracle"):
-        end = [r["origin_error_end_mm"] for r in rows if r["mode"] == mode]
-        summary[mode] = {"median_end_error_mm": float(np.median(end)) if end else None,
-                         "max_end_error_mm": float(np.max(end)) if end else None}
+        summary[mode] = _stats([r for r in rows if r["mode"] == mode])
+        summary[mode]["per_task"] = {task: _stats([r for r in rows if r["mode"] == mode and r["task"] == task])
+                                     for task in sorted({r["task"] for r in rows})}
     out = {"machine": cpu_name(), "load_average": os.getloadavg(), "seeds": args.seeds, "summary": summary,
            "results": rows}
     tmp = args.json.with_suffix(".tmp")

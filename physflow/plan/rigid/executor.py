@@ -135,20 +135,7 @@ class RigidExecutor:
         st, m = self.settings, self.model
         timings = {}
         t0 = time.perf_counter()
-        points = np.where(flow.visible[..., None], np.nan_to_num(flow.points), 0.0)
-        try:
-            # A frame with < 10 % of the usual track count (the block sinking into its hole) gives a
-            # pose from a handful of drifting tracks: bridged from its neighbours instead. (Median, not
-            # max: a re-seeded flow's count peaks where two generations overlap.)
-            counts = flow.visible.sum(axis=1)
-            few = max(6, int(0.1 * np.median(counts[counts > 0])))
-            fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, chain=True, min_points=few,
-                                 noise_factor=st.pose_noise_factor, hold_rotation_below=st.pose_hold_rotation_below,
-                                 seed=st.seed)
-        except DegenerateFlowError as err:
-            raise PlanningError(f"object motion cannot be recovered from the flow: {err}", kind="tracking") from err
-        # a drawer slides: the mean displacement of its tracks (Kabsch's check of the flow above stays)
-        motion = translations_from_flow(points, flow.visible) if observation.object_kind == "articulated" else fp.poses
+        motion = self.object_motion(flow, observation.object_kind)
         timings["kabsch"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         try:
@@ -195,6 +182,27 @@ class RigidExecutor:
             f"no feasible plan for the {m.uid} from {len(tried)} grasp candidates; move the object or the "
             "robot closer, or relax the flow. Per grasp: "
             + " | ".join(reasons[:6] if len(reasons) <= 8 else reasons[:4] + ["..."] + reasons[-3:]))
+
+    def object_motion(self, flow, object_kind: str = "rigid") -> np.ndarray:
+        """(T, 4, 4) the object's motion from frame 0 as the plan follows it: Kabsch poses of
+        ``flow``'s tracks (an ObjectFlow) with these settings' fit; a drawer ("articulated"):
+        its tracks' mean displacement. Raises PlanningError (kind "tracking") where the flow
+        gives no motion."""
+        st = self.settings
+        points = np.where(flow.visible[..., None], np.nan_to_num(flow.points), 0.0)
+        try:
+            # A frame with < 10 % of the usual track count (the block sinking into its hole) gives a
+            # pose from a handful of drifting tracks: bridged from its neighbours instead. (Median, not
+            # max: a re-seeded flow's count peaks where two generations overlap.)
+            counts = flow.visible.sum(axis=1)
+            few = max(6, int(0.1 * np.median(counts[counts > 0])))
+            fp = poses_from_flow(points, flow.visible, bridge=st.bridge_missing_frames, chain=True, min_points=few,
+                                 noise_factor=st.pose_noise_factor, hold_rotation_below=st.pose_hold_rotation_below,
+                                 seed=st.seed)
+        except DegenerateFlowError as err:
+            raise PlanningError(f"object motion cannot be recovered from the flow: {err}", kind="tracking") from err
+        # a drawer slides: the mean displacement of its tracks (Kabsch's check of the flow above stays)
+        return translations_from_flow(points, flow.visible) if object_kind == "articulated" else fp.poses
 
     def _more_grasps(self, observation: ExecutorObservation, motion: np.ndarray, tried: list[Grasp]) -> list[Grasp]:
         """Grasps from 4x the contacts (another seed) that are not among ``tried``: a gripper
