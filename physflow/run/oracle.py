@@ -131,23 +131,24 @@ def _perceived_paths() -> dict:
 # (task, robot) -> the truths perceived when the config leaves the switch out: measured on
 # trials of seeds >= 100 (the perceived stages keep the task working); every other switch
 # left out is on.
-_ALL_RIGID = ("grounding", "robot_hidden", "sensor_depth", "video_depth", "video_goal", "selector_goal",
-              "obstacles", "table_height", "object_at_rest")
+_ALL_RIGID = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
+              "selector_goal", "obstacles", "table_height", "object_at_rest")
 _ALL_OBJECT = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
                "selector_goal", "table_height", "object_particles", "object_at_rest")
 _ALL_ROPE = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
              "selector_goal", "obstacles", "table_height", "object_at_rest", "rope_particles")
 PERCEIVED_BY_DEFAULT = {
+    # Panda 10/10, Spot 9/10 on seeds 100-109 (eval_place_cup_perceived_summary.json)
     ("PhysflowPlaceCup-v1", "panda"): _ALL_RIGID,
     ("PhysflowPlaceCup-v1", "spot_arm"): _ALL_RIGID,
     # 5/5 on seeds 100-104 with the first look's pose (benchmarks/results/eval_lookpose_perceived_summary.json)
-    ("PhysflowInsertBlock-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
+    ("PhysflowInsertBlock-v1", "panda"): _ALL_RIGID,
     # the drawer as its cabinet's front: Panda 10/10, Spot 9/10 on seeds 100-109 (eval_drawer_perceived_summary.json)
-    ("PhysflowOpenDrawer-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
-    ("PhysflowOpenDrawer-v1", "spot_arm"): _ALL_RIGID + ("video_robot_hidden",),
+    ("PhysflowOpenDrawer-v1", "panda"): _ALL_RIGID,
+    ("PhysflowOpenDrawer-v1", "spot_arm"): _ALL_RIGID,
     # the pour to the perceived pot: Panda 9/10, Spot 6/10 on seeds 100-109 (eval_water_plant_perceived_summary.json)
-    ("PhysflowWaterPlant-v1", "panda"): _ALL_RIGID + ("video_robot_hidden",),
-    ("PhysflowWaterPlant-v1", "spot_arm"): _ALL_RIGID + ("video_robot_hidden",),
+    ("PhysflowWaterPlant-v1", "panda"): _ALL_RIGID,
+    ("PhysflowWaterPlant-v1", "spot_arm"): _ALL_RIGID,
     # perceived from its first runs: a task added after the oracles were named
     ("PhysflowPlushToBin-v1", "panda"): _ALL_OBJECT,
     ("PhysflowPlushToBin-v1", "spot_arm"): _ALL_OBJECT,
