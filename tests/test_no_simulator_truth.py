@@ -19,8 +19,8 @@ seed: 0
 camera: {width: 240, height: 180}
 flow: {candidates: 2, implausible: [wrong_way], frame_count: 21, fps: 8.0, track_grid: 16, calibration: affine}
 execution: {video: false}
-oracle: {grounding: false, robot_hidden: false, sensor_depth: false, video_depth: false, video_goal: false,
-         selector_goal: false, obstacles: false, table_height: false, object_at_rest: false}
+oracle: {grounding: false, robot_hidden: false, video_robot_hidden: false, sensor_depth: false, video_depth: false,
+         video_goal: false, selector_goal: false, obstacles: false, table_height: false, object_at_rest: false}
 """
 
 HIDDEN_SPEC_FIELDS = ("goal", "obstacles", "table_height", "segmentation_ids")
@@ -45,10 +45,9 @@ def _refuse(name):
     return refuse
 
 
-# Spot opening the drawer, its imagined video showing the robot too
+# Spot opening the drawer
 PERCEIVED_DRAWER = PERCEIVED_CUP.replace("task: PhysflowPlaceCup-v1\nrobot: panda",
-                                        "task: PhysflowOpenDrawer-v1\nrobot: spot_arm").replace(
-    "robot_hidden: false, sensor_depth", "robot_hidden: false, video_robot_hidden: false, sensor_depth")
+                                        "task: PhysflowOpenDrawer-v1\nrobot: spot_arm")
 
 
 def _guarded_run(tmp_path, monkeypatch, config: str) -> dict:
@@ -79,7 +78,7 @@ def _guarded_run(tmp_path, monkeypatch, config: str) -> dict:
 
 def test_perceived_run_reads_no_simulator_state_after_observe(tmp_path, monkeypatch):
     results = _guarded_run(tmp_path, monkeypatch, PERCEIVED_CUP)
-    assert results["privileged"] == ["video_robot_hidden"]
+    assert results["privileged"] == []
     assert [c["label"] for c in results["candidates"]] == ["natural-0", "natural-1", "wrong_way"]
     assert results["execution"], results["message"]  # the executor ran on the perceived observation
     assert results["failure_class"] != "video"  # the wrong-way candidate was not chosen

@@ -126,8 +126,8 @@ def cup_run(tmp_path_factory):
 @pytest.mark.slow
 def test_run_rigid_task_end_to_end(cup_run):
     results, out = cup_run
-    # PlaceCup with the Panda runs perceived by default: only the robot-free imagined video is an oracle
-    assert results["privileged"] == ["video_robot_hidden"]
+    # PlaceCup with the Panda runs perceived by default: no simulator truth at all
+    assert results["privileged"] == []
     assert results["conditioning"]["goal"] == "stated relative to the perceived saucer"
     m = results["metrics"]
     assert results["success"], results["message"]
