@@ -42,26 +42,10 @@ def origin_errors(motion: np.ndarray, true_poses: np.ndarray) -> np.ndarray:
     return est - tru
 
 
-def drawer_shifts(env, openings: np.ndarray) -> np.ndarray:
-    """(T, 4, 4) translations: the drawer's handle's shift from the first opening at each of
-    ``openings`` (T,) [m], as the imagined video draws them; the scene is restored."""
-    u = env.unwrapped
-    state = u.get_state_dict()
-    try:
-        handle = []
-        for q in openings:
-            u.set_drawer_opening(float(q))
-            handle.append(u.handle_position())
-    finally:
-        u.set_state_dict(state)
-    out = np.tile(np.eye(4), (len(openings), 1, 1))
-    out[:, :3, 3] = np.asarray(handle) - handle[0]
-    return out
-
-
 def one_flow(env, cfg) -> dict:
     """Run the runner's flow stages for ``cfg`` on ``env`` (reset to cfg.seed); the selected
     candidate's errors."""
+    from physflow.flow.task_video import drawer_handle_shifts
     from physflow.plan.types import PlanningError
     from physflow.run.flow_request import flow_request
     from physflow.run.look_pose import first_look
@@ -80,8 +64,8 @@ def one_flow(env, cfg) -> dict:
     request = flow_request(view, perception)
     mask = None if perception.truths.switches["grounding"] else perception.object_mask(view)
     source = video_source(env, cfg, None, perception.truths, perception, view)
-    poses = {m.label: m.object_poses if m.object_poses is not None else drawer_shifts(env, m.joint_values)
-             for m in source.motions()}
+    poses = {m.label: m.object_poses if m.object_poses is not None
+             else drawer_handle_shifts(env.unwrapped, m.joint_values) for m in source.motions()}
     result = flow_generator(cfg, source, None, perception.truths, object_mask=mask).generate(request)
     chosen = result.candidates[result.selected]
     row = {"seed": cfg.seed, "selected": chosen.label, "privileged": perception.truths.used,

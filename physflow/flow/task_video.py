@@ -107,14 +107,10 @@ class ImaginedTaskVideoSource:
                 env.set_object_pose(poses[t][:3, 3], pose_quat_wxyz(poses[t]))
         elif motion.joint_values is not None:
             q = motion.joint_values
-            poses = np.tile(np.eye(4), (len(q), 1, 1))
-            first = []
+            poses = drawer_handle_shifts(env, q)  # the drawer's motion as drawn
 
-            def set_frame(t):  # the drawer's motion as drawn: its handle's shift from the first frame
+            def set_frame(t):
                 env.set_drawer_opening(float(q[t]))
-                if t == 0:
-                    first.append(env.handle_position())
-                poses[t] = translation(env.handle_position() - first[0])
         else:
             particles = motion.particles
             draw = getattr(env, "set_object_particles", None) or env.set_rope_particles  # the beads only, or the rope
@@ -138,6 +134,20 @@ class ImaginedTaskVideoSource:
             segment_ids={spec.object_name: tuple(spec.segmentation_ids)} if self.segmentation else {},
             object_poses=poses, particles=particles,
         )
+
+
+def drawer_handle_shifts(env, openings: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) translations: the drawer's handle's shift from the first of ``openings`` (T,)
+    [m] at each of them, as the env draws them (the scene is restored)."""
+    state = env.get_state_dict()
+    try:
+        handle = []
+        for q in openings:
+            env.set_drawer_opening(float(q))
+            handle.append(env.handle_position())
+    finally:
+        env.set_state_dict(state)
+    return np.stack([translation(h - handle[0]) for h in handle])
 
 
 def true_target(spec, points: np.ndarray):
