@@ -77,6 +77,34 @@ def test_estimate_follows_a_grasp_and_lift_without_reading_the_plant(env, monkey
     assert np.linalg.norm(obs.velocities, axis=1).mean() > 0.02  # the lifted rope moves
 
 
+def test_a_diverged_twin_step_keeps_the_registered_estimate(env, monkeypatch):
+    """A twin step that diverges (prediction and relaxation of one estimate) is counted, the
+    registration from the last estimate stands, and the next step runs the twin again."""
+    from physflow.sim.errors import SimulationDivergedError
+
+    u = env.unwrapped
+    env.reset(seed=1)
+    rope = PerceivedRope(u, table_height=0.0, seed=1)
+    plant = ManiSkillRopePlant(env, perceived=rope, table_height=0.0)
+    assert plant.grasp_at(plant.observe().positions[0]) > 10
+
+    def diverging(grip, duration):
+        raise SimulationDivergedError("test: diverged", frame=0, particles=[0])
+
+    with monkeypatch.context() as m:
+        m.setattr(rope.sim, "advance", diverging)
+        plant.apply(np.array([0.02, 0.01, 0.01]))
+        obs = plant.observe()
+    assert rope.diverged == 2  # the prediction and the relaxation
+    assert np.isfinite(obs.positions).all() and np.isfinite(obs.velocities).all()
+    point, _ = _errors(obs.positions, u.rope_positions())
+    assert point.mean() < 10e-3  # the clouds registered with the last estimate as the prior
+    plant.apply(np.array([0.02, 0.01, 0.01]))
+    obs = plant.observe()
+    assert rope.diverged == 2 and np.isfinite(obs.positions).all()
+    assert _errors(obs.positions, u.rope_positions())[0].mean() < 8e-3
+
+
 def test_guard_catches_a_planner_reading_the_true_particles(env, monkeypatch):
     u = env.unwrapped
     env.reset(seed=2)

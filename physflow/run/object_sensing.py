@@ -54,7 +54,13 @@ class SensedTwin:
     unwrapped task env), ``sim`` (a ``GripperCoupling`` of the twin), ``estimator`` (a
     ``CloudStateEstimator``), ``eyes`` (the sensors' positions), ``positions`` /
     ``velocities`` (N,3), ``_step`` (the control step of the last estimate) and give
-    ``_clouds(grip)``: the sensors' clouds now, the gripper at ``grip`` (4,4)."""
+    ``_clouds(grip)``: the sensors' clouds now, the gripper at ``grip`` (4,4).
+
+    ``diverged`` counts the twin's steps that diverged (a registration that left springs too
+    strained for the twin's substep): a prediction that diverges is the last estimate, a
+    relaxation that does keeps the registered positions."""
+
+    diverged = 0
 
     def _clouds(self, grip: np.ndarray) -> list:
         raise NotImplementedError
@@ -74,8 +80,8 @@ class SensedTwin:
         grip = self.env.grip_matrix()
         self.sim.state.set_positions(self.positions)
         self.sim.state.set_velocities(self.velocities)
-        self.sim.advance(grip, elapsed)  # the controllers from their last pose to the pinch point now
-        prediction = self.sim.positions().astype(np.float64)
+        # the controllers from their last pose to the pinch point now
+        prediction = self.sim.positions().astype(np.float64) if self._advance(grip, elapsed) else self.positions
         self.last_clouds = self._clouds(grip)
         x, _, self.residual = self.estimator.register(prediction, self.last_clouds, self.eyes)
         x = self._relaxed(x, grip)
@@ -92,8 +98,20 @@ class SensedTwin:
         0.4 s; relaxed, 2.7-5.3 mm)."""
         self.sim.state.set_positions(x)
         self.sim.state.set_velocities(np.zeros_like(x))
-        self.sim.advance(grip, RELAX)
-        return self.sim.positions().astype(np.float64)
+        return self.sim.positions().astype(np.float64) if self._advance(grip, RELAX) else x
+
+    def _advance(self, grip: np.ndarray, duration: float) -> bool:
+        """The twin simulated ``duration`` s toward ``grip``; False (and counted in ``diverged``)
+        where it diverged, the controllers then put at ``grip`` (the caller sets the particles)."""
+        from physflow.sim.errors import SimulationDivergedError
+
+        try:
+            self.sim.advance(grip, duration)
+        except SimulationDivergedError:
+            self.diverged += 1
+            self.sim.state.set_controller_positions(self.sim.controller_points(grip))
+            return False
+        return True
 
     def _hold(self, closed: bool) -> None:
         if closed and not self.sim.grasped:

@@ -255,6 +255,8 @@ def _execute(env, flow, cfg, perception, recorder, timer, show):
                   "mean_tcp_error_m": float(np.mean(plant.tcp_error)) if plant.tcp_error else 0.0}
         if hasattr(plant, "settled_steps"):
             detail["settle_steps"] = plant.settled_steps
+        if getattr(plant, "perceived", None) is not None:
+            detail["twin_steps_diverged"] = plant.perceived.diverged
         steps = np.arange(len(arr["planned_cost"]))
         plots = {"mpc_cost": {"planned cost": (steps, arr["planned_cost"])},
                  "tracking_error": {"rope to flow [m]": (np.arange(len(arr["tracking_error"])), arr["tracking_error"]),
