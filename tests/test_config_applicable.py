@@ -75,7 +75,8 @@ def test_every_problem_of_a_config_is_listed(tmp_path):
 
 
 @pytest.mark.parametrize("extra, ok", [("deformable: {plant: volumetric, twin: identified}\noracle: {rope_particles: false}\n", True),
-                                       ("deformable: {plant: volumetric, twin: identified}\n", False),
+                                       ("deformable: {plant: volumetric, twin: identified}\n", True),  # perceived by default
+                                       ("deformable: {plant: volumetric, twin: identified}\noracle: {rope_particles: true}\n", False),
                                        ("deformable: {twin: identified}\noracle: {rope_particles: false}\n", False)])
 def test_an_identified_twin_needs_the_perceived_volumetric_rope(tmp_path, extra, ok):
     path = tmp_path / "cfg.yaml"

@@ -125,10 +125,10 @@ def test_which_runs_take_the_look_pose():
         return look_pose_wanted(cfg, Truths.from_config(cfg))
 
     mug = {"task": "PhysflowHangMug-v1", "robot": "panda"}
-    assert not wanted(mug)  # the robot hidden from the camera (the oracle default): no need
-    assert wanted(mug | {"oracle": {"robot_hidden": False}})
-    assert not wanted(mug | {"oracle": {"robot_hidden": False}, "rigid": {"look_pose": False}})
-    assert wanted(mug | {"rigid": {"look_pose": True}})
+    assert wanted(mug)  # perceived by default: the robot in view
+    assert not wanted(mug | {"oracle": {"robot_hidden": True}})  # hidden from the camera: no need
+    assert not wanted(mug | {"rigid": {"look_pose": False}})
+    assert wanted(mug | {"oracle": {"robot_hidden": True}, "rigid": {"look_pose": True}})
     assert wanted({"task": "PhysflowPlaceCup-v1", "robot": "spot_arm"})  # perceived by default
     assert wanted({"task": "PhysflowOpenDrawer-v1", "robot": "panda"})
     assert not wanted({"task": "PhysflowStraightenRope-v1", "oracle": {"robot_hidden": False}})

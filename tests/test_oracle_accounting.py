@@ -64,6 +64,19 @@ def test_shipped_configs_load_with_their_oracles():
         assert isinstance(load_config(f).oracle, OracleConfig)
 
 
+def test_every_shipped_config_perceives_every_truth_its_task_reads():
+    """Each shipped config's left-out switches resolve to its task's whole perceived set (the
+    rope's and the toy's particles included); the ones left on are truths its path never reads
+    (the drawer handle's with the ee executor, another task's particles, the task's boxes on the
+    toy's and the towel's MPC, which has no collision world)."""
+    for f in sorted(CONFIG_DIR.glob("*.yaml")):
+        cfg = load_config(f)
+        off = {k for k, v in resolved_switches(cfg).items() if not v}
+        assert off == set(PERCEIVED_BY_DEFAULT[(cfg.task, cfg.robot)]), f.name
+        assert set(TRUTHS) - off <= {"handle_pose", "rope_particles", "object_particles", "obstacles"}, f.name
+        assert cfg.rigid.executor != "ee" or cfg.task != "PhysflowOpenDrawer-v1", f.name
+
+
 def test_grounding_without_labels_needs_a_described_object_or_its_cabinet(tmp_path):
     path = tmp_path / "cfg.yaml"
     path.write_text("task: PhysflowPlaceCup-v1\noracle: {grounding: false, table_height: false}\n")
@@ -96,16 +109,16 @@ def test_left_out_switches_take_the_measured_default_of_the_task_and_robot(tmp_p
     perceived = set(PERCEIVED_BY_DEFAULT[("PhysflowPlaceCup-v1", "panda")])
     assert switches["obstacles"] is True  # set in the file
     assert {k for k, v in switches.items() if not v} == perceived - {"obstacles"}
-    # another task for the same file: its own defaults (HangMug with the Panda: none measured)
-    mug = load_config(path).with_overrides(task="PhysflowHangMug-v1")
-    assert ("PhysflowHangMug-v1", "panda") not in PERCEIVED_BY_DEFAULT
-    assert all(v for k, v in resolved_switches(mug).items() if k != "obstacles") and switches["obstacles"]
+    # another task for the same file: its own defaults (StraightenRope on the chain plant, which no
+    # depth sensor renders: its set does not apply, every switch stays on)
+    rope = load_config(path).with_overrides(task="PhysflowStraightenRope-v1")
+    assert rope.deformable.plant == "chain" and all(resolved_switches(rope).values())
     # InsertBlock with the Panda: every replaceable switch off, the imagined video's robot too
     block = load_config(path).with_overrides(task="PhysflowInsertBlock-v1")
     assert {k for k, v in resolved_switches(block).items() if not v} == perceived - {"obstacles"} | {
         "video_robot_hidden"}
-    path.write_text("task: PhysflowHangMug-v1\n")
-    assert all(resolved_switches(load_config(path)).values())
+    path.write_text("task: PhysflowHangMug-v1\nrobot: spot_arm\n")
+    assert {k for k, v in resolved_switches(load_config(path)).items() if not v} == perceived
     # OpenDrawer: the drawer as its cabinet's front; with the ee executor the handle's pose is still read
     path.write_text("task: PhysflowOpenDrawer-v1\nrobot: spot_arm\n")
     off = {k for k, v in resolved_switches(load_config(path)).items() if not v}

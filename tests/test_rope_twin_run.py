@@ -17,8 +17,7 @@ def test_run_rope_task_on_the_hidden_plant_from_depth_sensors(tmp_path):
     assert "plant: volumetric" in TWIN_ROPE
     results, out = _run(tmp_path, TWIN_ROPE)
     print({k: results[k] for k in ("success", "failure_class", "metrics", "privileged")}, results["seconds"])
-    assert "rope_particles" not in results["privileged"]
-    assert "table_height" in results["privileged"]  # the estimator's floor is still the task's table
+    assert results["privileged"] == []  # on the volumetric plant every switch left out is perceived
     assert "depth sensors" in results["conditioning"]["goal"]
     plant = results["plant"]
     assert plant["kind"] == "volumetric" and plant["seed"] == 1 and plant["particle_count"] > 300

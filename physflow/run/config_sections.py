@@ -77,8 +77,9 @@ class OracleConfig(StrictSection):
     A switch true: the run reads that truth and lists it in ``results.json`` ``privileged``;
     false: the perceived replacement runs (a switch off where none exists is a config error).
     Left out (null): the default for this task and robot, ``physflow.run.oracle.
-    PERCEIVED_BY_DEFAULT`` -- off where the perceived replacement was measured to keep the task
-    working, on elsewhere. Set them true for the oracle ablations.
+    PERCEIVED_BY_DEFAULT`` -- off on every shipped task's path that has the perceived
+    replacements, on elsewhere (a rope on the chain plant, your own rigid object). Set them true
+    for the oracle ablations.
     """
 
     grounding: Optional[bool] = None

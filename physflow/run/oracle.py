@@ -128,9 +128,10 @@ def _perceived_paths() -> dict:
     }
 
 
-# (task, robot) -> the truths perceived when the config leaves the switch out: measured on
-# trials of seeds >= 100 (the perceived stages keep the task working); every other switch
-# left out is on.
+# (task, robot) -> the truths perceived when the config leaves the switch out: every shipped task
+# runs on what a robot has by default, the oracles are ablations (benchmarks/eval_ablation.py).
+# Every other switch left out is on: a path that lacks a replacement for one truth of its set
+# (RopeToShape or StraightenRope on the chain plant) takes none of the set.
 _ALL_RIGID = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
               "selector_goal", "obstacles", "table_height", "object_at_rest")
 _ALL_OBJECT = ("grounding", "robot_hidden", "video_robot_hidden", "sensor_depth", "video_depth", "video_goal",
@@ -141,8 +142,13 @@ PERCEIVED_BY_DEFAULT = {
     # Panda 10/10, Spot 9/10 on seeds 100-109 (eval_place_cup_perceived_summary.json)
     ("PhysflowPlaceCup-v1", "panda"): _ALL_RIGID,
     ("PhysflowPlaceCup-v1", "spot_arm"): _ALL_RIGID,
-    # 5/5 on seeds 100-104 with the first look's pose (benchmarks/results/eval_lookpose_perceived_summary.json)
+    # Panda 8/10, Spot 3/10 (the held block seen too little at the checkpoint above the hole)
+    # on seeds 100-109 (eval_perceived_summary.json, as the three below)
     ("PhysflowInsertBlock-v1", "panda"): _ALL_RIGID,
+    ("PhysflowInsertBlock-v1", "spot_arm"): _ALL_RIGID,
+    # the goal on the perceived rack's peg: Panda 7/10, Spot 4/10
+    ("PhysflowHangMug-v1", "panda"): _ALL_RIGID,
+    ("PhysflowHangMug-v1", "spot_arm"): _ALL_RIGID,
     # the drawer as its cabinet's front: Panda 10/10, Spot 9/10 on seeds 100-109 (eval_drawer_perceived_summary.json)
     ("PhysflowOpenDrawer-v1", "panda"): _ALL_RIGID,
     ("PhysflowOpenDrawer-v1", "spot_arm"): _ALL_RIGID,
@@ -160,6 +166,10 @@ PERCEIVED_BY_DEFAULT = {
     # configs' plant): Panda 10/10, Spot 8/10 on seeds 100-109 (eval_deformables_summary.json)
     ("PhysflowRopeToShape-v1", "panda"): _ALL_ROPE,
     ("PhysflowRopeToShape-v1", "spot_arm"): _ALL_ROPE,
+    # the volumetric plant (the configs'), its state from three depth sensors, the default twin:
+    # Panda 4/10, Spot 7/10
+    ("PhysflowStraightenRope-v1", "panda"): _ALL_ROPE,
+    ("PhysflowStraightenRope-v1", "spot_arm"): _ALL_ROPE,
 }
 
 

@@ -10,6 +10,7 @@ flow:
   fps: 16.0
   track_grid: 48
 deformable:
+  plant: volumetric  # the rope the scene simulates, perceived from three depth sensors (chain: its particles read)
   planner: mppi
   cost: correspondence
   num_samples: 32
