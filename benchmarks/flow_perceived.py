@@ -12,9 +12,12 @@ video truly moved it, at the middle and the last frame (and its horizontal part 
 [mm]; which candidate was selected; seconds. The truth is the imagined video's own object poses.
 
     python benchmarks/flow_perceived.py --json out.json --seeds 100 101 [--configs ...]
+        [--stages grounding video_depth ...]
 
 The default configs are the rigid and articulated tasks with both robots; the summary gives the
-median and the largest end error per mode, over all and per task.
+median and the largest end error per mode, over all and per task. ``--stages`` adds the
+per-stage ablation: one mode ``perceived+NAME`` per name, perceived with that one oracle on
+(``robot_hidden`` turns ``video_robot_hidden`` on with it: the robot in view is one stage).
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from physflow.run.oracle import TRUTHS
 
 CONFIGS = [f"{task}_{robot}.yaml" for task in ("place_cup", "insert_block", "water_plant", "hang_mug", "open_drawer")
            for robot in ("panda", "spot")]
@@ -80,6 +85,17 @@ def one_flow(env, cfg) -> dict:
                 origin_error_end_xy_mm=float(np.linalg.norm(offset[-1, :2]) * 1e3), seconds=time.perf_counter() - start)
 
 
+def stage_section(cfg, mode: str) -> dict:
+    """The ``oracle:`` section of ``mode``: ``perceived``, ``oracle`` or ``perceived+NAME``."""
+    from eval_ablation import oracle_section
+
+    base, _, name = mode.partition("+")
+    section = oracle_section(cfg, base)
+    for truth in ((name, "video_robot_hidden") if name == "robot_hidden" else (name,) if name else ()):
+        section[truth] = True
+    return section
+
+
 def _stats(rows: list) -> dict:
     end = [r["origin_error_end_mm"] for r in rows if "origin_error_end_mm" in r]
     return {"median_end_error_mm": float(np.median(end)) if end else None,
@@ -90,7 +106,6 @@ def _stats(rows: list) -> dict:
 def main(argv=None) -> None:
     from physflow.run.config import load_config
     from physflow.run.runner import make_env
-    from eval_ablation import oracle_section
     from machine import cpu_name
 
     root = Path(__file__).resolve().parents[1] / "tasks" / "configs"
@@ -98,15 +113,18 @@ def main(argv=None) -> None:
     parser.add_argument("--json", type=Path, required=True)
     parser.add_argument("--configs", nargs="*", default=[str(root / f) for f in CONFIGS])
     parser.add_argument("--seeds", nargs="+", type=int, default=[100, 101])
+    parser.add_argument("--stages", nargs="*", default=[], choices=sorted(TRUTHS),
+                        help="oracles turned on one at a time over the perceived stages")
     args = parser.parse_args(argv)
+    modes = ["perceived", "oracle"] + [f"perceived+{name}" for name in args.stages]
     rows = []
     for path in args.configs:
         base = load_config(path)
         env = make_env(base)
         try:
-            for mode in ("perceived", "oracle"):
+            for mode in modes:
                 data = base.model_dump(exclude_unset=True)  # only what the config gives: its key checks stay exact
-                data["oracle"] = oracle_section(base, mode)
+                data["oracle"] = stage_section(base, mode)
                 for seed in args.seeds:
                     from physflow.run.config import validate_config
 
@@ -117,7 +135,7 @@ def main(argv=None) -> None:
         finally:
             env.close()
     summary = {}
-    for mode in ("perceived", "oracle"):
+    for mode in modes:
         summary[mode] = _stats([r for r in rows if r["mode"] == mode])
         summary[mode]["per_task"] = {task: _stats([r for r in rows if r["mode"] == mode and r["task"] == task])
                                      for task in sorted({r["task"] for r in rows})}
