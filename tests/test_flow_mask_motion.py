@@ -61,9 +61,11 @@ def test_the_config_key_reaches_the_runners_tracker():
     from physflow.run.config import TaskConfig, load_config
     from physflow.run.runner import flow_generator
 
+    mask = np.ones((8, 8), bool)  # the observed object's mask: HangMug's default grounding is perceived
     cfg = TaskConfig.model_validate({"task": "PhysflowHangMug-v1", "flow": {"track_mask_motion": True, "reseed": 0.5}})
-    tracker = flow_generator(cfg, source=None).tracker
+    tracker = flow_generator(cfg, source=None, object_mask=mask).tracker
     assert tracker.mask_motion and tracker.reseed == 0.5
-    assert not flow_generator(TaskConfig.model_validate({"task": "PhysflowHangMug-v1"}), None).tracker.mask_motion
+    plain = TaskConfig.model_validate({"task": "PhysflowHangMug-v1"})
+    assert not flow_generator(plain, None, object_mask=mask).tracker.mask_motion
     configs = Path(__file__).resolve().parents[1] / "tasks" / "configs"
     assert all(load_config(configs / f"hang_mug_{r}.yaml").flow.track_mask_motion for r in ("panda", "spot"))
