@@ -91,8 +91,10 @@ def stage_section(cfg, mode: str) -> dict:
 
     base, _, name = mode.partition("+")
     section = oracle_section(cfg, base)
-    for truth in ((name, "video_robot_hidden") if name == "robot_hidden" else (name,) if name else ()):
-        section[truth] = True
+    if name:
+        section[name] = True
+        if name == "robot_hidden":  # the robot out of both views: one stage
+            section["video_robot_hidden"] = True
     return section
 
 
