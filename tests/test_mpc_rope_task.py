@@ -63,6 +63,14 @@ def test_pulled_end_from_the_moves_or_the_leading_end():
     assert pulled_end(t, rope) == 99
     t = _targets([0, 4, 8, 12], [[-0.2, 0.0]] * 4)
     assert pulled_end(t, rope) == 0
+    # a fold seen without end 99 (the arm hides it): the pairs near end 0 barely move, those on the
+    # far half swing back along the rope toward end 0; the leading end along their mean would be 0
+    index = [0, 4, 8, 30, 55, 65, 75, 84]
+    moves = [[0.01, 0.0]] * 3 + [[-0.02, 0.03], [-0.15, 0.08], [-0.2, 0.08], [-0.25, 0.06], [-0.28, 0.04]]
+    assert pulled_end(_targets(index, moves), rope) == 99
+    # the same pairs under a drag (every pair moving alike): still the leading end
+    assert pulled_end(_targets(index, [[-0.2, 0.0]] * 8), rope) == 0
+    assert pulled_end(_targets(index, [[0.2, 0.0]] * 8), rope) == 99
 
 
 def test_overhang_grasp_leaves_no_hook():

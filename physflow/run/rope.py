@@ -31,14 +31,21 @@ def planning_model(points: np.ndarray, cfg, ground_height: float, friction: floa
     return chain_on_curve(np.asarray(points, float), stiffness=cfg.model_stiffness), params
 
 
+# how much more the pairs on the far half of the rope must move than those near the one end
+# that has pairs for the far end to be the pulled one (``pulled_end``)
+FOLD_RATIO = 2.0
+
+
 def pulled_end(targets, positions: np.ndarray, span: int | None = None) -> int:
     """The rope end (0 or N - 1) the flow pulls, for the observed particles ``positions`` (N,3).
 
     With flow pairs near both ends (within ``span`` particles, default N / 8): the end whose
     pairs move more (mean of each pair's largest displacement from t = 0, where seen). The
-    tracks can cover part of the rope only (then the pairs near one end are all there is, and
-    that end may be the dragged one): the leading end along the pairs' mean displacement,
-    since a pulled rope trails behind the end that pulls it.
+    tracks can cover part of the rope only (the robot's arm hides one end, or it lies out of
+    view). With pairs near one end only: the other end where the pairs on the other half of the
+    rope move more than ``FOLD_RATIO`` times those near it (a fold: the swung end comes back
+    along the rope while the end that stays barely moves); else the leading end along the
+    pairs' mean displacement, since a dragged rope trails behind the end that pulls it.
     """
     count = len(positions)
     span = max(1, count // 8) if span is None else int(span)
@@ -49,6 +56,10 @@ def pulled_end(targets, positions: np.ndarray, span: int | None = None) -> int:
     near = [np.abs(index - end) <= span for end in (0, count - 1)]
     if near[0].any() and near[1].any():
         return 0 if moved[near[0]].mean() >= moved[near[1]].mean() else count - 1
+    for k, end in enumerate((0, count - 1)):
+        far = np.abs(index - end) > count // 2
+        if near[k].any() and far.any() and moved[far].mean() > FOLD_RATIO * moved[near[k]].mean():
+            return count - 1 - end
     last = seen.shape[0] - 1 - np.argmax(seen[::-1], axis=0)  # last step each pair is seen
     shift = step[last, np.arange(step.shape[1])][:, :2].mean(axis=0)
     ends = np.asarray(positions, float)[[0, -1], :2]
