@@ -10,8 +10,8 @@ values come with it (``hidden``). ``--undershoot`` sets the set-down
 (``physflow.run.cloth.UNDERSHOOT``, the imagined fold's and the MPC's path's) for the run, so
 one set-down can be weighed against another on tuning seeds.
 
-    python benchmarks/fold_release.py --json benchmarks/results/fold_release_cpu.json --seeds 0 1 2 3 \
-        --undershoot 0.025 0.0125
+    python benchmarks/fold_release.py --json benchmarks/results/fold_release_2p5cm_cpu.json --seeds 0 1 2 3 \
+        --undershoot 0.025
 """
 
 from __future__ import annotations
@@ -31,11 +31,13 @@ HIDDEN_KEYS = ("spring_Y", "bend_ratio", "ground_friction", "particle_mass", "da
 
 def corner_offsets(u, axis: np.ndarray) -> dict:
     """The towel's moved corners against the corners they fold onto (the plant's truth)."""
+    from physflow.tasks.cloth import corner_distances
+
     x = u.cloth_positions()
     pairs = u.geometry.corner_pairs()
     off = x[pairs[:, 1], :2] - x[pairs[:, 0], :2]
     return {"along_m": np.round(-(off @ axis), 4).tolist(),
-            "distance_m": np.round(np.linalg.norm(x[pairs[:, 1]] - x[pairs[:, 0]], axis=1), 4).tolist()}
+            "distance_m": np.round(corner_distances(x, u.geometry), 4).tolist()}
 
 
 class _ReleaseLog:
@@ -55,14 +57,21 @@ class _ReleaseLog:
             record["axis"] = np.asarray(fold.axis, float)
             return fold_targets(targets, points, fold, grasp, grip_height=grip_height)
 
-        def logged_release(plant):
-            axis = record["axis"]
+        def logged_release(plant):  # the plant's own release, the corners logged once the gripper is open
+            axis, driver = record["axis"], plant.driver
             record["held"] = corner_offsets(plant.u, axis)
             record["hidden"] = {k: float(plant.u.hidden_plant()[k]) for k in HIDDEN_KEYS}
-            plant.driver.set_gripper(False, steps=6)
-            record["opened"] = corner_offsets(plant.u, axis)
-            up = plant.driver.tcp()[:3, 3] + [0, 0, 0.08]
-            plant.driver.move(up, plant.rotation, steps=15)
+            set_gripper = driver.set_gripper
+
+            def logged_gripper(closed, steps=10):
+                set_gripper(closed, steps=steps)
+                record["opened"] = corner_offsets(plant.u, axis)
+
+            driver.set_gripper = logged_gripper
+            try:
+                release(plant)
+            finally:
+                del driver.set_gripper
             record["risen"] = corner_offsets(plant.u, axis)
 
         def logged_settle(plant, steps, at_rest=None):
